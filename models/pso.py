@@ -1,0 +1,92 @@
+"""Particle-swarm search of the liquid structure (pyswarms), over the paper's Table I ranges.
+
+Each particle is (n, P_input, C_ee, C_ei, C_ie, C_ii); its cost is the validation nMSE on the
+tail of the training split of an LSM trained with that liquid. Particles of one iteration are
+evaluated in parallel worker processes. The best cost so far is recorded per iteration.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from models.liquid import PSO_BOUNDS, LiquidConfig
+from models.lsm import TrainConfig, train_lsm
+from nirc.errors import NircError
+
+KEYS = ("neurons", "p_input", "c_ee", "c_ei", "c_ie", "c_ii")
+
+_DS = None
+_CFG: TrainConfig | None = None
+
+
+def particle_config(base: TrainConfig, pos: np.ndarray) -> TrainConfig:
+    vals = dict(zip(KEYS, pos, strict=True))
+    vals["neurons"] = int(round(vals["neurons"]))
+    return replace(base, liquid=replace(base.liquid, **{k: (v if k == "neurons" else float(v))
+                                                        for k, v in vals.items()}))
+
+
+def _init_worker(ds, cfg):
+    global _DS, _CFG
+    import torch
+
+    torch.set_num_threads(1)
+    _DS, _CFG = ds, cfg
+
+
+def _evaluate(pos: np.ndarray) -> float:
+    model = train_lsm(_DS, particle_config(_CFG, pos), progress=False)
+    return float(model["history"]["val_nmse_mean"])
+
+
+def check_bounds(bounds: dict[str, tuple[float, float]]) -> None:
+    for k, (lo, hi) in bounds.items():
+        plo, phi = PSO_BOUNDS[k]
+        if lo < plo or hi > phi or lo > hi:
+            raise NircError(f"PSO range for {k} [{lo}, {hi}] is outside the paper's bounds [{plo}, {phi}]")
+
+
+def pso_search(ds, base: TrainConfig, particles: int = 8, iterations: int = 8, workers: int | None = None,
+               seed: int = 0, bounds: dict | None = None, progress: bool = True) -> tuple[TrainConfig, dict]:
+    """Returns the best config found and a history dict (best-so-far per iteration, all costs)."""
+    import pyswarms as ps
+    from tqdm import tqdm
+
+    bounds = dict(PSO_BOUNDS, **(bounds or {}))
+    check_bounds(bounds)
+    lo = np.array([bounds[k][0] for k in KEYS], dtype=float)
+    hi = np.array([bounds[k][1] for k in KEYS], dtype=float)
+    workers = workers or min(particles, os.cpu_count() or 1)
+    rng_state = np.random.get_state()
+    np.random.seed(seed)  # pyswarms draws its initial swarm and velocities from numpy's global generator
+    opt = ps.single.GlobalBestPSO(n_particles=particles, dimensions=len(KEYS),
+                                  options={"c1": 1.5, "c2": 1.5, "w": 0.7}, bounds=(lo, hi))
+    all_costs: list[list[float]] = []
+    best_so_far: list[float] = []
+    t0 = time.perf_counter()
+    bar = tqdm(total=iterations * particles, desc="PSO", unit="particle", disable=not progress)
+    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+    with ctx.Pool(workers, initializer=_init_worker, initargs=(ds, base)) as pool:
+        def cost(swarm: np.ndarray) -> np.ndarray:
+            out = []
+            for c in pool.imap(_evaluate, list(swarm)):
+                out.append(c)
+                bar.update(1)
+            all_costs.append(out)
+            best_so_far.append(min([*(best_so_far[-1:] or []), *out]))
+            bar.set_postfix(best=f"{best_so_far[-1]:.5f}")
+            return np.asarray(out)
+
+        best_cost, best_pos = opt.optimize(cost, iters=iterations, verbose=False)
+    bar.close()
+    np.random.set_state(rng_state)
+    best_cfg = particle_config(base, np.asarray(best_pos))
+    hist = {"particles": particles, "iterations": iterations, "best_so_far": best_so_far, "costs": all_costs,
+            "best_cost": float(best_cost), "best_liquid": {k: getattr(best_cfg.liquid, k) for k in KEYS},
+            "seconds": time.perf_counter() - t0, "workers": workers}
+    return best_cfg, hist

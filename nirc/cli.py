@@ -1,0 +1,286 @@
+"""The ``nirc`` command line (DESIGN §7). The front door: the only module that sees every
+package, importing each inside its command so that ``nirc --help`` stays instant."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+from nirc.errors import NircError
+
+PLANTS = ("icub", "baxter")
+TARGETS = ("fixedpoint", "numpy", "torch", "onnx")
+
+
+def _positive_float(s: str) -> float:
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{s!r} is not a number") from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {s}")
+    return v
+
+
+def _positive_int(s: str) -> int:
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{s!r} is not an integer") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be ≥ 1, got {s}")
+    return v
+
+
+def _write_json(path: str, obj) -> None:
+    from nirc.atomic import atomic_write_text
+    from nirc.passes.lower import jsonable
+
+    atomic_write_text(path, json.dumps(jsonable(obj), indent=2) + "\n")
+
+
+# ---------------------------------------------------------------- commands
+def cmd_data(a) -> int:
+    from runtime.collect import run_data_command
+
+    run_data_command(a.plant, a.samples, a.seed, a.profile, a.output)
+    return 0
+
+
+def cmd_train(a) -> int:
+    from models.train_cli import run_train_command
+
+    run_train_command(a)
+    return 0
+
+
+def cmd_eval(a) -> int:
+    from nirc.commands.evaluate import run_eval_command
+
+    run_eval_command(a.model, a.data, a.target, a.json)
+    return 0
+
+
+def _chip(a):
+    from nirc.passes.chip import chip_profile
+
+    return chip_profile(a.chip, max_neurons_per_core=a.max_neurons_per_core, max_input_axons=a.max_input_axons,
+                        max_output_axons=a.max_output_axons, synaptic_memory_bytes=a.synaptic_memory,
+                        max_cores=a.max_cores)
+
+
+def cmd_compile(a) -> int:
+    from nirc.artifact import save_artifact
+    from nirc.compiler import compile_file
+    from nirc.inspect import short_summary
+
+    art = compile_file(a.model, a.target, chip=_chip(a), dt=a.dt, convention=a.convention)
+    out = a.output or os.path.splitext(a.model)[0] + f".{a.target}.nirc"
+    save_artifact(art, out)
+    for w in art.manifest.get("warnings", []):
+        print(f"warning: {w}", file=sys.stderr)
+    print(f"wrote {out}: {short_summary(art)}")
+    return 0
+
+
+def cmd_export(a) -> int:
+    from nirc.frontend import load_model_graph
+    from nirc.nir_io import write_nir
+
+    g = load_model_graph(a.model)
+    write_nir(g, a.output)
+    print(f"wrote {a.output}: NIR graph of {sum(p.size for p in g.populations.values())} LIF neurons "
+          f"(dt {g.discretization.dt:g} s in metadata; the host readout is not part of NIR)")
+    return 0
+
+
+def cmd_inspect(a) -> int:
+    from nirc.artifact import load_artifact
+    from nirc.inspect import inspect_dict, inspect_text
+
+    art = load_artifact(a.artifact)
+    if a.json:
+        print(json.dumps(inspect_dict(art), indent=2))
+    else:
+        print(inspect_text(art))
+    return 0
+
+
+def cmd_sim(a) -> int:
+    from backends.registry import load_executor
+    from nirc.artifact import load_artifact
+    from nirc.atomic import atomic_write
+
+    import numpy as np
+
+    art = load_artifact(a.artifact)
+    try:
+        raster = np.load(a.input, allow_pickle=False)
+    except Exception as e:
+        raise NircError(f"{a.input}: not a readable .npy raster ({type(e).__name__}: {e})") from None
+    opts = {"dtype": a.dtype} if art.target == "torch" else {}
+    ex = load_executor(art, **opts)
+    out = ex.run_raster(raster)
+    pops = art.population_names()
+    arrays = {}
+    for k, v in out.items():
+        kind, pop = k.split("/", 1)
+        arrays[kind if len(pops) == 1 else k] = v
+        if len(pops) == 1 and kind == "spikes":
+            arrays[k] = v
+    atomic_write(a.output, lambda f: np.savez_compressed(f, **arrays))
+    total = sum(int(v.sum()) for k, v in out.items() if k.startswith("spikes/"))
+    print(f"wrote {a.output}: {len(raster)} steps, {total} spikes ({art.target})")
+    return 0
+
+
+def cmd_run(a) -> int:
+    from runtime.cli_run import run_run_command
+
+    return run_run_command(a)
+
+
+def cmd_bench(a) -> int:
+    from nirc.commands.bench import run_bench_command
+
+    run_bench_command(a)
+    return 0
+
+
+def cmd_reproduce(a) -> int:
+    from nirc.commands.reproduce import run_reproduce_command
+
+    run_reproduce_command(a)
+    return 0
+
+
+# ---------------------------------------------------------------- parser
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="nirc",
+        description="Train, compile and run liquid-state-machine inverse-dynamics controllers on neuromorphic "
+                    "targets, in a closed MuJoCo loop on a 7-DOF arm.",
+        epilog="pipeline: nirc data → nirc train → nirc compile → nirc run. `nirc run --plant icub` alone runs the "
+               "shipped default model on the fixed-point target.")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+
+    s = sub.add_parser("data", help="collect a dataset from a simulated arm (MuJoCo)",
+                       description="Drive the MuJoCo arm along seeded minimum-jerk reaching trajectories with a "
+                                   "PD + nominal-RNEA controller and log q, q̇, q̈ and applied torque at 100 Hz.")
+    s.add_argument("--plant", required=True, choices=PLANTS)
+    s.add_argument("--samples", type=_positive_int, default=None, help="samples at 100 Hz (default: iCub 7958, "
+                   "Baxter 19992, the paper's sizes)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--profile", default="default", help="plant profile: default (unmodeled damping, friction, "
+                   "armature, torque-sensor noise) or nominal (the rigid-body model exactly)")
+    s.add_argument("-o", "--output", required=True, help="output .npz")
+    s.set_defaults(func=cmd_data)
+
+    s = sub.add_parser("train", help="train the LSM controller on a dataset",
+                       description="Delta-encode the dataset, run the fixed random liquid, train the MLP readout "
+                                   "(with the previous torque) with Adam; optionally search the liquid by PSO.")
+    s.add_argument("data", help="dataset (.npz from `nirc data`, or a .mat recording)")
+    s.add_argument("-o", "--output", required=True, help="output model.pt")
+    s.add_argument("--encoding", choices=("delta", "direct", "rate"), default="delta")
+    s.add_argument("--neurons", type=_positive_int, default=None, help="liquid size (paper range 100–512)")
+    s.add_argument("--steps", type=_positive_int, default=None, help="chip timesteps per control sample (T)")
+    s.add_argument("--no-prev-torque", action="store_true", help="ablation: readout without the previous torque")
+    s.add_argument("--epochs", type=_positive_int, default=None)
+    s.add_argument("--search", choices=("pso",), default=None, help="search the liquid structure by PSO")
+    s.add_argument("--particles", type=_positive_int, default=8)
+    s.add_argument("--iterations", type=_positive_int, default=8)
+    s.add_argument("--workers", type=_positive_int, default=None, help="PSO worker processes (default: cores)")
+    s.add_argument("--seed", type=int, default=0)
+    s.set_defaults(func=cmd_train)
+
+    s = sub.add_parser("eval", help="torque nMSE of a model or artifact on a dataset's test split, with baselines")
+    s.add_argument("model", help="model.pt or compiled .nirc artifact")
+    s.add_argument("data", help="dataset .npz or .mat")
+    s.add_argument("--target", choices=TARGETS, default=None, help="compile a model.pt for this target first "
+                   "(default numpy; an artifact runs on its own target)")
+    s.add_argument("--json", default=None, help="write the figures to this JSON file")
+    s.set_defaults(func=cmd_eval)
+
+    s = sub.add_parser("compile", help="compile a model.pt or .nir file for a target")
+    s.add_argument("model", help="model.pt (from nirc train) or .nir (from nirc export, snnTorch, Norse...)")
+    s.add_argument("--target", required=True, choices=TARGETS)
+    s.add_argument("-o", "--output", default=None, help="output .nirc (default MODEL.<target>.nirc)")
+    s.add_argument("--chip", default="loihi1", help="chip profile for core limits (default loihi1)")
+    s.add_argument("--max-neurons-per-core", type=_positive_int, default=None)
+    s.add_argument("--max-input-axons", type=_positive_int, default=None)
+    s.add_argument("--max-output-axons", type=_positive_int, default=None)
+    s.add_argument("--synaptic-memory", type=_positive_int, default=None, help="bytes of synaptic memory per core")
+    s.add_argument("--max-cores", type=_positive_int, default=None)
+    s.add_argument("--dt", type=_positive_float, default=None, help="time step (s) for a .nir file that carries none")
+    s.add_argument("--convention", choices=("nir", "snntorch"), default="nir",
+                   help="equations of the exporting framework (.nir input only)")
+    s.set_defaults(func=cmd_compile)
+
+    s = sub.add_parser("export", help="export a model.pt's spiking part as a standard NIR graph")
+    s.add_argument("model")
+    s.add_argument("-o", "--output", required=True)
+    s.set_defaults(func=cmd_export)
+
+    s = sub.add_parser("inspect", help="show an artifact: populations, connections, cores, quantization, energy")
+    s.add_argument("artifact")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_inspect)
+
+    s = sub.add_parser("sim", help="run an artifact's spiking part on a [steps, inputs] 0/1 raster")
+    s.add_argument("artifact")
+    s.add_argument("--input", required=True, help=".npy raster [steps, inputs] of 0/1")
+    s.add_argument("-o", "--output", required=True, help="trace .npz (spikes; u, v on fixed point)")
+    s.add_argument("--dtype", choices=("float64", "float32"), default="float64",
+                   help="torch target precision for the trace (default float64, the reference)")
+    s.set_defaults(func=cmd_sim)
+
+    s = sub.add_parser("run", help="closed loop: a compiled controller drives the MuJoCo arm",
+                       description="Run the controller in the MuJoCo closed loop (control at 100 Hz, physics and PD "
+                                   "servo at 1 kHz) and report tracking, torque accuracy, spikes, energy, latency.")
+    s.add_argument("model", nargs="?", default=None, help="model.pt or .nirc (default: the shipped model)")
+    s.add_argument("--plant", required=True, choices=PLANTS)
+    s.add_argument("--target", choices=TARGETS, default="fixedpoint")
+    s.add_argument("--seconds", type=float, default=10.0)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--profile", default="default")
+    s.add_argument("--prev-torque", choices=("applied", "feedforward"), default="applied",
+                   help="what the network sees as the previous torque")
+    s.add_argument("--compare", action="store_true", help="run every target and the PD-only / RNEA baselines")
+    s.add_argument("--report", default=None, help="write report.json")
+    s.add_argument("--plot", default=None, help="write a PNG of torques, joint trajectories, spikes, energy")
+    s.set_defaults(func=cmd_run)
+
+    s = sub.add_parser("bench", help="throughput and latency benchmarks of every backend")
+    s.add_argument("--json", default=None)
+    s.add_argument("--quick", action="store_true", help="fewer steps (a smoke run)")
+    s.set_defaults(func=cmd_bench)
+
+    s = sub.add_parser("reproduce", help="reproduce the paper's experiments as a markdown report with figures")
+    s.add_argument("--plant", choices=PLANTS, default=None, help="only this plant (default: both)")
+    s.add_argument("--quick", action="store_true", help="a reduced version in a few minutes")
+    s.add_argument("-o", "--output", default="reproduce", help="output folder")
+    s.add_argument("--seed", type=int, default=0)
+    s.set_defaults(func=cmd_reproduce)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    a = parser.parse_args(argv)
+    if not getattr(a, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(a.func(a) or 0)
+    except NircError as e:
+        print(f"nirc: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("nirc: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,96 @@
+"""`nirc eval`: torque nMSE of a model or compiled artifact on a dataset's test split, beside the
+baselines (persistence, extrapolation, nominal RNEA where the dataset's plant has a robot model)."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+from nirc.artifact import Artifact, load_artifact
+from nirc.dataset import Dataset, load_dataset
+from nirc.errors import NircError
+from nirc.metrics import score, test_indices
+
+SIM_PLANTS = ("icub", "baxter")
+
+
+def artifact_for(path: str, target: str | None) -> Artifact:
+    if path.endswith(".nirc"):
+        art = load_artifact(path)
+        if target is not None and target != art.target:
+            raise NircError(f"{path}: artifact is compiled for {art.target!r}, not {target!r}; "
+                            f"recompile with --target {target}")
+        return art
+    from nirc.compiler import compile_file
+
+    return compile_file(path, target or "numpy")
+
+
+def check_compatible(art: Artifact, ds: Dataset, data_path: str) -> None:
+    h = art.manifest.get("host") or {}
+    if not h:
+        raise NircError(f"{art.path}: no host program (a bare NIR graph); it cannot predict torque")
+    if int(h["dof"]) != ds.dof:
+        raise NircError(f"{data_path}: dataset has {ds.dof} joints but the model was trained for {h['dof']}")
+
+
+def nominal_rnea_for(ds: Dataset):
+    """The plant's nominal rigid-body model when the dataset comes from a simulated plant."""
+    plant = str(ds.meta.get("plant", ""))
+    if plant not in SIM_PLANTS:
+        return None
+    from runtime.plant import make_plant
+
+    p = make_plant(plant, "nominal")
+    if list(ds.meta.get("joints", p.joint_names)) != list(p.joint_names):
+        return None
+    return p.rnea
+
+
+def evaluate(art: Artifact, ds: Dataset, executor_options: dict | None = None) -> dict:
+    from backends.registry import load_executor
+    from models.baselines import baseline_table
+
+    ex = load_executor(art, **(executor_options or {}))
+    pred = ex.run_dataset(ds.x, ds.prev_tau, ds.episode)
+    idx = test_indices(ds)
+    res = score(ds, pred[idx], idx)
+    base = baseline_table(ds, nominal_rnea_for(ds))
+    c = ex.counters
+    return {"target": art.target, "dataset": ds.meta.get("source", ""), "plant": ds.meta.get("plant", ""),
+            **res, "baselines": base,
+            "beats_best_trivial": res["nmse_mean"] < base["best_trivial"]["nmse_mean"],
+            "test_samples": int(len(idx)), "counters": c.as_dict(),
+            "spikes_per_sample": c.spikes / max(1, c.samples)}
+
+
+def format_table(r: dict) -> str:
+    names = [("model (" + r["target"] + ")", r)] + [(k, v) for k, v in r["baselines"].items()
+                                                    if isinstance(v, dict) and "nmse_mean" in v and k != "best_trivial"]
+    dof = len(r["nmse"])
+    head = f"{'':24s}" + "".join(f"  j{j:<6d}" for j in range(dof)) + "      mean"
+    lines = [head]
+    for n, v in names:
+        lines.append(f"{n:24s}" + "".join(f"  {x:7.4f}" for x in v["nmse"]) + f"  {v['nmse_mean']:8.5f}")
+    best = r["baselines"]["best_trivial"]
+    verdict = "beats" if r["beats_best_trivial"] else "does NOT beat"
+    lines.append(f"the model {verdict} the best trivial baseline ({best['name']}, {best['nmse_mean']:.5f}): "
+                 f"ratio {r['nmse_mean'] / best['nmse_mean']:.3f}")
+    return "\n".join(lines)
+
+
+def run_eval_command(model: str, data: str, target: str | None, json_path: str | None) -> None:
+    ds = load_dataset(data)
+    art = artifact_for(model, target)
+    check_compatible(art, ds, data)
+    r = evaluate(art, ds)
+    r["model"] = model
+    print(f"test-split torque nMSE on {data} ({r['test_samples']} samples):")
+    print(format_table(r))
+    if json_path:
+        from nirc.cli import _write_json
+
+        _write_json(json_path, r)
+        print(f"wrote {json_path}", file=sys.stderr)
+    _ = np

@@ -1,0 +1,63 @@
+"""Event counters and the energy model of DESIGN §4. Profiles are data (``<name>.json``), not code."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, fields
+from functools import lru_cache
+from importlib import resources
+
+from nirc.errors import NircError
+
+
+@dataclass
+class Counters:
+    """Events counted by every backend. All are totals since the last ``reset_counters``."""
+
+    steps: int = 0  # chip timesteps
+    samples: int = 0  # control samples (each T steps)
+    input_spikes: int = 0
+    spikes: int = 0  # spikes emitted by populations
+    synops: int = 0  # each delivered spike x its fan-out (input and recurrent)
+    updates_active: int = 0  # neuron-steps that received input or spiked
+    updates_inactive: int = 0
+    hops_ew: int = 0  # inter-core spike hops on the mesh, east-west
+    hops_ns: int = 0
+    host_macs: int = 0  # readout multiply-accumulates on the host
+    wraps: int = 0  # fixed point only: current wrap-arounds
+    clips: int = 0  # fixed point only: voltage clips
+
+    def add(self, other: Counters) -> None:
+        for f in fields(self):
+            setattr(self, f.name, getattr(self, f.name) + getattr(other, f.name))
+
+    def as_dict(self) -> dict[str, int]:
+        return {k: int(v) for k, v in asdict(self).items()}
+
+
+@lru_cache(maxsize=None)
+def load_profile(name: str = "loihi1") -> dict:
+    try:
+        text = resources.files("nirc.energy").joinpath(f"{name}.json").read_text()
+    except FileNotFoundError:
+        known = sorted(p.name[:-5] for p in resources.files("nirc.energy").iterdir() if p.name.endswith(".json"))
+        raise NircError(f"unknown energy profile {name!r}; known profiles: {', '.join(known)}") from None
+    return json.loads(text)
+
+
+def energy_breakdown(c: Counters, profile: str = "loihi1") -> dict[str, float]:
+    """Energy in joules per event class; the values sum to the total by construction."""
+    e = load_profile(profile)["events"]
+    return {
+        "synops": c.synops * e["synop"],
+        "neuron_updates_active": c.updates_active * e["update_active"],
+        "neuron_updates_inactive": c.updates_inactive * e["update_inactive"],
+        "spikes": c.spikes * e["spike"],
+        "mesh_hops": c.hops_ew * e["hop_ew"] + c.hops_ns * e["hop_ns"],
+        "host_macs": c.host_macs * e["host_mac"],
+    }
+
+
+def mac_energy(macs: int, profile: str = "loihi1") -> float:
+    """Energy of a non-spiking baseline that does ``macs`` multiply-accumulates."""
+    return macs * load_profile(profile)["events"]["host_mac"]

@@ -1,0 +1,106 @@
+"""Host-side program and event accounting shared by every executor (read from an artifact).
+
+The encoder, the spike-count window and the float readout run on the chip's host; every
+backend uses these same objects, so backends differ only in how the spiking part is computed
+(and, on fixed point, in the int8 readout).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from nirc.artifact import Artifact
+from nirc.encoding import Encoder
+from nirc.errors import NircError
+from nirc.readout import ReadoutSpec, mlp_macs
+
+
+@dataclass
+class HostSide:
+    encoder: Encoder
+    readout: ReadoutSpec
+    x_mean: np.ndarray
+    x_std: np.ndarray
+    dof: int
+    steps: int
+    window: str
+    macs_per_sample: int
+
+    def encode(self, x_raw: np.ndarray) -> np.ndarray:
+        x = np.atleast_2d(np.asarray(x_raw, dtype=np.float64))
+        if x.shape[1] != len(self.x_mean):
+            raise NircError(f"the model expects {len(self.x_mean)} state values per sample (q, q̇, q̈ for "
+                            f"{self.dof} joints), got {x.shape[1]}")
+        return self.encoder.encode((x - self.x_mean) / self.x_std)
+
+
+def host_side(art: Artifact) -> HostSide:
+    h = art.manifest.get("host")
+    if not h:
+        raise NircError(f"{art.path}: artifact has no host program (compiled from a bare .nir graph?); "
+                        "it can run rasters (`nirc sim`) but not control samples")
+    layers = [(art.array(f"host/readout/{k}/weight"), art.array(f"host/readout/{k}/bias"))
+              for k in range(int(h["readout_layers"]))]
+    spec = ReadoutSpec(layers, art.array("host/feat_mean"), art.array("host/feat_std"), art.array("host/tau_mean"),
+                       art.array("host/tau_std"), bool(h["prev_torque"]), bool(h["residual"]),
+                       art.array("host/delta_std"))
+    theta = art.array("host/theta")
+    steps = int(art.manifest["steps_per_sample"])
+    enc = Encoder(h["encoding"], len(theta), steps, theta, float(h["rate_gain"]), int(h["encoder_seed"]))
+    return HostSide(enc, spec, art.array("host/x_mean"), art.array("host/x_std"), int(h["dof"]), steps,
+                    h["window_population"], mlp_macs(layers))
+
+
+def fanout(art: Artifact, src: str) -> np.ndarray:
+    """Synaptic operations per spike of each neuron/channel of ``src`` (nonzero outgoing weights)."""
+    size = art.manifest["inputs"][src]["size"] if src in art.manifest["inputs"] else \
+        art.manifest["populations"][src]["size"]
+    f = np.zeros(size, dtype=np.int64)
+    for c in art.connection_names():
+        if art.string(f"connections/{c}/src") == src:
+            f += np.count_nonzero(art.array(f"connections/{c}/weight"), axis=0)
+    return f
+
+
+def hop_costs(art: Artifact, src: str) -> tuple[np.ndarray, np.ndarray]:
+    """Mesh hops (east-west, north-south) per spike of each neuron of population ``src``: one
+    message to every distinct other core holding one of its targets."""
+    n = art.manifest["populations"][src]["size"]
+    ew, ns = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
+    cores = art.manifest.get("cores")
+    core_key = f"populations/{src}/core"
+    if not cores or core_key not in art.arrays:
+        return ew, ns
+    pos = np.asarray(cores["positions"], dtype=np.int64)
+    src_core = art.arrays[core_key]
+    for c in art.connection_names():
+        if art.string(f"connections/{c}/src") != src:
+            continue
+        dst = art.string(f"connections/{c}/dst")
+        dst_core = art.arrays.get(f"populations/{dst}/core")
+        if dst_core is None:
+            continue
+        nz = art.array(f"connections/{c}/weight") != 0
+        for j in range(n):
+            t = np.unique(dst_core[nz[:, j]])
+            t = t[t != src_core[j]]
+            ew[j] += np.abs(pos[t, 0] - pos[src_core[j], 0]).sum()
+            ns[j] += np.abs(pos[t, 1] - pos[src_core[j], 1]).sum()
+    return ew, ns
+
+
+def check_raster(raster: np.ndarray, width: int, kind: str, where: str) -> np.ndarray:
+    r = np.asarray(raster)
+    if r.ndim != 2 or r.shape[1] != width:
+        raise NircError(f"{where}: input raster has shape {r.shape}, expected [steps, {width}]")
+    if kind == "spikes":
+        if r.dtype == bool:
+            return r.astype(np.uint8)
+        if not np.all((r == 0) | (r == 1)):
+            bad = r[(r != 0) & (r != 1)].flat[0]
+            raise NircError(f"{where}: input raster must hold only 0 and 1, found {bad}")
+    elif not np.all(np.isfinite(r)):
+        raise NircError(f"{where}: input raster has non-finite values")
+    return r

@@ -1,0 +1,227 @@
+"""The nirc intermediate representation: a typed graph of small, self-validating dataclasses.
+
+A :class:`Graph` has inputs (raster channels), LIF populations, connections (weights with a
+one-step delay), outputs, and optionally a :class:`HostProgram` for what the cores do not run
+(encoder, spike-count window, normalization, MLP readout). Its :class:`Discretization` states
+the time semantics explicitly. Passes attach their reports to ``Graph.reports``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+import networkx as nx
+import numpy as np
+
+from nirc.errors import NircError
+
+# quantities allowed per float population parameter
+LIF_FLOAT_PARAMS = ("delta_i", "delta_v", "v_th", "bias")
+INT_PARAMS = ("du", "dv", "vth", "bias_mant", "bias_exp")
+
+
+def _vec(name: str, owner: str, value: Any, size: int) -> np.ndarray:
+    a = np.asarray(value, dtype=np.float64)
+    if a.ndim == 0:
+        a = np.full(size, float(a))
+    if a.shape != (size,):
+        raise NircError(f"{owner}: {name} has shape {a.shape}, expected ({size},) or a scalar")
+    if not np.all(np.isfinite(a)):
+        raise NircError(f"{owner}: {name} contains non-finite values")
+    return a
+
+
+@dataclass(frozen=True)
+class Discretization:
+    """How continuous-time models became this discrete graph; recorded in every artifact."""
+
+    dt: float  # seconds per chip timestep
+    steps_per_sample: int  # T: chip timesteps per control sample
+    delay: str = "one-step"  # every connection delivers at t+1
+    reset: str = "zero"  # v := 0 at a spike; current not reset
+    comparator: str = "v > v_th"
+    integration: str = "forward-euler"
+    rounding: str = "float64"
+
+    def __post_init__(self):
+        if not (np.isfinite(self.dt) and self.dt > 0):
+            raise NircError(f"discretization: dt must be a positive number of seconds, got {self.dt}")
+        if int(self.steps_per_sample) < 1:
+            raise NircError(f"discretization: steps per sample must be ≥ 1, got {self.steps_per_sample}")
+        if self.delay != "one-step":
+            raise NircError(f"discretization: delay model {self.delay!r} is not supported (only 'one-step')")
+        if self.reset != "zero":
+            raise NircError(f"discretization: reset {self.reset!r} is not supported (only 'zero')")
+
+    def as_dict(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+@dataclass
+class InputNode:
+    name: str
+    size: int
+    kind: str = "spikes"  # "spikes" (0/1 raster) or "current" (direct encoding)
+
+    def __post_init__(self):
+        if self.size < 1:
+            raise NircError(f"input {self.name}: size must be ≥ 1, got {self.size}")
+        if self.kind not in ("spikes", "current"):
+            raise NircError(f"input {self.name}: kind {self.kind!r} must be 'spikes' or 'current'")
+
+
+@dataclass
+class Population:
+    """Discrete current-based LIF neurons (DESIGN §2), float parameters per neuron.
+
+    After the quantize pass ``quant`` holds the integer parameters of DESIGN §3
+    (du, dv, vth, bias_mant, bias_exp as int arrays) and ``scale`` the float→integer scale.
+    """
+
+    name: str
+    size: int
+    delta_i: np.ndarray
+    delta_v: np.ndarray
+    v_th: np.ndarray
+    bias: np.ndarray
+    refractory: int = 0
+    quant: dict[str, np.ndarray] | None = None
+    scale: float | None = None
+    core: np.ndarray | None = None  # core id per neuron after the partition pass
+
+    def __post_init__(self):
+        if self.size < 1:
+            raise NircError(f"population {self.name}: size must be ≥ 1, got {self.size}")
+        for p in LIF_FLOAT_PARAMS:
+            setattr(self, p, _vec(p, f"population {self.name}", getattr(self, p), self.size))
+        if int(self.refractory) != self.refractory or self.refractory < 0:
+            raise NircError(f"population {self.name}: refractory must be an integer ≥ 0, got {self.refractory}")
+        self.refractory = int(self.refractory)
+
+
+@dataclass
+class Connection:
+    """Weights [dst, src] from an input or population to a population; one-step delay.
+
+    ``bias`` ([dst] or None) is a constant input to the target current, sent every step from
+    the first, so it arrives from step 1 on (DESIGN §2). After quantization ``mantissa``
+    (int, [dst, src]), ``exp`` and ``bias_mantissa`` hold the integer form.
+    """
+
+    name: str
+    src: str
+    dst: str
+    weight: np.ndarray
+    bias: np.ndarray | None = None
+    mantissa: np.ndarray | None = None
+    exp: int | None = None
+    bias_mantissa: np.ndarray | None = None
+
+    def __post_init__(self):
+        self.weight = np.asarray(self.weight, dtype=np.float64)
+        if self.weight.ndim != 2:
+            raise NircError(f"connection {self.name}: weight must be 2-D [dst, src], got shape {self.weight.shape}")
+        if not np.all(np.isfinite(self.weight)):
+            bad = int(np.size(self.weight) - np.isfinite(self.weight).sum())
+            raise NircError(f"connection {self.name}: weight has {bad} non-finite value(s)")
+        if self.bias is not None:
+            self.bias = np.asarray(self.bias, dtype=np.float64).reshape(-1)
+            if self.bias.shape != (self.weight.shape[0],):
+                raise NircError(f"connection {self.name}: bias has shape {self.bias.shape}, "
+                                f"expected ({self.weight.shape[0]},)")
+            if not np.all(np.isfinite(self.bias)):
+                raise NircError(f"connection {self.name}: bias contains non-finite values")
+            if not np.any(self.bias):
+                self.bias = None
+
+
+@dataclass
+class OutputNode:
+    name: str
+    src: str
+
+
+@dataclass
+class HostProgram:
+    """What runs on the chip's embedded host: encoder, spike-count window, normalization, readout."""
+
+    encoding: str
+    dof: int
+    theta: np.ndarray  # encoder thresholds, [3·dof]
+    x_mean: np.ndarray
+    x_std: np.ndarray
+    tau_mean: np.ndarray
+    tau_std: np.ndarray
+    feat_mean: np.ndarray
+    feat_std: np.ndarray
+    delta_std: np.ndarray  # per-joint std of τ[k] − τ[k−1] (residual readout output scale)
+    layers: list[tuple[np.ndarray, np.ndarray]]
+    prev_torque: bool = True
+    residual: bool = True
+    rate_gain: float = 0.5
+    encoder_seed: int = 0
+    reset_per_sample: bool = False
+    window_population: str = "liquid"
+    plant: str = ""
+    joints: list[str] = field(default_factory=list)
+    quant_readout: dict[str, Any] | None = None  # int8 readout program after quantization
+
+
+@dataclass
+class Graph:
+    inputs: dict[str, InputNode]
+    populations: dict[str, Population]
+    connections: dict[str, Connection]
+    outputs: dict[str, OutputNode]
+    discretization: Discretization
+    host: HostProgram | None = None
+    reports: dict[str, Any] = field(default_factory=dict)
+    meta: dict[str, Any] = field(default_factory=dict)
+    cores: dict[str, Any] | None = None  # after partition/place: {"count", "positions": [[x, y]...]}
+
+    def node_names(self) -> set[str]:
+        return set(self.inputs) | set(self.populations) | set(self.outputs)
+
+    def to_networkx(self) -> nx.DiGraph:
+        """Nodes: inputs, populations, outputs; one edge per connection (named by ``conn``)."""
+        g = nx.DiGraph()
+        for n, node in self.inputs.items():
+            g.add_node(n, kind="input", size=node.size)
+        for n, node in self.populations.items():
+            g.add_node(n, kind="population", size=node.size)
+        for n, node in self.outputs.items():
+            g.add_node(n, kind="output")
+            g.add_edge(node.src, n, conn=None)
+        for c in self.connections.values():
+            g.add_edge(c.src, c.dst, conn=c.name)
+        return g
+
+    def incoming(self, pop: str) -> list[Connection]:
+        return [c for c in self.connections.values() if c.dst == pop]
+
+    def source_size(self, name: str) -> int:
+        if name in self.inputs:
+            return self.inputs[name].size
+        if name in self.populations:
+            return self.populations[name].size
+        raise NircError(f"graph: unknown node {name!r}")
+
+    def summary(self) -> str:
+        """Human-readable dump (NIRC_DEBUG=1 prints it after each pass)."""
+        lines = [f"discretization: {json.dumps(self.discretization.as_dict())}"]
+        lines += [f"input {n}: {i.size} ({i.kind})" for n, i in self.inputs.items()]
+        for n, p in self.populations.items():
+            q = " quantized" if p.quant is not None else ""
+            cores = f" cores={len(np.unique(p.core))}" if p.core is not None else ""
+            lines.append(f"population {n}: {p.size} LIF, refractory {p.refractory}{q}{cores}")
+        for c in self.connections.values():
+            nnz = int(np.count_nonzero(c.weight))
+            lines.append(f"connection {c.name}: {c.src} -> {c.dst} {c.weight.shape} nnz={nnz}"
+                         + (" +bias" if c.bias is not None else "") + (f" exp={c.exp}" if c.exp is not None else ""))
+        lines += [f"output {n} <- {o.src}" for n, o in self.outputs.items()]
+        if self.host is not None:
+            lines.append(f"host: {self.host.encoding} encoder, readout {[w.shape for w, _ in self.host.layers]}")
+        lines.append(f"reports: {sorted(self.reports)}")
+        return "\n".join(lines)

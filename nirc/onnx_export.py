@@ -1,0 +1,301 @@
+"""The onnx target's program: one control sample of a float artifact as an ONNX graph (DESIGN §2, §6).
+
+``attach_onnx(art)`` builds two graphs with the ``onnx`` helper API and stores them as blobs of
+the artifact:
+
+``model.onnx``
+    one control sample: the ``T`` steps of the spiking part, unrolled, then (when the artifact
+    has a host program) the spike-count window and the readout, normalization and residual
+    included. Inputs: the encoded raster of the sample, the previous applied torque and the
+    neuron state; outputs: torque, counts, the spikes of every step and the new state.
+``model_step.onnx``
+    the spiking part for a single step, no readout, so that a raster whose length is not a
+    multiple of ``T`` (``nirc sim``) still runs entirely through ONNX.
+
+The encoder stays on the host: it is stateful (delta: the previous sample; rate: a seeded
+generator) and discrete, and every executor shares the host code of ``nirc.hostprog``.
+
+The state is explicit (the graph itself is pure), named by :func:`state_spec`: ``i/<P>``,
+``v/<P>`` (float64 [n]), ``refr/<P>`` (int64 [n], only where the refractory period r > 0),
+``last/<S>`` (float64, the spikes or input row of the previous step of every source ``S``
+that feeds a connection; one-step delay), and ``t`` (int64 scalar, steps since reset; only
+when a connection has a bias, which arrives from step 1 on). Graph input ``state/<key>``
+becomes output ``next/<key>``.
+
+Everything is double precision and mirrors the order of the float64 reference
+(``nirc.floatsim`` + ``nirc.neuron.cuba_lif_step``) operation by operation, so onnxruntime
+reproduces numpy up to the summation order inside matrix products (last-bit differences).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import onnx
+from onnx import TensorProto, helper, numpy_helper
+
+from nirc.artifact import Artifact
+from nirc.errors import NircError
+
+ONNX_OPSET = 17  # every op used exists in opset 13+; 17 is run by onnxruntime ≥ 1.12
+ONNX_IR_VERSION = 8  # the IR version of opset 17; newer onnx writes a newer one that older runtimes refuse
+SAMPLE_MODEL = "model.onnx"
+STEP_MODEL = "model_step.onnx"
+FLOAT_TARGETS = ("numpy", "torch", "onnx")
+
+_DT = {"float64": TensorProto.DOUBLE, "int64": TensorProto.INT64, "bool": TensorProto.BOOL}
+
+
+@dataclass(frozen=True)
+class StateEntry:
+    """One explicit state tensor of the ONNX program."""
+
+    key: str  # "i/<P>", "v/<P>", "refr/<P>", "last/<S>" or "t"
+    dtype: str  # numpy dtype name: "float64" or "int64"
+    shape: tuple[int, ...]
+
+
+def _uses_bias(art: Artifact) -> bool:
+    return any(f"connections/{c}/bias" in art.arrays for c in art.connection_names())
+
+
+def _sources(art: Artifact) -> list[str]:
+    """Sources whose previous-step spikes some connection reads, in manifest order (inputs first)."""
+    used = {art.string(f"connections/{c}/src") for c in art.connection_names()}
+    return [s for s in [*art.manifest["inputs"], *art.population_names()] if s in used]
+
+
+def _size(art: Artifact, name: str) -> int:
+    m = art.manifest
+    return int(m["inputs"][name]["size"] if name in m["inputs"] else m["populations"][name]["size"])
+
+
+def state_spec(art: Artifact) -> list[StateEntry]:
+    """The state tensors of the program, in graph-input order (see the module docstring)."""
+    out: list[StateEntry] = []
+    for p, info in art.manifest["populations"].items():
+        n = int(info["size"])
+        out += [StateEntry(f"i/{p}", "float64", (n,)), StateEntry(f"v/{p}", "float64", (n,))]
+        if int(info["refractory"]) > 0:
+            out.append(StateEntry(f"refr/{p}", "int64", (n,)))
+    out += [StateEntry(f"last/{s}", "float64", (_size(art, s),)) for s in _sources(art)]
+    if _uses_bias(art):
+        out.append(StateEntry("t", "int64", ()))
+    return out
+
+
+def initial_state(art: Artifact) -> dict[str, np.ndarray]:
+    """The state after reset: everything zero (as ``FloatNetwork.initial_state``)."""
+    return {e.key: np.zeros(e.shape, dtype=e.dtype) for e in state_spec(art)}
+
+
+def needs_prev_tau(art: Artifact) -> bool:
+    """Whether the sample graph takes ``prev_tau`` (the readout sees it or adds it as a residual)."""
+    h = art.manifest.get("host")
+    return bool(h) and (bool(h["prev_torque"]) or bool(h["residual"]))
+
+
+class _Builder:
+    """Collects nodes and initializers; every intermediate value gets a fresh unique name."""
+
+    def __init__(self) -> None:
+        self.nodes: list[onnx.NodeProto] = []
+        self.inits: list[onnx.TensorProto] = []
+        self._k = 0
+        self._consts: dict[tuple, str] = {}
+
+    def fresh(self, hint: str) -> str:
+        self._k += 1
+        return f"{hint}_{self._k}"
+
+    def const(self, value: np.ndarray | float | int, dtype: str = "float64", hint: str = "c") -> str:
+        a = np.asarray(value, dtype=dtype)
+        key = (hint, a.dtype.str, a.shape, a.tobytes()) if a.size <= 16 else None
+        if key is not None and key in self._consts:  # share small constants (axes, 0, 1)
+            return self._consts[key]
+        name = self.fresh(hint)
+        self.inits.append(numpy_helper.from_array(a, name))
+        if key is not None:
+            self._consts[key] = name
+        return name
+
+    def op(self, op_type: str, *inputs: str, out: str | None = None, **attrs) -> str:
+        name = out or self.fresh(op_type.lower())
+        self.nodes.append(helper.make_node(op_type, list(inputs), [name], name=self.fresh(f"n_{op_type}"), **attrs))
+        return name
+
+
+def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
+    """The program for ``steps`` timesteps (unrolled), with the readout when ``readout`` is set.
+
+    Raises ``NircError`` for a fixed-point artifact (the ONNX program runs float parameters).
+    """
+    if art.target not in FLOAT_TARGETS:
+        raise NircError(f"{art.path}: an ONNX program needs a float artifact (numpy, torch or onnx target), "
+                        f"this one is for {art.target!r}")
+    if steps < 1:
+        raise NircError(f"ONNX program: steps must be ≥ 1, got {steps}")
+    m = art.manifest
+    g = _Builder()
+    T = int(steps)
+    spec = state_spec(art)
+    state = {e.key: f"state/{e.key}" for e in spec}
+    graph_inputs = [helper.make_tensor_value_info(f"input/{n}", TensorProto.DOUBLE, [T, int(i["size"])])
+                    for n, i in m["inputs"].items()]
+    graph_inputs += [helper.make_tensor_value_info(f"state/{e.key}", _DT[e.dtype], list(e.shape)) for e in spec]
+    host = m.get("host") if readout else None
+    if host and needs_prev_tau(art):
+        graph_inputs.append(helper.make_tensor_value_info("prev_tau", TensorProto.DOUBLE, [int(host["dof"])]))
+    ax0 = g.const([0], "int64", "axes0")
+    ax1 = g.const([1], "int64", "axes1")
+
+    # Input-driven currents for all T steps at once (as nirc.floatsim): row k holds W·x[k−1],
+    # where x[−1] is the last row of the previous call; connection biases from global step 1 on.
+    pops = list(m["populations"])
+    drive: dict[str, str | None] = {p: None for p in pops}
+    recurrent = []
+
+    def acc(cur: str | None, term: str) -> str:
+        return term if cur is None else g.op("Add", cur, term)
+
+    for c in art.connection_names():
+        src, dst = art.string(f"connections/{c}/src"), art.string(f"connections/{c}/dst")
+        w = np.asarray(art.array(f"connections/{c}/weight"), dtype=np.float64)
+        if src in m["inputs"]:
+            last = g.op("Unsqueeze", state[f"last/{src}"], ax0)
+            if T > 1:
+                head = g.op("Slice", f"input/{src}", g.const([0], "int64", "s0"), g.const([T - 1], "int64", "s1"),
+                            ax0)
+                prev = g.op("Concat", last, head, axis=0)
+            else:
+                prev = last
+            drive[dst] = acc(drive[dst], g.op("MatMul", prev, g.const(np.ascontiguousarray(w.T), hint=f"w_{c}")))
+        else:
+            recurrent.append((c, src, dst, g.const(w, hint=f"w_{c}")))
+        b = art.arrays.get(f"connections/{c}/bias")
+        if b is not None:
+            tk = g.op("Add", state["t"], g.const(np.arange(T), "int64", "k"))
+            on = g.op("Unsqueeze", g.op("Cast", g.op("Greater", tk, g.const(0, "int64", "zero")),
+                                        to=TensorProto.DOUBLE), ax1)
+            drive[dst] = acc(drive[dst], g.op("Mul", on, g.const(np.asarray(b, np.float64)[None], hint=f"b_{c}")))
+
+    params = {}
+    for p, info in m["populations"].items():
+        base = f"populations/{p}"
+        params[p] = {
+            "keep_i": g.const(1.0 - np.asarray(art.array(f"{base}/delta_i"), np.float64), hint=f"keep_i_{p}"),
+            "keep_v": g.const(1.0 - np.asarray(art.array(f"{base}/delta_v"), np.float64), hint=f"keep_v_{p}"),
+            "v_th": g.const(art.array(f"{base}/v_th"), hint=f"vth_{p}"),
+            "bias": g.const(art.array(f"{base}/bias"), hint=f"bias_{p}"),
+            "r": int(info["refractory"]),
+            "zeros": g.const(np.zeros(int(info["size"])), hint=f"zeros_{p}"),
+        }
+    i_cur = {p: state[f"i/{p}"] for p in pops}
+    v_cur = {p: state[f"v/{p}"] for p in pops}
+    r_cur = {p: state.get(f"refr/{p}") for p in pops}
+    prev_spk = {p: state[f"last/{p}"] for p in pops if f"last/{p}" in state}
+    spikes: dict[str, list[str]] = {p: [] for p in pops}
+    one_i, zero_i = g.const(1, "int64", "one"), g.const(0, "int64", "zero")
+    for k in range(T):
+        new_spk = {}
+        for p in pops:
+            q = params[p]
+            a = None if drive[p] is None else g.op("Gather", drive[p], g.const(k, "int64", "k"), axis=0)
+            for _c, src, dst, w in recurrent:
+                if dst == p:
+                    a = acc(a, g.op("MatMul", w, prev_spk[src]))
+            a = q["zeros"] if a is None else a
+            # nirc.neuron.cuba_lif_step, operation for operation (same rounding as numpy)
+            i_new = g.op("Add", g.op("Mul", q["keep_i"], i_cur[p]), a)
+            v_new = g.op("Add", g.op("Add", g.op("Mul", q["keep_v"], v_cur[p]), i_new), q["bias"])
+            if q["r"] > 0:
+                free = g.op("LessOrEqual", r_cur[p], zero_i)
+                v_new = g.op("Mul", v_new, g.op("Cast", free, to=TensorProto.DOUBLE))
+                s = g.op("And", g.op("Greater", v_new, q["v_th"]), free)
+                r_new = g.op("Add", g.op("Sub", r_cur[p], one_i),
+                             g.op("Mul", g.const(q["r"] + 1, "int64", "r1"), g.op("Cast", s, to=TensorProto.INT64)))
+                r_cur[p] = g.op("Mul", r_new, g.op("Cast", g.op("Greater", r_new, zero_i), to=TensorProto.INT64))
+            else:
+                s = g.op("Greater", v_new, q["v_th"])
+            v_cur[p] = g.op("Mul", v_new, g.op("Cast", g.op("Not", s), to=TensorProto.DOUBLE))
+            i_cur[p] = i_new
+            new_spk[p] = g.op("Cast", s, to=TensorProto.DOUBLE)
+            spikes[p].append(g.op("Unsqueeze", s, ax0))
+        prev_spk = new_spk
+
+    outputs = []
+    for p in pops:
+        n = int(m["populations"][p]["size"])
+        all_s = spikes[p][0] if T == 1 else g.op("Concat", *spikes[p], axis=0)
+        g.op("Identity", all_s, out=f"spikes/{p}")
+        outputs.append(helper.make_tensor_value_info(f"spikes/{p}", TensorProto.BOOL, [T, n]))
+    # the new state, named next/<key>
+    nxt = {f"i/{p}": i_cur[p] for p in pops} | {f"v/{p}": v_cur[p] for p in pops}
+    nxt |= {f"refr/{p}": r_cur[p] for p in pops if r_cur[p] is not None}
+    for s in _sources(art):
+        if s in m["inputs"]:
+            nxt[f"last/{s}"] = g.op("Squeeze", g.op("Slice", f"input/{s}", g.const([T - 1], "int64", "s0"),
+                                                   g.const([T], "int64", "s1"), ax0), ax0)
+        else:
+            nxt[f"last/{s}"] = prev_spk[s]
+    if "t" in state:
+        nxt["t"] = g.op("Add", state["t"], g.const(T, "int64", "T"))
+    for e in spec:
+        g.op("Identity", nxt[e.key], out=f"next/{e.key}")
+        outputs.append(helper.make_tensor_value_info(f"next/{e.key}", _DT[e.dtype], list(e.shape)))
+
+    if host:
+        outputs += _readout(art, g, host, spikes, ax0)
+    graph = helper.make_graph(g.nodes, f"nirc_{'sample' if readout else 'step'}_{T}", graph_inputs, outputs,
+                              initializer=g.inits)
+    model = helper.make_model(graph, producer_name="nirc", opset_imports=[helper.make_opsetid("", ONNX_OPSET)])
+    model.ir_version = ONNX_IR_VERSION
+    onnx.checker.check_model(model, full_check=True)
+    return model
+
+
+def _readout(art: Artifact, g: _Builder, host: dict, spikes: dict[str, list[str]], ax0: str) -> list:
+    """Spike-count window + normalization + MLP + residual + de-normalization (nirc.readout)."""
+    win = host["window_population"]
+    n = int(art.manifest["populations"][win]["size"])
+    dof = int(host["dof"])
+    counts = g.op("ReduceSum", g.op("Cast", f"spikes/{win}", to=TensorProto.DOUBLE), ax0, keepdims=0,
+                  out="counts")
+    z = g.op("Div", g.op("Sub", counts, g.const(art.array("host/feat_mean"), hint="feat_mean")),
+             g.const(art.array("host/feat_std"), hint="feat_std"))
+    tau_mean = g.const(art.array("host/tau_mean"), hint="tau_mean")
+    tau_std = g.const(art.array("host/tau_std"), hint="tau_std")
+    p_norm = g.op("Div", g.op("Sub", "prev_tau", tau_mean), tau_std) if needs_prev_tau(art) else None
+    if host["prev_torque"]:
+        z = g.op("Concat", z, p_norm, axis=0)
+    layers = int(host["readout_layers"])
+    for k in range(layers):
+        w = np.asarray(art.array(f"host/readout/{k}/weight"), np.float64)
+        z = g.op("Add", g.op("MatMul", z, g.const(np.ascontiguousarray(w.T), hint=f"ro{k}_w")),
+                 g.const(art.array(f"host/readout/{k}/bias"), hint=f"ro{k}_b"))
+        if k < layers - 1:
+            z = g.op("Relu", z)
+    if host["residual"]:
+        z = g.op("Add", z, p_norm)
+    g.op("Add", g.op("Mul", z, tau_std), tau_mean, out="torque")
+    return [helper.make_tensor_value_info("torque", TensorProto.DOUBLE, [dof]),
+            helper.make_tensor_value_info("counts", TensorProto.DOUBLE, [n])]
+
+
+def attach_onnx(art: Artifact) -> Artifact:
+    """Build ``model.onnx`` (one control sample) and ``model_step.onnx`` (one step, spiking part
+    only) and store them in ``art.blobs``; records the interface under ``manifest["onnx"]``."""
+    T = int(art.manifest["steps_per_sample"])
+    sample = build_onnx(art, T, readout=True)
+    step = build_onnx(art, 1, readout=False)
+    art.blobs[SAMPLE_MODEL] = sample.SerializeToString()
+    art.blobs[STEP_MODEL] = step.SerializeToString()
+    art.manifest["onnx"] = {
+        "opset": ONNX_OPSET, "ir_version": ONNX_IR_VERSION, "dtype": "float64", "steps": T,
+        "sample_model": SAMPLE_MODEL, "step_model": STEP_MODEL,
+        "inputs": [i.name for i in sample.graph.input], "outputs": [o.name for o in sample.graph.output],
+        "state": [{"key": e.key, "dtype": e.dtype, "shape": list(e.shape)} for e in state_spec(art)],
+        "encoder": "host (stateful, discrete): model.onnx takes the encoded raster of one sample",
+    }
+    return art

@@ -1,0 +1,102 @@
+"""lower: IR graph → the per-target program, an :class:`~nirc.artifact.Artifact` (DESIGN §6).
+
+Float targets (numpy, torch, onnx) store the float parameters of §2, fixed point the integer
+parameters of §3 (after the quantize pass). All targets share one array layout.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from nirc import __version__
+from nirc.artifact import ARTIFACT_FORMAT, ARTIFACT_VERSION, Artifact, content_hash, string_array
+from nirc.ir import Graph
+from nirc.passes.base import CompileContext
+
+
+def jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating):
+        return float(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def _scalar_or_vec(a: np.ndarray) -> np.ndarray:
+    a = np.asarray(a)
+    return np.array(a.flat[0], dtype=a.dtype) if a.size and np.all(a == a.flat[0]) else a
+
+
+def lower(g: Graph, ctx: CompileContext) -> Artifact:
+    fixed = ctx.target == "fixedpoint"
+    arrays: dict[str, np.ndarray] = {}
+    conns = sorted(g.connections.values(), key=lambda c: (c.src not in g.inputs, c.name))
+    for c in conns:
+        base = f"connections/{c.name}"
+        arrays[f"{base}/src"], arrays[f"{base}/dst"] = string_array(c.src), string_array(c.dst)
+        if fixed:
+            arrays[f"{base}/weight"] = np.asarray(c.mantissa, dtype=np.int16)
+            arrays[f"{base}/exp"] = np.array(int(c.exp), dtype=np.int8)
+            if c.bias_mantissa is not None:
+                arrays[f"{base}/bias"] = np.asarray(c.bias_mantissa, dtype=np.int32)
+        else:
+            arrays[f"{base}/weight"] = c.weight
+            if c.bias is not None:
+                arrays[f"{base}/bias"] = c.bias
+    for p in g.populations.values():
+        base = f"populations/{p.name}"
+        if fixed:
+            for q, dt in (("du", np.int16), ("dv", np.int16), ("vth", np.int32), ("bias_mant", np.int16),
+                          ("bias_exp", np.int8)):
+                arrays[f"{base}/{q}"] = _scalar_or_vec(np.asarray(p.quant[q]).astype(dt))
+        else:
+            for q in ("delta_i", "delta_v", "v_th", "bias"):
+                arrays[f"{base}/{q}"] = _scalar_or_vec(getattr(p, q))
+        if p.core is not None:
+            arrays[f"{base}/core"] = p.core.astype(np.int32)
+    host_manifest = None
+    if g.host is not None:
+        h = g.host
+        for q in ("theta", "x_mean", "x_std", "tau_mean", "tau_std", "feat_mean", "feat_std", "delta_std"):
+            arrays[f"host/{q}"] = np.asarray(getattr(h, q), dtype=np.float64)
+        for k, (w, b) in enumerate(h.layers):
+            arrays[f"host/readout/{k}/weight"], arrays[f"host/readout/{k}/bias"] = w, b
+        if fixed and h.quant_readout is not None:
+            for key, val in h.quant_readout["arrays"].items():
+                arrays[f"host/readout_int8/{key}"] = val
+        host_manifest = {"encoding": h.encoding, "dof": h.dof, "prev_torque": h.prev_torque, "residual": h.residual,
+                         "rate_gain": h.rate_gain, "encoder_seed": h.encoder_seed,
+                         "reset_per_sample": h.reset_per_sample, "window_population": h.window_population,
+                         "readout_layers": len(h.layers), "plant": h.plant, "joints": list(h.joints),
+                         "readout_int8": (jsonable(h.quant_readout["meta"]) if fixed and h.quant_readout else None)}
+    d = g.discretization
+    manifest = {
+        "format": ARTIFACT_FORMAT, "version": ARTIFACT_VERSION, "target": ctx.target, "nirc_version": __version__,
+        "dt": d.dt, "steps_per_sample": d.steps_per_sample, "control_dt": d.dt * d.steps_per_sample,
+        "semantics": {**d.as_dict(), "connection_bias": "constant input, arrives from step 1",
+                      "arithmetic": "Loihi-1 CUBA integer (DESIGN §3)" if fixed else "IEEE float (DESIGN §2)"},
+        "inputs": {n: {"size": i.size, "kind": i.kind} for n, i in g.inputs.items()},
+        "populations": {n: {"size": p.size, "refractory": p.refractory,
+                            **({"scale": p.scale} if fixed else {})} for n, p in g.populations.items()},
+        "connections": {c.name: {"src": c.src, "dst": c.dst, "shape": list(c.weight.shape),
+                                 "bias": c.bias is not None} for c in conns},
+        "outputs": {n: o.src for n, o in g.outputs.items()},
+        "host": host_manifest,
+        "cores": jsonable(g.cores),
+        "chip": ctx.chip.as_dict() if ctx.chip is not None else None,
+        "reports": jsonable(g.reports),
+        "warnings": list(ctx.warnings),
+        "source": {**jsonable(g.meta)},
+    }
+    manifest["source"]["sha256"] = content_hash(arrays)
+    return Artifact(manifest, arrays)

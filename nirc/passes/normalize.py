@@ -1,0 +1,23 @@
+"""normalize: canonical form: drop connections that carry nothing, contiguous float64 arrays."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nirc.ir import Graph
+from nirc.passes.base import CompileContext
+
+
+class Normalize:
+    name = "normalize"
+    requires = frozenset({"valid"})
+    ensures = frozenset({"normalized"})
+
+    def run(self, g: Graph, ctx: CompileContext) -> Graph:
+        dropped = [n for n, c in g.connections.items() if not np.any(c.weight) and c.bias is None]
+        for n in dropped:
+            del g.connections[n]
+        for c in g.connections.values():
+            c.weight = np.ascontiguousarray(c.weight, dtype=np.float64)
+        g.reports[self.name] = {"dropped_empty_connections": dropped}
+        return g

@@ -1,0 +1,126 @@
+"""partition + place: map neurons onto cores and cores onto a 2-D mesh (DESIGN §3).
+
+partition: per population, recursive Kernighan–Lin bisection (networkx) of the neuron graph
+whose edge weights are the spike traffic measured in the calibration run, until every part
+fits the core limits (neurons, synapses, input axons). Strongly connected, busy neurons stay
+together, which keeps inter-core traffic low. Spikes are identical whatever the partition;
+only the hop counters change.
+
+place: cores on a near-square mesh in partition order (bisection order keeps related cores
+adjacent); hops are Manhattan distances, east-west and north-south counted apart.
+"""
+
+from __future__ import annotations
+
+import math
+
+import networkx as nx
+import numpy as np
+
+from nirc.ir import Graph
+from nirc.passes.base import CompileContext
+
+
+def _traffic_graph(idx: np.ndarray, w_rec: np.ndarray | None, rate: np.ndarray) -> nx.Graph:
+    g = nx.Graph()
+    g.add_nodes_from(idx.tolist())
+    if w_rec is None:
+        return g
+    sub = w_rec[np.ix_(idx, idx)] != 0  # [post, pre]
+    traffic = sub * rate[idx][None, :]
+    sym = traffic + traffic.T
+    r, c = np.nonzero(np.triu(sym, 1) > 0)
+    g.add_weighted_edges_from((int(idx[a]), int(idx[b]), float(sym[a, b]) + 1e-3) for a, b in zip(r, c, strict=True))
+    return g
+
+
+def _fits(idx: np.ndarray, incoming: list[np.ndarray], chip) -> bool:
+    if len(idx) > chip.max_neurons_per_core:
+        return False
+    syn = sum(int(np.count_nonzero(w[idx])) for w in incoming)
+    axons = sum(int(np.count_nonzero(np.any(w[idx] != 0, axis=0))) for w in incoming)
+    return syn <= chip.max_synapses_per_core and axons <= chip.max_input_axons
+
+
+def bisect_until_fits(idx: np.ndarray, w_rec, rate, incoming, chip, seed: int = 0) -> list[np.ndarray]:
+    if len(idx) <= 1 or _fits(idx, incoming, chip):
+        return [idx]
+    a, b = nx.community.kernighan_lin_bisection(_traffic_graph(idx, w_rec, rate), weight="weight", seed=seed)
+    a, b = np.array(sorted(a)), np.array(sorted(b))
+    return bisect_until_fits(a, w_rec, rate, incoming, chip, seed) + bisect_until_fits(b, w_rec, rate, incoming,
+                                                                                       chip, seed)
+
+
+class Partition:
+    name = "partition"
+    requires = frozenset({"calibrated"})
+    ensures = frozenset({"partitioned"})
+
+    def run(self, g: Graph, ctx: CompileContext) -> Graph:
+        next_core = 0
+        rep = {"populations": {}}
+        for p in g.populations.values():
+            incoming = [c.weight for c in g.incoming(p.name)]
+            rec = [c.weight for c in g.incoming(p.name) if c.src == p.name]
+            w_rec = sum(rec) if rec else None
+            rate = ctx.calibration.get(p.name, {}).get("spike_counts", np.zeros(p.size)).astype(np.float64)
+            parts = bisect_until_fits(np.arange(p.size), w_rec, rate, incoming, ctx.chip)
+            core = np.empty(p.size, dtype=np.int64)
+            for k, part in enumerate(parts):
+                core[part] = next_core + k
+            p.core = core
+            rep["populations"][p.name] = {"cores": len(parts), "neurons_per_core": [len(x) for x in parts]}
+            next_core += len(parts)
+        rep["cores"] = next_core
+        g.reports[self.name] = rep
+        return g
+
+
+def mesh_positions(count: int) -> np.ndarray:
+    width = max(1, math.ceil(math.sqrt(count)))
+    return np.array([[c % width, c // width] for c in range(count)], dtype=np.int64)
+
+
+def hop_matrix(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """East-west and north-south hop counts between every pair of cores."""
+    return (np.abs(pos[:, None, 0] - pos[None, :, 0]), np.abs(pos[:, None, 1] - pos[None, :, 1]))
+
+
+def spike_hops(g: Graph, src: str, spike_counts: np.ndarray, pos: np.ndarray) -> tuple[int, int]:
+    """Hops for ``spike_counts`` spikes of population ``src``: each spike travels once to every
+    distinct other core holding one of its targets."""
+    ew, ns = hop_matrix(pos)
+    tot_ew = tot_ns = 0
+    p = g.populations[src]
+    for c in g.connections.values():
+        if c.src != src:
+            continue
+        dst_core = g.populations[c.dst].core
+        for j in np.flatnonzero(spike_counts):
+            targets = np.unique(dst_core[c.weight[:, j] != 0])
+            targets = targets[targets != p.core[j]]
+            tot_ew += int(spike_counts[j] * ew[p.core[j], targets].sum())
+            tot_ns += int(spike_counts[j] * ns[p.core[j], targets].sum())
+    return tot_ew, tot_ns
+
+
+class Place:
+    name = "place"
+    requires = frozenset({"partitioned"})
+    ensures = frozenset({"placed"})
+
+    def run(self, g: Graph, ctx: CompileContext) -> Graph:
+        count = int(g.reports["partition"]["cores"])
+        pos = mesh_positions(count)
+        g.cores = {"count": count, "positions": pos.tolist(), "mesh": [int(pos[:, 0].max()) + 1 if count else 0,
+                                                                       int(pos[:, 1].max()) + 1 if count else 0]}
+        ew = ns = 0
+        for p in g.populations.values():
+            counts = ctx.calibration.get(p.name, {}).get("spike_counts")
+            if counts is not None:
+                e, n = spike_hops(g, p.name, counts, pos)
+                ew, ns = ew + e, ns + n
+        steps = g.reports.get("calibrate", {}).get("steps", 1) or 1
+        g.reports[self.name] = {"mesh": g.cores["mesh"], "calibration_hops_ew": ew, "calibration_hops_ns": ns,
+                                "hops_per_step": (ew + ns) / steps}
+        return g

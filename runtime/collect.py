@@ -1,0 +1,217 @@
+"""Data collection (DESIGN §5): a tracking controller drives the MuJoCo arm along seeded reaching.
+
+Controller, per 10 ms control period k (t_k = k·0.01 s):
+
+* feedforward ``τ_ff[k] = RNEA_nominal(q_d, q̇_d, q̈_d)(t_k)``, computed once per period and held;
+* every 1 kHz step i inside the period: ``τ = clip(τ_ff[k] + Kp·(q_d − q) + Kd·(q̇_d − q̇))`` with
+  the reference sampled at that step's time and ``Kp = M_ii·ω², Kd = 2·M_ii·ω`` from the plant's
+  joint-space inertia at its mid pose (the joint servo of a real arm runs at that rate; holding
+  PD for 10 ms makes Baxter chatter).
+
+Logged at 100 Hz, row k:
+
+* ``q[k], qd[k]``: the measured state at t_k (what the controller sees when it computes τ_ff);
+* ``qdd[k] = (qd[k+1] − qd[k]) / 0.01``: the forward difference, i.e. the exact mean
+  acceleration over the period in which ``tau[k]`` acted (the real Baxter recording uses the
+  same convention);
+* ``tau[k]``: the mean applied (clipped) torque over that period, plus Gaussian
+  torque-measurement noise of the profile's per-joint std;
+* ``episode[k] = 0``: one contiguous run.
+
+Same (plant, samples, seed, profile) → bit-identical arrays.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from nirc.dataset import DEFAULT_UNITS, Dataset, save_dataset
+from nirc.errors import NircError
+from runtime.plant import CONTROL_DT, SIM_DT, SUBSTEPS, Plant, make_plant
+from runtime.trajectory import plant_reaching
+
+MIN_SAMPLES = 10
+MAX_SAMPLES = 10_000_000
+
+
+def default_samples(plant_name: str) -> tuple[int, int]:
+    """(samples, train_end) of the plant's default dataset (iCub: the paper's 7,958 / 5,271)."""
+    spec = make_plant(plant_name, "nominal").spec
+    return spec.default_samples, spec.default_train_end
+
+
+def train_end_for(plant: Plant, samples: int) -> int:
+    """The training split for ``samples``: the default dataset's train fraction, rounded."""
+    spec = plant.spec
+    if samples == spec.default_samples:
+        return spec.default_train_end
+    te = int(round(samples * spec.default_train_end / spec.default_samples))
+    return min(max(te, 1), samples - 3)
+
+
+def collect_dataset(
+    plant_name: str,
+    samples: int | None = None,
+    seed: int = 0,
+    profile: str = "default",
+    progress: bool = True,
+    omega: float | None = None,
+) -> Dataset:
+    """Simulate the plant under the tracking controller and return the 100 Hz log as a Dataset.
+
+    ``samples`` defaults to the plant's default size; ``omega`` (rad/s) to the plant's servo
+    bandwidth. A tqdm bar goes to stderr when ``progress`` is true.
+    """
+    return collect_from_plant(make_plant(plant_name, profile), samples, seed, progress, omega)
+
+
+def collect_from_plant(
+    plant: Plant,
+    samples: int | None = None,
+    seed: int = 0,
+    progress: bool = True,
+    omega: float | None = None,
+) -> Dataset:
+    """:func:`collect_dataset` for an already built plant (e.g. one with a custom :class:`Profile`)."""
+    spec = plant.spec
+    plant_name, profile = spec.name, plant.profile.name
+    n = spec.default_samples if samples is None else int(samples)
+    if not MIN_SAMPLES <= n <= MAX_SAMPLES:
+        raise NircError(f"--samples {n} is out of range: need {MIN_SAMPLES} <= samples <= {MAX_SAMPLES}")
+    seed = int(seed)
+    if seed < 0:
+        raise NircError(f"--seed {seed} must be >= 0")
+    traj_ss, noise_ss = np.random.SeedSequence(seed).spawn(2)
+
+    # The trajectory covers one extra period: row k needs the state at t_{k+1} for its q̈.
+    traj = plant_reaching(plant, (n + 1) * CONTROL_DT, np.random.default_rng(traj_ss))
+    t_fine = np.arange(n * SUBSTEPS) * SIM_DT
+    q_ref, qd_ref, _ = traj.sample(t_fine)
+    qd_c, qdd_c = traj.sample(np.arange(n) * CONTROL_DT)[1:]
+    q_c = q_ref[::SUBSTEPS]
+    tau_ff = plant.rnea(q_c, qd_c, qdd_c)  # once per control period
+
+    kp, kd = plant.pd_gains(omega)
+    sim = plant.simulator()
+    sim.reset(q_ref[0])
+    q = np.empty((n + 1, plant.dof))
+    qd = np.empty((n + 1, plant.dof))
+    tau = np.empty((n, plant.dof))
+    q[0], qd[0] = sim.q, sim.qd
+    bar = _progress(n, f"nirc data {plant_name}", progress)
+    for k in range(n):
+        s = slice(k * SUBSTEPS, (k + 1) * SUBSTEPS)
+        tau[k] = sim.servo(tau_ff[k], q_ref[s], qd_ref[s], kp, kd)
+        q[k + 1], qd[k + 1] = sim.data.qpos, sim.data.qvel
+        if bar is not None and (k + 1) % 200 == 0:
+            bar.update(200)
+    if bar is not None:
+        bar.update(n - bar.n)
+        bar.close()
+    if not (np.isfinite(q).all() and np.isfinite(qd).all()):
+        raise NircError(f"plant {plant_name}/{profile}: the simulation diverged (non-finite state)")
+
+    qdd = (qd[1:] - qd[:-1]) / CONTROL_DT
+    noise_std = plant.tau_noise_std
+    rng = np.random.default_rng(noise_ss)
+    tau_logged = tau + rng.standard_normal(tau.shape) * noise_std
+    track_rmse = np.sqrt(((q[:n] - q_c) ** 2).mean(axis=0))
+    meta = {
+        "plant": plant_name,
+        "joints": plant.joint_names,
+        "units": dict(DEFAULT_UNITS),
+        "train_end": train_end_for(plant, n),
+        "source": "mujoco",
+        "profile": profile,
+        "seed": seed,
+        "samples": n,
+        "control_hz": round(1.0 / CONTROL_DT),
+        "sim_hz": round(1.0 / SIM_DT),
+        "trajectory": "minimum-jerk point-to-point reaching between seeded random targets",
+        "controller": "nominal-RNEA feedforward at 100 Hz + PD at 1 kHz, clipped to effort limits",
+        "pd_omega": float(spec.pd_omega if omega is None else omega),
+        "kp": kp.tolist(),
+        "kd": kd.tolist(),
+        "qdd_method": "forward difference (qd[k+1] - qd[k]) / dt: the mean acceleration while tau[k] acted",
+        "tau_method": "mean applied torque over the control period + Gaussian measurement noise",
+        "tau_noise_std": noise_std.tolist(),
+        "saturated_servo_steps": int(sim.saturations),
+        "tracking_rmse_rad": track_rmse.tolist(),
+        # no wall-clock figures in meta: same arguments must give a byte-identical file
+    }
+    return Dataset(
+        q=q[:n], qd=qd[:n], qdd=qdd, tau=tau_logged, episode=np.zeros(n, np.int64), dt=CONTROL_DT, meta=meta
+    )
+
+
+def _progress(total: int, desc: str, enabled: bool):
+    if not enabled:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:  # progress is a nicety, never a requirement
+        return None
+    return tqdm(total=total, desc=desc, unit="sample", file=sys.stderr, leave=False, mininterval=0.5)
+
+
+def summarize(ds: Dataset, plant: Plant | None = None) -> dict:
+    """Test-split nMSE of nominal RNEA, persistence and extrapolation, plus joint spans (for the summary)."""
+    from nirc import metrics
+
+    idx = metrics.test_indices(ds)
+    out = {
+        "persistence": metrics.score(ds, ds.tau[idx - 1], idx)["nmse_mean"],
+        "extrapolation": metrics.score(ds, 2 * ds.tau[idx - 1] - ds.tau[idx - 2], idx)["nmse_mean"],
+        "span_min_rad": float((ds.q.max(0) - ds.q.min(0)).min()),
+    }
+    if plant is not None:
+        out["nominal_rnea"] = metrics.score(ds, plant.rnea(ds.q[idx], ds.qd[idx], ds.qdd[idx]), idx)[
+            "nmse_mean"
+        ]
+    return out
+
+
+def run_data_command(
+    plant: str,
+    samples: int | None = None,
+    seed: int = 0,
+    profile: str = "default",
+    out_path: str | os.PathLike = "data.npz",
+    progress: bool = True,
+) -> Dataset:
+    """``nirc data``: collect, write ``out_path`` atomically, print a one-line summary to stdout."""
+    t0 = time.perf_counter()
+    ds = collect_dataset(plant, samples=samples, seed=seed, profile=profile, progress=progress)
+    path = save_dataset(ds, Path(out_path))
+    s = summarize(ds, make_plant(plant, profile))
+    sat = ds.meta["saturated_servo_steps"] / (ds.n * SUBSTEPS)
+    if sat > 0.01:
+        # e.g. iCub's nominal profile: without armature its light wrist is not stable under the servo
+        print(
+            f"nirc: warning: torques hit the effort limits in {100 * sat:.1f}% of servo steps; "
+            "the run may be unstable or the trajectory too demanding",
+            file=sys.stderr,
+        )
+    print(
+        f"wrote {path}: {plant}/{profile} seed {seed}, {ds.n} samples ({ds.n * ds.dt:.1f} s at 100 Hz, "
+        f"train {ds.train_end}), min joint span {s['span_min_rad']:.2f} rad; test nMSE: nominal RNEA "
+        f"{s['nominal_rnea']:.4f}, persistence {s['persistence']:.5f}, "
+        f"extrapolation {s['extrapolation']:.5f} "
+        f"[{time.perf_counter() - t0:.1f} s]"
+    )
+    return ds
+
+
+__all__ = [
+    "collect_dataset",
+    "collect_from_plant",
+    "default_samples",
+    "run_data_command",
+    "summarize",
+    "train_end_for",
+]
