@@ -148,7 +148,6 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
     if host and needs_prev_tau(art):
         graph_inputs.append(helper.make_tensor_value_info("prev_tau", TensorProto.DOUBLE, [int(host["dof"])]))
     ax0 = g.const([0], "int64", "axes0")
-    ax1 = g.const([1], "int64", "axes1")
 
     # Input-driven currents for all T steps at once (as nirc.floatsim): row k holds W·x[k−1],
     # where x[−1] is the last row of the previous call; connection biases from global step 1 on.
@@ -177,7 +176,7 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
         if b is not None:
             tk = g.op("Add", state["t"], g.const(np.arange(T), "int64", "k"))
             on = g.op("Unsqueeze", g.op("Cast", g.op("Greater", tk, g.const(0, "int64", "zero")),
-                                        to=TensorProto.DOUBLE), ax1)
+                                        to=TensorProto.DOUBLE), g.const([1], "int64", "axes1"))
             drive[dst] = acc(drive[dst], g.op("Mul", on, g.const(np.asarray(b, np.float64)[None], hint=f"b_{c}")))
 
     params = {}
@@ -189,14 +188,12 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
             "v_th": g.const(art.array(f"{base}/v_th"), hint=f"vth_{p}"),
             "bias": g.const(art.array(f"{base}/bias"), hint=f"bias_{p}"),
             "r": int(info["refractory"]),
-            "zeros": g.const(np.zeros(int(info["size"])), hint=f"zeros_{p}"),
         }
     i_cur = {p: state[f"i/{p}"] for p in pops}
     v_cur = {p: state[f"v/{p}"] for p in pops}
     r_cur = {p: state.get(f"refr/{p}") for p in pops}
     prev_spk = {p: state[f"last/{p}"] for p in pops if f"last/{p}" in state}
     spikes: dict[str, list[str]] = {p: [] for p in pops}
-    one_i, zero_i = g.const(1, "int64", "one"), g.const(0, "int64", "zero")
     for k in range(T):
         new_spk = {}
         for p in pops:
@@ -205,15 +202,16 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
             for _c, src, dst, w in recurrent:
                 if dst == p:
                     a = acc(a, g.op("MatMul", w, prev_spk[src]))
-            a = q["zeros"] if a is None else a
+            a = g.const(np.zeros(int(m["populations"][p]["size"])), hint=f"zeros_{p}") if a is None else a
             # nirc.neuron.cuba_lif_step, operation for operation (same rounding as numpy)
             i_new = g.op("Add", g.op("Mul", q["keep_i"], i_cur[p]), a)
             v_new = g.op("Add", g.op("Add", g.op("Mul", q["keep_v"], v_cur[p]), i_new), q["bias"])
             if q["r"] > 0:
+                zero_i = g.const(0, "int64", "zero")
                 free = g.op("LessOrEqual", r_cur[p], zero_i)
                 v_new = g.op("Mul", v_new, g.op("Cast", free, to=TensorProto.DOUBLE))
                 s = g.op("And", g.op("Greater", v_new, q["v_th"]), free)
-                r_new = g.op("Add", g.op("Sub", r_cur[p], one_i),
+                r_new = g.op("Add", g.op("Sub", r_cur[p], g.const(1, "int64", "one")),
                              g.op("Mul", g.const(q["r"] + 1, "int64", "r1"), g.op("Cast", s, to=TensorProto.INT64)))
                 r_cur[p] = g.op("Mul", r_new, g.op("Cast", g.op("Greater", r_new, zero_i), to=TensorProto.INT64))
             else:
@@ -256,7 +254,8 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
 
 
 def _readout(art: Artifact, g: _Builder, host: dict, spikes: dict[str, list[str]], ax0: str) -> list:
-    """Spike-count window + normalization + MLP + residual + de-normalization (nirc.readout)."""
+    """Spike-count window + normalization + MLP + residual or de-normalization (``nirc.readout``:
+    ``τ = τ_prev + z·σ_Δ`` with the residual, ``τ = z·σ_τ + μ_τ`` without)."""
     win = host["window_population"]
     n = int(art.manifest["populations"][win]["size"])
     dof = int(host["dof"])
@@ -266,9 +265,8 @@ def _readout(art: Artifact, g: _Builder, host: dict, spikes: dict[str, list[str]
              g.const(art.array("host/feat_std"), hint="feat_std"))
     tau_mean = g.const(art.array("host/tau_mean"), hint="tau_mean")
     tau_std = g.const(art.array("host/tau_std"), hint="tau_std")
-    p_norm = g.op("Div", g.op("Sub", "prev_tau", tau_mean), tau_std) if needs_prev_tau(art) else None
     if host["prev_torque"]:
-        z = g.op("Concat", z, p_norm, axis=0)
+        z = g.op("Concat", z, g.op("Div", g.op("Sub", "prev_tau", tau_mean), tau_std), axis=0)
     layers = int(host["readout_layers"])
     for k in range(layers):
         w = np.asarray(art.array(f"host/readout/{k}/weight"), np.float64)
@@ -276,9 +274,10 @@ def _readout(art: Artifact, g: _Builder, host: dict, spikes: dict[str, list[str]
                  g.const(art.array(f"host/readout/{k}/bias"), hint=f"ro{k}_b"))
         if k < layers - 1:
             z = g.op("Relu", z)
-    if host["residual"]:
-        z = g.op("Add", z, p_norm)
-    g.op("Add", g.op("Mul", z, tau_std), tau_mean, out="torque")
+    if host["residual"]:  # the MLP predicts the change of torque, in units of σ_Δ
+        g.op("Add", "prev_tau", g.op("Mul", z, g.const(art.array("host/delta_std"), hint="delta_std")), out="torque")
+    else:
+        g.op("Add", g.op("Mul", z, tau_std), tau_mean, out="torque")
     return [helper.make_tensor_value_info("torque", TensorProto.DOUBLE, [dof]),
             helper.make_tensor_value_info("counts", TensorProto.DOUBLE, [n])]
 
