@@ -52,7 +52,7 @@ def compile_graph(g: Graph, target: str, chip: ChipProfile | None = None, calibr
         ctx.calibration["raster"] = calibration_raster
     passes = [Validate(), Normalize(), Calibrate()]
     if target == "fixedpoint":
-        from nirc.passes.quantize_pass import Quantize
+        from nirc.passes.quantize import Quantize
 
         passes.append(Quantize(**(fixedpoint_options or {})))
     passes += [Partition(), ValidateResources(), Place()]

@@ -1,0 +1,425 @@
+"""torch target: the float network of DESIGN §2 on torch tensors, batched over independent streams.
+
+Same equations as the numpy reference (``nirc.neuron.cuba_lif_step`` on tensors, the one-step
+delay and connection-bias rules of ``nirc.floatsim``), the host side of ``nirc.hostprog``
+(encoder, window, readout in float64 numpy), and the same event counts (DESIGN §4). What it
+adds:
+
+* float32 by default (``load(art, dtype="float64")`` for the reference precision);
+* the GPU when one is present (``device="cuda"`` if ``torch.cuda.is_available()``, else cpu);
+* a batch dimension: ``run_batch`` takes B rasters at once and ``step_batch`` B control samples
+  (B trajectories, or B evaluations of one controller), each stream with its own neuron state
+  and its own encoder, exactly as B separate single-stream executors would run them.
+
+Single-stream calls (``run_raster``, ``step``, ``run_dataset``) and batched calls keep separate
+states; ``reset()`` zeroes both.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from nirc.artifact import Artifact
+from nirc.encoding import Encoder, delta_counts, evenly_spread
+from nirc.energy import Counters
+from nirc.errors import NircError
+from nirc.hostprog import HostSide, check_raster, fanout, hop_costs, host_side
+from nirc.neuron import LIFParams, cuba_lif_step
+
+FLOAT_TARGETS = ("numpy", "torch", "onnx")  # float artifacts: the same parameters whichever float target
+DTYPES = {"float32": torch.float32, "float64": torch.float64}
+MEMORY_FRACTION = 0.7  # share of the free memory one call may plan to use (the rest: allocator slack, others)
+
+
+@dataclass
+class _Pop:
+    name: str
+    size: int
+    params: LIFParams  # tensors on the device
+
+
+@dataclass
+class _Conn:
+    name: str
+    src: str
+    dst: str
+    wt: torch.Tensor  # weight transposed, [src, dst]: rows of spikes @ wt
+    mask_t: torch.Tensor | None  # (weight != 0) transposed, for counting active updates
+    bias: torch.Tensor | None  # [dst]
+    bias_nz: torch.Tensor | None  # bias != 0, bool [dst]
+
+
+@dataclass
+class _State:
+    batch: int
+    i: dict[str, torch.Tensor]  # [B, n]
+    v: dict[str, torch.Tensor]
+    refr: dict[str, torch.Tensor | None]  # int64 [B, n] where refractory > 0
+    last: dict[str, torch.Tensor]  # previous step's row of every source, [B, size]
+    t: int = 0  # steps since reset (connection biases arrive from step 1 on)
+
+
+def _free_bytes(device: torch.device) -> int:
+    """Memory a run may use on ``device`` now."""
+    if device.type == "cuda":
+        return int(torch.cuda.mem_get_info(device)[0])
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return 8 * 2**30
+
+
+class _BatchEncoder:
+    """B independent host encoders, each exactly the one a single-stream executor would use.
+
+    Delta is vectorized over streams (its only state is the previous sample; it uses the same
+    ``delta_counts``/``evenly_spread`` as ``nirc.encoding.Encoder``); direct is stateless;
+    rate keeps one seeded generator per stream (same seed for every stream, as B fresh
+    single-stream executors would have).
+    """
+
+    def __init__(self, proto: Encoder, batch: int):
+        self.proto, self.batch = proto, batch
+        self.reset()
+
+    def reset(self) -> None:
+        self._prev: np.ndarray | None = None
+        fresh = copy.deepcopy(self.proto)
+        fresh.reset()
+        self._rate = [copy.deepcopy(fresh) for _ in range(self.batch)] if self.proto.kind == "rate" else []
+
+    def encode(self, x: np.ndarray) -> np.ndarray:
+        """Normalized samples [B, N, d] → raster [B, N·T, 2d]."""
+        B, N, d = x.shape
+        T, e = self.proto.steps, self.proto
+        if e.kind == "delta":
+            prev = np.concatenate([x[:, :1] if self._prev is None else self._prev[:, None], x[:, :-1]], axis=1)
+            dx = x - prev
+            if self._prev is None:
+                dx[:, 0] = x[:, 0]  # the first sample after reset is sent as it is (nirc.encoding)
+            self._prev = x[:, -1].copy()
+            raster = evenly_spread(delta_counts(dx, e.theta, T), T)  # [T, B, N, 2d]
+            return raster.transpose(1, 2, 0, 3).reshape(B, N * T, 2 * d)
+        if e.kind == "direct":
+            return e.encode(x.reshape(B * N, d)).reshape(B, N * T, 2 * d)
+        return np.stack([enc.encode(x[b]) for b, enc in enumerate(self._rate)])
+
+
+class TorchExecutor:
+    """Executor of the torch target (interface of ``docs/ARCHITECTURE.md``, plus batched calls)."""
+
+    target = "torch"
+
+    def __init__(self, art: Artifact, dtype: str | torch.dtype = "float32", device: str | None = None,
+                 count_events: bool = True, max_bytes: int | None = None):
+        if art.target not in FLOAT_TARGETS:
+            raise NircError(f"{art.path}: artifact is for target {art.target!r}, not a float target; "
+                            f"compile with --target torch")
+        if isinstance(dtype, str):
+            if dtype not in DTYPES:
+                raise NircError(f"torch executor: dtype {dtype!r} must be one of {', '.join(DTYPES)}")
+            dtype = DTYPES[dtype]
+        if dtype not in DTYPES.values():
+            raise NircError(f"torch executor: dtype {dtype} must be torch.float32 or torch.float64")
+        self.art, self.dtype = art, dtype
+        self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+        if self.device.type == "cuda" and not torch.cuda.is_available():
+            raise NircError("torch executor: device 'cuda' requested but torch sees no GPU")
+        self.count_events = bool(count_events)
+        self.max_bytes = max_bytes  # None: a fraction of the device's free memory at each call
+        m = art.manifest
+        self.inputs = {n: int(i["size"]) for n, i in m["inputs"].items()}
+        self.steps = int(m["steps_per_sample"])
+        self.pops = [self._pop(p, info) for p, info in m["populations"].items()]
+        self.conns = [self._conn(c) for c in art.connection_names()]
+        self.recurrent = [c for c in self.conns if c.src not in self.inputs]
+        self.host: HostSide | None = host_side(art) if m.get("host") else None
+        self._fanout = {s: fanout(art, s) for s in [*self.inputs, *art.population_names()]}
+        self._hops = {p: hop_costs(art, p) for p in art.population_names()}
+        self.counters = Counters()
+        self.reset()
+
+    # -- construction ------------------------------------------------------------------------------
+    def _t(self, a, dtype: torch.dtype | None = None) -> torch.Tensor:
+        return torch.as_tensor(np.asarray(a), dtype=dtype or self.dtype, device=self.device)
+
+    def _pop(self, name: str, info: dict) -> _Pop:
+        b = f"populations/{name}"
+        params = LIFParams(self._t(self.art.array(f"{b}/delta_i")), self._t(self.art.array(f"{b}/delta_v")),
+                           self._t(self.art.array(f"{b}/v_th")), self._t(self.art.array(f"{b}/bias")),
+                           int(info["refractory"]))
+        return _Pop(name, int(info["size"]), params)
+
+    def _conn(self, c: str) -> _Conn:
+        w = self.art.array(f"connections/{c}/weight")
+        b = self.art.arrays.get(f"connections/{c}/bias")
+        # (w != 0) is 0/1: exact in float32 sums up to 2^24 presynaptic sources
+        mask = self._t((w != 0).T.astype(np.float64)) if self.count_events else None
+        return _Conn(c, self.art.string(f"connections/{c}/src"), self.art.string(f"connections/{c}/dst"),
+                     self._t(np.ascontiguousarray(w.T)), mask,
+                     None if b is None else self._t(b),
+                     None if b is None else self._t(np.asarray(b) != 0, torch.bool))
+
+    def _initial_state(self, batch: int) -> _State:
+        z = {p.name: torch.zeros(batch, p.size, dtype=self.dtype, device=self.device) for p in self.pops}
+        return _State(
+            batch=batch,
+            i={k: v.clone() for k, v in z.items()},
+            v={k: v.clone() for k, v in z.items()},
+            refr={p.name: (torch.zeros(batch, p.size, dtype=torch.int64, device=self.device)
+                           if p.params.refractory > 0 else None) for p in self.pops},
+            last={**{n: torch.zeros(batch, s, dtype=self.dtype, device=self.device) for n, s in self.inputs.items()},
+                  **{k: v.clone() for k, v in z.items()}},
+        )
+
+    # -- state -----------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Zero the neuron state of the single stream and of the batch (and their encoders)."""
+        self.state = self._initial_state(1)
+        self.batch_state: _State | None = None  # created by the first batched call, with its B
+        self._batch_encoder: _BatchEncoder | None = None
+        if self.host is not None:
+            self.host.encoder.reset()
+
+    def reset_counters(self) -> None:
+        self.counters = Counters()
+
+    def _batch_state(self, batch: int) -> _State:
+        st = self.batch_state
+        if st is None or (st.batch != batch and st.t == 0):
+            st = self.batch_state = self._initial_state(batch)
+        elif st.batch != batch:
+            raise NircError(f"torch executor: the batch holds {st.batch} streams, this call passes {batch}; "
+                            "call reset() before changing the batch size")
+        return st
+
+    # -- memory ----------------------------------------------------------------------------------
+    def bytes_needed(self, batch: int, steps: int) -> int:
+        """Estimated peak memory of one run over ``batch`` streams × ``steps`` steps."""
+        item = torch.finfo(self.dtype).bits // 8
+        n_in, n = sum(self.inputs.values()), sum(p.size for p in self.pops)
+        # raster + its shifted copy; input drive; the bool spikes on the device and on the host;
+        # counting adds the shifted spikes as floats and the received/active masks
+        per = 2 * n_in * item + n * item + 2 * n + (n * item + 2 * n + n_in * item if self.count_events else 0)
+        state = batch * (4 * n + n_in) * item
+        return int(batch) * int(steps) * per + state
+
+    def _check_memory(self, batch: int, steps: int) -> None:
+        need = self.bytes_needed(batch, steps)
+        limit = self.max_bytes if self.max_bytes is not None else int(_free_bytes(self.device) * MEMORY_FRACTION)
+        if need > limit:
+            per_stream = max(1, self.bytes_needed(1, steps))
+            most = max(0, limit // per_stream)
+            n = sum(p.size for p in self.pops)
+            raise NircError(
+                f"torch executor: a batch of {batch} streams x {steps} steps x {n} neurons needs about "
+                f"{need / 2**30:.3g} GiB, more than the {limit / 2**30:.3g} GiB available on {self.device}; "
+                f"pass at most {most} streams per call (or fewer steps)")
+
+    # -- the network -----------------------------------------------------------------------------
+    def _run(self, st: _State, x: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Advance ``st`` over the rows of every input ([B, steps, C] tensors); spikes bool [B, steps, n].
+
+        Mirrors ``nirc.floatsim.FloatNetwork.run`` operation by operation (order of additions
+        included), so float64 reproduces the numpy reference up to the summation order inside
+        matrix products."""
+        B, steps = st.batch, next(iter(x.values())).shape[1]
+        out = {p.name: torch.zeros(B, steps, p.size, dtype=torch.bool, device=self.device) for p in self.pops}
+        if steps == 0:  # nothing runs, nothing is counted (as the numpy reference)
+            return out
+        last_before = dict(st.last) if self.count_events else {}
+        t0 = st.t
+        # input-driven currents for all steps at once: row t holds W·x[t−1] (one-step delay)
+        drive = {p.name: torch.zeros(B, steps, p.size, dtype=self.dtype, device=self.device) for p in self.pops}
+        tsteps = torch.arange(t0, t0 + steps, device=self.device)
+        prev_in = {n: torch.cat([st.last[n][:, None], r[:, :-1]], dim=1) for n, r in x.items()}
+        for c in self.conns:
+            if c.src in self.inputs:
+                drive[c.dst] += prev_in[c.src] @ c.wt
+            if c.bias is not None:
+                drive[c.dst] += (tsteps >= 1)[None, :, None] * c.bias[None, None]
+        prev = {p.name: st.last[p.name] for p in self.pops}
+        for t in range(steps):
+            new = {}
+            for p in self.pops:
+                a = drive[p.name][:, t]
+                for c in self.recurrent:
+                    if c.dst == p.name:
+                        a = a + prev[c.src] @ c.wt
+                i, v, s, r = cuba_lif_step(st.i[p.name], st.v[p.name], st.refr[p.name], a, p.params)
+                st.i[p.name], st.v[p.name], st.refr[p.name] = i, v, r
+                new[p.name] = s.to(self.dtype)
+                out[p.name][:, t] = s
+            prev = new
+        if steps:
+            for n, r in x.items():
+                st.last[n] = r[:, -1]
+            st.last.update(prev)
+        st.t += steps
+        if self.count_events:
+            self._count(x, out, last_before, t0, B)
+        return out
+
+    def _count(self, x: dict[str, torch.Tensor], out: dict[str, torch.Tensor], last: dict[str, torch.Tensor],
+               t0: int, B: int) -> None:
+        """Event counts (DESIGN §4) with the numpy reference's rules, summed over the B streams."""
+        c = self.counters
+        steps = next(iter(x.values())).shape[1]
+        c.steps += B * steps
+        for n, r in x.items():
+            per = (r != 0).sum((0, 1)).cpu().numpy().astype(np.int64)
+            c.input_spikes += int(per.sum())
+            c.synops += int(per @ self._fanout[n])
+        seq = {**{n: (r != 0) for n, r in x.items()}, **out}
+        received = {p.name: torch.zeros(B, steps, p.size, dtype=torch.bool, device=self.device) for p in self.pops}
+        tsteps = torch.arange(t0, t0 + steps, device=self.device)
+        for k in self.conns:
+            prev = torch.cat([(last[k.src] != 0)[:, None], seq[k.src][:, :-1]], dim=1).to(self.dtype)
+            received[k.dst] |= (prev @ k.mask_t) > 0
+            if k.bias_nz is not None:
+                received[k.dst] |= (tsteps >= 1)[None, :, None] & k.bias_nz[None, None]
+        for p in self.pops:
+            per = out[p.name].sum((0, 1)).cpu().numpy().astype(np.int64)
+            c.spikes += int(per.sum())
+            c.synops += int(per @ self._fanout[p.name])
+            ew, ns = self._hops[p.name]
+            c.hops_ew += int(per @ ew)
+            c.hops_ns += int(per @ ns)
+            active = int((received[p.name] | out[p.name]).sum().item())
+            c.updates_active += active
+            c.updates_inactive += B * steps * p.size - active
+
+    # -- inputs ----------------------------------------------------------------------------------
+    def _single_input(self) -> tuple[str, int, str]:
+        if len(self.inputs) != 1:
+            raise NircError(f"{self.art.path}: the graph has {len(self.inputs)} inputs; "
+                            "pass one raster per input")
+        name, width = next(iter(self.inputs.items()))
+        return name, width, self.art.manifest["inputs"][name]["kind"]
+
+    def _batch_tensor(self, rasters) -> tuple[str, torch.Tensor]:
+        """Check a [B, steps, C] raster batch (size first, so a giant batch fails before any copy)."""
+        name, width, kind = self._single_input()
+        shape = tuple(rasters.shape) if hasattr(rasters, "shape") else np.shape(rasters)
+        if len(shape) != 3 or shape[2] != width:
+            raise NircError(f"{self.art.path}: raster batch has shape {shape}, expected [batch, steps, {width}]")
+        self._check_memory(shape[0], shape[1])
+        if isinstance(rasters, torch.Tensor):
+            r = rasters.to(self.device)
+            if kind == "spikes" and r.dtype != torch.bool and not bool(((r == 0) | (r == 1)).all()):
+                bad = r[(r != 0) & (r != 1)].flatten()[0].item()
+                raise NircError(f"{self.art.path}: input raster must hold only 0 and 1, found {bad}")
+            if kind != "spikes" and not bool(torch.isfinite(r.to(self.dtype)).all()):
+                raise NircError(f"{self.art.path}: input raster has non-finite values")
+            return name, r.to(self.dtype)
+        r = check_raster(np.asarray(rasters).reshape(-1, width), width, kind, self.art.path)
+        return name, self._t(r.reshape(shape))
+
+    # -- executor interface: single stream --------------------------------------------------------
+    def run_raster(self, raster: np.ndarray) -> dict[str, np.ndarray]:
+        """Spiking part on a [steps, inputs] raster: ``{"spikes/<P>": bool [steps, n]}`` (state carries)."""
+        name, width, kind = self._single_input()
+        r = check_raster(raster, width, kind, self.art.path)
+        self._check_memory(1, len(r))
+        with torch.inference_mode():
+            out = self._run(self.state, {name: self._t(r)[None]})
+        return {f"spikes/{p}": s[0].cpu().numpy() for p, s in out.items()}
+
+    def _need_host(self) -> HostSide:
+        if self.host is None:
+            raise NircError(f"{self.art.path}: artifact has no host program; only `nirc sim` can run it")
+        return self.host
+
+    def counts_for(self, x_raw: np.ndarray) -> np.ndarray:
+        """Spike counts [N, n] for N consecutive samples of the single stream (state carries over)."""
+        h = self._need_host()
+        spikes = self.run_raster(h.encode(x_raw))[f"spikes/{h.window}"]
+        return spikes.reshape(-1, h.steps, spikes.shape[1]).sum(1)
+
+    def step(self, x: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
+        """One control sample: raw x [3·dof] and previous torque [dof] → torque [dof]."""
+        h = self._need_host()
+        counts = self.counts_for(np.asarray(x)[None])
+        self.counters.samples += 1
+        self.counters.host_macs += h.macs_per_sample
+        return h.readout(counts, np.asarray(prev_tau, dtype=np.float64)[None])[0]
+
+    def run_dataset(self, x: np.ndarray, prev_tau: np.ndarray, episode: np.ndarray | None = None) -> np.ndarray:
+        """Teacher-forced torque [N, dof]; the state and the encoder restart at every episode."""
+        h = self._need_host()
+        x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        episode = np.zeros(len(x), dtype=np.int64) if episode is None else np.asarray(episode)
+        if episode.shape != (len(x),):
+            raise NircError(f"episode has shape {episode.shape}, expected ({len(x)},)")
+        counts = np.zeros((len(x), next(p.size for p in self.pops if p.name == h.window)))
+        starts = np.flatnonzero(np.r_[True, episode[1:] != episode[:-1]]) if len(x) else np.zeros(0, int)
+        for s, e in zip(starts, np.r_[starts[1:], len(x)], strict=True):
+            self.reset()
+            counts[s:e] = self.counts_for(x[s:e])
+        self.counters.samples += len(x)
+        self.counters.host_macs += h.macs_per_sample * len(x)
+        return h.readout(counts, prev_tau)
+
+    # -- batched calls -----------------------------------------------------------------------------
+    def run_batch(self, rasters, to_numpy: bool = True) -> dict:
+        """B independent streams at once: rasters [B, steps, inputs] (numpy or tensor) →
+        ``{"spikes/<P>": bool [B, steps, n]}`` (numpy, or device tensors with ``to_numpy=False``).
+
+        The batch state carries over between calls until ``reset()``; every stream equals a
+        single-stream run of its raster. Raises ``NircError`` when the batch would not fit in
+        memory, saying how many streams would."""
+        name, r = self._batch_tensor(rasters)
+        st = self._batch_state(r.shape[0])
+        with torch.inference_mode():
+            out = self._run(st, {name: r})
+        return {f"spikes/{p}": (s.cpu().numpy() if to_numpy else s) for p, s in out.items()}
+
+    def counts_batch(self, x_raw: np.ndarray) -> np.ndarray:
+        """Spike counts [B, N, n] for N consecutive raw samples [B, N, 3·dof] of B streams."""
+        h = self._need_host()
+        x = np.asarray(x_raw, dtype=np.float64)
+        if x.ndim != 3 or x.shape[2] != len(h.x_mean):
+            raise NircError(f"the model expects samples [batch, N, {len(h.x_mean)}] (q, q̇, q̈ for {h.dof} joints), "
+                            f"got shape {x.shape}")
+        B, N = x.shape[:2]
+        self._check_memory(B, N * h.steps)
+        st = self._batch_state(B)
+        if self._batch_encoder is None or self._batch_encoder.batch != B:
+            self._batch_encoder = _BatchEncoder(h.encoder, B)
+        raster = self._batch_encoder.encode((x - h.x_mean) / h.x_std)
+        name = self._single_input()[0]
+        with torch.inference_mode():
+            spikes = self._run(st, {name: self._t(raster)})[h.window]
+            counts = spikes.reshape(B, N, h.steps, -1).sum(2)
+        return counts.cpu().numpy().astype(np.float64)
+
+    def step_batch(self, x: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
+        """One control sample for each of B streams: raw x [B, 3·dof], prev_tau [B, dof] → torque [B, dof]."""
+        h = self._need_host()
+        x = np.asarray(x, dtype=np.float64)
+        prev_tau = np.asarray(prev_tau, dtype=np.float64)
+        if x.ndim != 2 or prev_tau.shape != (len(x), h.dof):
+            raise NircError(f"step_batch: x must be [batch, {len(h.x_mean)}] and prev_tau [batch, {h.dof}], "
+                            f"got {x.shape} and {prev_tau.shape}")
+        counts = self.counts_batch(x[:, None])[:, 0]
+        self.counters.samples += len(x)
+        self.counters.host_macs += h.macs_per_sample * len(x)
+        return h.readout(counts, prev_tau)
+
+
+def load(art: Artifact, **options) -> TorchExecutor:
+    """Executor for a float artifact. Options: ``dtype`` ("float32" default, "float64"), ``device``
+    (default cuda when available), ``count_events`` (default True), ``max_bytes`` (memory cap)."""
+    return TorchExecutor(art, **options)

@@ -1,0 +1,284 @@
+"""Cross-backend equivalence helper (in the style of tinygrad's ``helper_test_op``) and small artifacts.
+
+:func:`check_backends` takes a function that compiles one graph for a given target, runs the
+same seeded inputs (a raster whose length is not a multiple of T, a teacher-forced dataset of
+two episodes, and a few closed-loop-style ``step`` calls) through the numpy reference and every
+other backend case, compares shapes first and values second, and returns what it measured.
+
+Tolerances are stated here, once, next to what was observed when they were set (synthetic
+liquids of 40–100 neurons, T = 6–10, CPU):
+
+===========  =====================  ==============  =========================  ===============
+case         spikes                 counts          torque                     counters
+===========  =====================  ==============  =========================  ===============
+torch64      identical              identical       rtol 1e-12 (observed 0)    equal
+onnx         identical              identical       rtol 1e-6 + atol 1e-9·σ_τ  equal
+                                                    (observed ≤ 3e-16 abs)
+torch32      agreement ≥ 99 %       —               |Δτ| ≤ 0.05·σ_τ            —
+             (observed 100 %)                       (observed ≤ 1e-6·σ_τ)
+===========  =====================  ==============  =========================  ===============
+
+σ_τ is the artifact's per-joint torque scale (``host/tau_std``). float32 spikes may flip where a
+voltage lands within float32 rounding of the threshold; a flipped spike changes a count by one,
+hence the torque bound in units of σ_τ rather than a relative one. Cases for other targets (the
+fixed-point backend) are passed through ``extra`` with their own, looser, :class:`Tolerance`.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+
+from nirc.artifact import Artifact
+from nirc.hostprog import host_side
+
+# ---------------------------------------------------------------------------------------------
+# Tolerances (see the table in the module docstring)
+
+
+@dataclass(frozen=True)
+class Tolerance:
+    """How close a backend must be to the numpy reference.
+
+    ``min_spike_agreement``: fraction of (step, neuron) raster entries that must be equal (1.0:
+    identical). ``counts_identical``: the per-sample spike counts of the window population.
+    Torque passes where ``|τ − τ_ref| ≤ torque_rtol·|τ_ref| + torque_atol·σ_τ``.
+    ``counters_equal``: every event counter of ``nirc.energy.Counters`` equal.
+    """
+
+    min_spike_agreement: float = 1.0
+    counts_identical: bool = True
+    torque_rtol: float = 1e-12
+    torque_atol: float = 1e-12  # in units of σ_τ per joint
+    counters_equal: bool = True
+
+
+TORCH64 = Tolerance()
+ONNX_DOUBLE = Tolerance(torque_rtol=1e-6, torque_atol=1e-9)
+TORCH32 = Tolerance(min_spike_agreement=0.99, counts_identical=False, torque_rtol=0.0, torque_atol=0.05,
+                    counters_equal=False)
+
+
+@dataclass(frozen=True)
+class BackendCase:
+    """One backend configuration to compare against numpy: artifact target, load options, tolerance."""
+
+    name: str
+    target: str  # the artifact is compiled for this target and run by backends.<package>
+    options: dict[str, Any] = field(default_factory=dict)
+    tol: Tolerance = TORCH64
+    package: str | None = None  # backends.<package>; default: the target's name
+
+
+FLOAT_CASES: tuple[BackendCase, ...] = (
+    BackendCase("torch64", "torch", {"dtype": "float64"}, TORCH64),
+    BackendCase("torch32", "torch", {"dtype": "float32"}, TORCH32),
+    BackendCase("onnx", "onnx", {}, ONNX_DOUBLE),
+)
+
+
+def load_backend(art: Artifact, package: str, **options: Any):
+    """``backends.<package>.load(art, **options)``."""
+    return importlib.import_module(f"backends.{package}").load(art, **options)
+
+
+# ---------------------------------------------------------------------------------------------
+# Seeded inputs and one pass of every executor call
+
+
+@dataclass
+class Inputs:
+    raster: np.ndarray  # [steps, channels], steps not a multiple of T
+    x: np.ndarray | None = None  # raw samples [N, 3·dof]
+    prev_tau: np.ndarray | None = None  # [N, dof]
+    episode: np.ndarray | None = None  # [N], two episodes
+    sample_raster: np.ndarray | None = None  # encoder output of x (fresh encoder), [N·T, channels]
+
+
+def seeded_inputs(art: Artifact, seed: int = 0, windows: int = 3, samples: int = 16) -> Inputs:
+    """A raster of ``windows·T + T//2 + 1`` steps (0/1 or currents, per the input kind), and, when
+    the artifact has a host program, ``samples`` raw control samples of a smooth random walk
+    around the training statistics."""
+    rng = np.random.default_rng(seed)
+    (name, inp), = art.manifest["inputs"].items()
+    T = int(art.manifest["steps_per_sample"])
+    steps = windows * T + T // 2 + 1
+    if inp["kind"] == "spikes":
+        raster = (rng.random((steps, int(inp["size"]))) < 0.15).astype(np.uint8)
+    else:
+        raster = rng.random((steps, int(inp["size"])))
+    if not art.manifest.get("host"):
+        return Inputs(raster)
+    h = host_side(art)
+    walk = np.cumsum(rng.normal(0, 0.3, (samples, len(h.x_mean))), axis=0)
+    x = h.x_mean + h.x_std * walk
+    prev_tau = h.readout.tau_mean + h.readout.tau_std * rng.normal(0, 1, (samples, h.dof))
+    episode = np.r_[np.zeros(samples // 2, dtype=np.int64), np.ones(samples - samples // 2, dtype=np.int64)]
+    return Inputs(raster, x, prev_tau, episode, h.encode(x))
+
+
+def run_all(ex, inp: Inputs, steps_per_sample: int) -> dict[str, Any]:
+    """Every executor call on ``inp``; returns arrays and counters keyed by what produced them."""
+    out: dict[str, Any] = {}
+    ex.reset()
+    ex.reset_counters()
+    for k, v in ex.run_raster(inp.raster).items():
+        if k.startswith("spikes/"):
+            out[f"raster/{k}"] = np.asarray(v)
+    out["raster/counters"] = ex.counters.as_dict()
+    if inp.x is None:
+        return out
+    window = ex.host.window
+    ex.reset()
+    ex.reset_counters()
+    spikes = np.asarray(ex.run_raster(inp.sample_raster)[f"spikes/{window}"])
+    out["samples/counts"] = spikes.reshape(len(inp.x), steps_per_sample, -1).sum(1)
+    ex.reset()
+    ex.reset_counters()
+    out["dataset/torque"] = np.asarray(ex.run_dataset(inp.x, inp.prev_tau, inp.episode))
+    out["dataset/counters"] = ex.counters.as_dict()
+    ex.reset()
+    ex.reset_counters()
+    out["step/torque"] = np.stack([np.asarray(ex.step(inp.x[k], inp.prev_tau[k])) for k in range(len(inp.x) // 2)])
+    out["step/counters"] = ex.counters.as_dict()
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# The helper
+
+
+def compare(ref: dict[str, Any], got: dict[str, Any], tol: Tolerance, tau_scale: np.ndarray | None,
+            label: str) -> dict[str, float]:
+    """Shapes first (every key, every array), then values; returns the measured differences."""
+    assert set(got) == set(ref), f"{label}: outputs {sorted(got)} differ from the reference's {sorted(ref)}"
+    for k, r in ref.items():
+        if isinstance(r, np.ndarray):
+            assert got[k].shape == r.shape, f"{label}: {k} has shape {got[k].shape}, reference {r.shape}"
+    m: dict[str, float] = {}
+    spikes = [k for k in ref if k.startswith("raster/spikes/")]
+    agree = [np.mean(got[k] == ref[k]) for k in spikes]
+    m["spike_agreement"] = float(min(agree)) if agree else 1.0
+    assert m["spike_agreement"] >= tol.min_spike_agreement, \
+        f"{label}: spike agreement {m['spike_agreement']:.6f} < {tol.min_spike_agreement}"
+    if "samples/counts" in ref:
+        d = np.abs(got["samples/counts"] - ref["samples/counts"])
+        m["counts_max_abs"] = float(d.max(initial=0))
+        if tol.counts_identical:
+            assert m["counts_max_abs"] == 0, f"{label}: spike counts differ by up to {m['counts_max_abs']}"
+    for key in ("dataset/torque", "step/torque"):
+        if key not in ref:
+            continue
+        a, b = got[key], ref[key]
+        d = np.abs(a - b)
+        m[f"{key}_max_abs"] = float(d.max(initial=0))
+        m[f"{key}_max_rel"] = float((d / np.maximum(np.abs(b), 1e-300)).max(initial=0))
+        m[f"{key}_max_per_sigma"] = float((d / tau_scale).max(initial=0))
+        bound = tol.torque_rtol * np.abs(b) + tol.torque_atol * tau_scale
+        worst = np.unravel_index(np.argmax(d - bound), d.shape) if d.size else None
+        assert np.all(d <= bound), (f"{label}: {key} differs by {d[worst]:.3g} at {worst} "
+                                    f"(ref {b[worst]:.6g}, bound {bound[worst]:.3g})")
+    for key in [k for k in ref if k.endswith("/counters")]:
+        if tol.counters_equal:
+            diff = {c: (got[key][c], v) for c, v in ref[key].items() if got[key][c] != v}
+            assert not diff, f"{label}: {key} differ (got, ref): {diff}"
+    return m
+
+
+def check_backends(make_artifact: Callable[[str], Artifact], seed: int = 0,
+                   cases: Sequence[BackendCase] = FLOAT_CASES, extra: Sequence[BackendCase] = (),
+                   **input_options: Any) -> dict[str, dict[str, float]]:
+    """Run the same seeded inputs through numpy and every case; assert the tolerances; return the
+    measured differences per case (``spike_agreement``, ``counts_max_abs``, torque max abs/rel/per σ).
+
+    ``make_artifact(target)`` compiles the fixture's graph for ``target``. ``extra`` extends the
+    comparison (e.g. ``BackendCase("fixedpoint", "fixedpoint", tol=Tolerance(...))``)."""
+    ref_art = make_artifact("numpy")
+    inp = seeded_inputs(ref_art, seed, **input_options)
+    T = int(ref_art.manifest["steps_per_sample"])
+    ref = run_all(load_backend(ref_art, "numpy"), inp, T)
+    tau_scale = host_side(ref_art).readout.tau_std if ref_art.manifest.get("host") else None
+    report = {}
+    for case in (*cases, *extra):
+        ex = load_backend(make_artifact(case.target), case.package or case.target, **case.options)
+        report[case.name] = compare(ref, run_all(ex, inp, T), case.tol, tau_scale, case.name)
+    return report
+
+
+# ---------------------------------------------------------------------------------------------
+# Small artifacts for tests (no plant needed)
+
+
+def synthetic_dataset(n: int = 240, dof: int = 7, seed: int = 0):
+    """A smooth random-walk ``nirc.dataset.Dataset`` of two episodes (train on the first 2/3)."""
+    from nirc.dataset import Dataset
+
+    rng = np.random.default_rng(seed)
+    q = np.cumsum(rng.normal(0, 0.01, (n, dof)), axis=0)
+    qd = np.gradient(q, 0.01, axis=0)
+    qdd = np.gradient(qd, 0.01, axis=0)
+    tau = np.cumsum(rng.normal(0, 0.05, (n, dof)), axis=0)
+    episode = np.r_[np.zeros(n // 2), np.ones(n - n // 2)].astype(np.int64)
+    meta = {"plant": "synthetic", "joints": [f"j{i}" for i in range(dof)], "units": {}, "train_end": 2 * n // 3}
+    return Dataset(q, qd, qdd, tau, episode, 0.01, meta)
+
+
+@lru_cache(maxsize=None)
+def trained_model(encoding: str = "delta", neurons: int = 64, steps: int = 8, seed: int = 0) -> dict:
+    """A small trained LSM model dict (a few epochs: accuracy is irrelevant, the program is what counts)."""
+    from models.liquid import LiquidConfig
+    from models.lsm import TrainConfig, train_lsm
+
+    cfg = TrainConfig(encoding=encoding, steps=steps, epochs=3, hidden=[32, 16],
+                      liquid=LiquidConfig(neurons=neurons, seed=seed), seed=seed)
+    return train_lsm(synthetic_dataset(seed=seed), cfg, progress=False)
+
+
+def model_graph(encoding: str = "delta", neurons: int = 64, steps: int = 8):
+    from nirc.frontend import model_to_graph
+
+    return model_to_graph(trained_model(encoding, neurons, steps))
+
+
+def rich_graph(host: bool = True):
+    """The LSM graph made to use every feature of the float programs: a refractory period of 2,
+    a second population ``aux`` (liquid → aux → liquid), and biases on the input connection and
+    on liquid → aux (arriving from step 1 on). T = 6."""
+    from nirc.ir import Connection, Population
+
+    g = model_graph("delta", neurons=48, steps=6)
+    rng = np.random.default_rng(7)
+    liq = g.populations["liquid"]
+    liq.refractory = 2
+    n, m = liq.size, 12
+    g.populations["aux"] = Population("aux", m, delta_i=rng.uniform(0.1, 0.5, m), delta_v=0.2, v_th=0.8,
+                                      bias=0.01, refractory=0)
+    w_la = rng.normal(0, 0.3, (m, n)) * (rng.random((m, n)) < 0.3)
+    w_al = rng.normal(0, 0.2, (n, m)) * (rng.random((n, m)) < 0.3)
+    g.connections["liquid_to_aux"] = Connection("liquid_to_aux", "liquid", "aux", w_la,
+                                                bias=rng.uniform(0.0, 0.1, m))
+    g.connections["aux_to_liquid"] = Connection("aux_to_liquid", "aux", "liquid", w_al)
+    c = g.connections["input_to_liquid"]
+    c.bias = rng.uniform(-0.02, 0.05, n) * (rng.random(n) < 0.5)
+    if not host:
+        g.host = None
+    return g
+
+
+def compiler(graph_fn: Callable[[], Any]) -> Callable[[str], Artifact]:
+    """``make_artifact(target)`` for :func:`check_backends`: compile a fresh copy of the graph (cached)."""
+    from nirc.compiler import compile_graph
+
+    cache: dict[str, Artifact] = {}
+
+    def make(target: str) -> Artifact:
+        if target not in cache:
+            cache[target] = compile_graph(graph_fn(), target)
+        return cache[target]
+
+    return make

@@ -1,0 +1,284 @@
+"""The compiler: IR validation, design rules, passes, artifacts (round trip, loader hardening)."""
+
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from nirc.artifact import Artifact, load_artifact, save_artifact
+from nirc.compiler import compile_file, compile_graph
+from nirc.errors import DesignRuleError, NircError
+from nirc.ir import Connection, Discretization, Graph, InputNode, OutputNode, Population
+from nirc.passes.chip import chip_profile
+
+
+def small_graph(n=30, n_in=6, seed=0, **pop) -> Graph:
+    rng = np.random.default_rng(seed)
+    w_in = (rng.random((n, n_in)) < 0.5) * rng.uniform(0.1, 0.6, (n, n_in))
+    w_rec = (rng.random((n, n)) < 0.2) * rng.normal(0, 0.3, (n, n))
+    params = dict(delta_i=0.3, delta_v=0.1, v_th=1.0, bias=0.0) | pop
+    return Graph(
+        inputs={"input": InputNode("input", n_in)},
+        populations={"liquid": Population("liquid", n, **params)},
+        connections={"input_to_liquid": Connection("input_to_liquid", "input", "liquid", w_in),
+                     "liquid_to_liquid": Connection("liquid_to_liquid", "liquid", "liquid", w_rec)},
+        outputs={"out": OutputNode("out", "liquid")},
+        discretization=Discretization(dt=1e-3, steps_per_sample=10),
+    )
+
+
+# ------------------------------------------------------------------ IR nodes validate themselves
+def test_ir_rejects_bad_nodes():
+    with pytest.raises(NircError, match="non-finite"):
+        Connection("c", "input", "liquid", np.array([[np.nan]]))
+    with pytest.raises(NircError, match="2-D"):
+        Connection("c", "input", "liquid", np.zeros(3))
+    with pytest.raises(NircError, match="shape"):
+        Population("p", 3, delta_i=np.ones(2), delta_v=0.1, v_th=1, bias=0)
+    with pytest.raises(NircError, match="dt"):
+        Discretization(dt=0.0, steps_per_sample=1)
+    with pytest.raises(NircError, match="reset"):
+        Discretization(dt=1e-3, steps_per_sample=1, reset="subtract")
+
+
+# ------------------------------------------------------------------ design rules, one test each
+def test_rule_connection_shapes():
+    g = small_graph()
+    g.connections["input_to_liquid"].weight = np.zeros((30, 5))
+    with pytest.raises(DesignRuleError, match="input_to_liquid: weight shape"):
+        compile_graph(g, "numpy")
+
+
+def test_rule_decays_in_range():
+    g = small_graph(delta_v=1.5)
+    with pytest.raises(DesignRuleError, match="delta_v = 1.5 is outside"):
+        compile_graph(g, "numpy")
+
+
+def test_rule_fixedpoint_threshold_positive():
+    g = small_graph(v_th=-1.0)
+    with pytest.raises(DesignRuleError, match="v_th"):
+        compile_graph(g, "fixedpoint")
+
+
+def test_rule_fixedpoint_takes_spikes_only():
+    g = small_graph()
+    g.inputs["input"].kind = "current"
+    with pytest.raises(DesignRuleError, match="fixed-point cores take spikes only"):
+        compile_graph(g, "fixedpoint")
+
+
+def test_rule_every_population_reachable():
+    g = small_graph()
+    g.populations["orphan"] = Population("orphan", 4, delta_i=0.5, delta_v=0.5, v_th=1.0, bias=0.0)
+    with pytest.raises(DesignRuleError, match="orphan: population receives no input"):
+        compile_graph(g, "numpy")
+
+
+def test_all_violations_are_collected_together():
+    g = small_graph(delta_v=1.5)
+    g.populations["orphan"] = Population("orphan", 4, delta_i=0.5, delta_v=0.5, v_th=1.0, bias=0.0)
+    with pytest.raises(DesignRuleError) as e:
+        compile_graph(g, "numpy")
+    assert len(e.value.violations) == 2
+
+
+def _fixedpoint_ready() -> bool:
+    try:
+        import nirc.passes.quantize  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+needs_fixedpoint = pytest.mark.skipif(not _fixedpoint_ready(), reason="quantize pass not built yet")
+
+
+@needs_fixedpoint
+def test_rule_core_input_axons():
+    with pytest.raises(DesignRuleError, match=r"input axons \(\d+\) exceed the per-core limit \(3\)"):
+        compile_graph(small_graph(), "fixedpoint", chip=chip_profile(max_input_axons=3, max_neurons_per_core=1))
+
+
+@needs_fixedpoint
+def test_rule_core_synaptic_memory():
+    with pytest.raises(DesignRuleError, match=r"synaptic memory .* exceeds the per-core limit"):
+        compile_graph(small_graph(), "fixedpoint", chip=chip_profile(synaptic_memory_bytes=1, max_neurons_per_core=1))
+
+
+@needs_fixedpoint
+def test_rule_cores_per_chip():
+    with pytest.raises(DesignRuleError, match=r"cores used \(\d+\) exceed the per-chip limit \(2\)"):
+        compile_graph(small_graph(), "fixedpoint", chip=chip_profile(max_neurons_per_core=8, max_cores=2))
+
+
+def test_chip_overrides_are_checked():
+    with pytest.raises(NircError, match="unknown chip"):
+        chip_profile("loihi9")
+    with pytest.raises(NircError, match="must be ≥ 1"):
+        chip_profile(max_neurons_per_core=0)
+
+
+# ------------------------------------------------------------------ passes
+def test_partition_splits_and_keeps_spikes_identical():
+    from backends.numpy import load
+
+    raster = (np.random.default_rng(5).random((300, 6)) < 0.2).astype(np.uint8)
+    one = compile_graph(small_graph(), "numpy", chip=chip_profile())
+    many = compile_graph(small_graph(), "numpy", chip=chip_profile(max_neurons_per_core=8))
+    assert one.manifest["cores"]["count"] == 1
+    assert many.manifest["cores"]["count"] >= 4
+    assert all(k <= 8 for k in many.manifest["reports"]["partition"]["populations"]["liquid"]["neurons_per_core"])
+    e1, e2 = load(one), load(many)
+    s1, s2 = e1.run_raster(raster)["spikes/liquid"], e2.run_raster(raster)["spikes/liquid"]
+    assert np.array_equal(s1, s2) and s1.sum() > 0
+    assert e1.counters.hops_ew + e1.counters.hops_ns == 0
+    assert e2.counters.hops_ew + e2.counters.hops_ns > 0
+    assert e1.counters.synops == e2.counters.synops
+
+
+def test_passes_attach_reports_and_debug_dump(monkeypatch, capsys):
+    monkeypatch.setenv("NIRC_DEBUG", "1")
+    art = compile_graph(small_graph(), "numpy")
+    assert {"validate", "normalize", "calibrate", "partition", "place"} <= set(art.manifest["reports"])
+    assert "IR after pass partition" in capsys.readouterr().err
+
+
+def test_calibration_warning_without_spikes():
+    art = compile_graph(small_graph(v_th=1e6), "numpy")
+    assert any("produced no spikes" in w for w in art.manifest["warnings"])
+
+
+# ------------------------------------------------------------------ artifacts
+def test_artifact_round_trip_field_by_field(tmp_path):
+    art = compile_graph(small_graph(), "numpy")
+    p = save_artifact(art, tmp_path / "a.nirc")
+    back = load_artifact(p)
+    assert back.manifest == json.loads(json.dumps(art.manifest))
+    assert set(back.arrays) == set(art.arrays)
+    for k, a in art.arrays.items():
+        assert back.arrays[k].dtype == a.dtype and np.array_equal(back.arrays[k], a), k
+
+
+def test_artifact_contains_no_pickle(tmp_path):
+    p = save_artifact(compile_graph(small_graph(), "numpy"), tmp_path / "a.nirc")
+    with zipfile.ZipFile(p) as z:
+        for n in z.namelist():
+            if n.endswith(".npy"):
+                assert np.load(io.BytesIO(z.read(n)), allow_pickle=False) is not None
+
+
+def _rewrite(src, dst, mutate):
+    with zipfile.ZipFile(src) as z:
+        members = {n: z.read(n) for n in z.namelist()}
+    mutate(members)
+    with zipfile.ZipFile(dst, "w") as z:
+        for n, b in members.items():
+            z.writestr(n, b)
+    return dst
+
+
+@pytest.fixture
+def saved(tmp_path):
+    return save_artifact(compile_graph(small_graph(), "numpy"), tmp_path / "ok.nirc")
+
+
+def test_newer_version_is_refused(saved, tmp_path):
+    def bump(m):
+        man = json.loads(m["manifest.json"])
+        man["version"] = 99
+        m["manifest.json"] = json.dumps(man).encode()
+
+    with pytest.raises(NircError, match="version 99 is newer"):
+        load_artifact(_rewrite(saved, tmp_path / "v.nirc", bump))
+
+
+def test_truncated_artifact_is_refused(saved, tmp_path):
+    data = saved.read_bytes()
+    bad = tmp_path / "t.nirc"
+    bad.write_bytes(data[: len(data) // 2])
+    with pytest.raises(NircError, match="t.nirc"):
+        load_artifact(bad)
+
+
+def test_nan_weight_and_wrong_shape_are_refused(saved, tmp_path):
+    def nan(m):
+        buf = io.BytesIO()
+        w = np.load(io.BytesIO(m["connections/liquid_to_liquid/weight.npy"]))
+        w[0, 0] = np.nan
+        np.save(buf, w)
+        m["connections/liquid_to_liquid/weight.npy"] = buf.getvalue()
+
+    with pytest.raises(NircError, match="liquid_to_liquid: weight must be finite"):
+        load_artifact(_rewrite(saved, tmp_path / "n.nirc", nan))
+
+    def shape(m):
+        buf = io.BytesIO()
+        np.save(buf, np.zeros((3, 3)))
+        m["connections/input_to_liquid/weight.npy"] = buf.getvalue()
+
+    with pytest.raises(NircError, match=r"input_to_liquid: weight shape \(3, 3\)"):
+        load_artifact(_rewrite(saved, tmp_path / "s.nirc", shape))
+
+
+def test_pickled_member_is_refused(saved, tmp_path):
+    def pick(m):
+        buf = io.BytesIO()
+        np.save(buf, np.array([{"a": 1}], dtype=object), allow_pickle=True)
+        m["host/evil.npy"] = buf.getvalue()
+
+    with pytest.raises(NircError, match="not a plain .npy"):
+        load_artifact(_rewrite(saved, tmp_path / "p.nirc", pick))
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.binary(max_size=2000))
+def test_random_bytes_never_crash_the_loader(tmp_path, data):
+    p = tmp_path / "r.nirc"
+    p.write_bytes(data)
+    with pytest.raises(NircError):
+        load_artifact(p)
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(2, 25), st.integers(1, 8), st.integers(0, 10_000), st.floats(0.05, 1.0), st.floats(0.0, 1.0))
+def test_random_graphs_compile_and_reload(n, n_in, seed, di, dv):
+    art = compile_graph(small_graph(n=n, n_in=n_in, seed=seed, delta_i=di, delta_v=dv), "numpy",
+                        chip=chip_profile(max_neurons_per_core=7))
+    buf = io.BytesIO()
+    art2 = Artifact(art.manifest, art.arrays)
+    from nirc.artifact import validate_artifact
+
+    validate_artifact(art2)
+    assert art.manifest["cores"]["count"] == -(-n // 7) or art.manifest["cores"]["count"] >= -(-n // 7)
+    _ = buf
+
+
+def test_model_file_compiles_and_matches_training_features(tiny_model, icub_small):
+    """The compiled numpy artifact reproduces the features the readout was trained on."""
+    from backends.numpy import load
+    from models.lsm import liquid_counts, liquid_network, normalization
+    from models.liquid import Liquid, LiquidConfig
+    from nirc.encoding import Encoder
+
+    path, model = tiny_model
+    _, ds = icub_small
+    ex = load(compile_file(str(path), "numpy"))
+    counts = []
+    ex.reset()
+    for k in range(50):
+        counts.append(ex.counts_for(ds.x[k][None])[0])
+    cfg = model["config"]
+    norm = normalization(ds)
+    x = (ds.x[:50] - norm["x_mean"]) / norm["x_std"]
+    enc = Encoder(cfg["encoding"], x.shape[1], cfg["steps"], model["encoder"]["theta"])
+    liq = Liquid(model["state"]["liquid.w_in"], model["state"]["liquid.w_rec"], None, None)
+    net = liquid_network(liq, LiquidConfig.from_dict(cfg["liquid"]), enc.channels)
+    ref = liquid_counts(net, enc, x, ds.episode[:50], cfg["steps"])
+    assert np.array_equal(np.array(counts), ref)

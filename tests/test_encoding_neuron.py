@@ -1,0 +1,115 @@
+"""The float neuron step (DESIGN §2) and the host encoders: closed-form cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from nirc.encoding import Encoder, delta_counts, evenly_spread
+from nirc.errors import NircError
+from nirc.neuron import LIFParams, cuba_lif_step
+
+
+def run_neuron(a_seq, p, xp=np):
+    n = len(a_seq[0])
+    z = xp.zeros(n, dtype=xp.float64)
+    i, v = z, z
+    refr = xp.zeros(n, dtype=xp.int64) if p.refractory else None
+    out = []
+    for a in a_seq:
+        i, v, s, refr = cuba_lif_step(i, v, refr, xp.asarray(a, dtype=xp.float64), p)
+        out.append((i, v, s))
+    return out
+
+
+def test_current_impulse_response_decays_geometrically():
+    p = LIFParams(delta_i=0.25, delta_v=0.5, v_th=1e9)
+    out = run_neuron([[1.0]] + [[0.0]] * 5, p)
+    assert [float(o[0][0]) for o in out] == pytest.approx([0.75**k for k in range(6)])
+
+
+def test_voltage_integrates_current_and_bias():
+    p = LIFParams(delta_i=1.0, delta_v=0.5, v_th=1e9, bias=0.1)
+    out = run_neuron([[1.0], [0.0], [0.0]], p)
+    # i = 1, 0, 0 (δ_i = 1); v = 1.1, 0.55 + 0.1, 0.325 + 0.1
+    assert [float(o[1][0]) for o in out] == pytest.approx([1.1, 0.65, 0.425])
+
+
+def test_spike_resets_voltage_not_current():
+    p = LIFParams(delta_i=0.5, delta_v=0.0, v_th=1.0)
+    out = run_neuron([[1.5], [0.0]], p)
+    i0, v0, s0 = out[0]
+    assert bool(s0[0]) and float(v0[0]) == 0.0 and float(i0[0]) == 1.5
+    assert float(out[1][0][0]) == 0.75  # the current keeps decaying
+
+
+def test_threshold_is_strict():
+    p = LIFParams(delta_i=1.0, delta_v=1.0, v_th=1.0)
+    assert not bool(run_neuron([[1.0]], p)[0][2][0])
+
+
+def test_refractory_holds_voltage_for_r_steps():
+    p = LIFParams(delta_i=0.0, delta_v=0.0, v_th=0.5, refractory=2)  # constant current 1 after the first step
+    spikes = [bool(o[2][0]) for o in run_neuron([[1.0]] + [[0.0]] * 8, p)]
+    assert spikes == [True, False, False, True, False, False, True, False, False]
+
+
+def test_numpy_and_torch_agree_exactly(rng):
+    p = LIFParams(delta_i=rng.uniform(0.1, 0.9, 20), delta_v=rng.uniform(0.05, 0.5, 20), v_th=1.0, bias=0.01,
+                  refractory=1)
+    a = rng.normal(0.2, 0.5, (50, 20))
+    pt = LIFParams(*(torch.as_tensor(x) if isinstance(x, np.ndarray) else x for x in
+                     (p.delta_i, p.delta_v, p.v_th, p.bias)), refractory=1)
+    ref = run_neuron(a, p)
+    tor = run_neuron(torch.as_tensor(a), pt, xp=torch)
+    for (i1, v1, s1), (i2, v2, s2) in zip(ref, tor, strict=True):
+        assert np.array_equal(s1, s2.numpy()) and np.array_equal(v1, v2.numpy()) and np.array_equal(i1, i2.numpy())
+
+
+@given(st.integers(0, 12), st.integers(1, 12))
+def test_evenly_spread_places_exactly_n_spikes(n, steps):
+    n = min(n, steps)
+    r = evenly_spread(np.array([n]), steps)[:, 0]
+    assert r.sum() == n
+    assert list(np.flatnonzero(r)) == [int(np.floor(j * steps / n)) for j in range(n)]
+
+
+def test_delta_counts_follow_paper_equations():
+    dx = np.array([[0.35, -0.12, 0.0, 5.0]])
+    c = delta_counts(dx, np.full(4, 0.1), steps=10)
+    # n = min(floor(|Δx|/θ), T) on the channel of the sign: [d0+, d0-, d1+, d1-, ...]
+    assert c.tolist() == [[3, 0, 0, 1, 0, 0, 10, 0]]
+
+
+def test_delta_encoder_first_sample_is_sent_as_is_and_state_carries():
+    enc = Encoder("delta", 2, 5, theta=0.1)
+    x = np.array([[0.35, 0.0], [0.56, -0.2], [0.56, -0.2]])
+    r = enc.encode(x).reshape(3, 5, 4).sum(1)
+    assert r.tolist() == [[3, 0, 0, 0], [2, 0, 0, 2], [0, 0, 0, 0]]
+    enc.reset()
+    one_by_one = np.vstack([enc.encode(xi) for xi in x])
+    enc.reset()
+    assert np.array_equal(one_by_one, enc.encode(x))
+
+
+def test_rate_encoder_is_seeded_and_direct_encoder_injects_values():
+    a = Encoder("rate", 3, 8, rate_gain=0.5, seed=4).encode(np.ones((20, 3)))
+    b = Encoder("rate", 3, 8, rate_gain=0.5, seed=4).encode(np.ones((20, 3)))
+    assert np.array_equal(a, b) and 0.3 < a[:, 0::2].mean() < 0.7 and a[:, 1::2].sum() == 0
+    d = Encoder("direct", 2, 3).encode(np.array([[0.5, -2.0]]))
+    assert d.tolist() == [[0.5, 0.0, 0.0, 2.0]] * 3
+
+
+@settings(max_examples=20)
+@given(st.sampled_from(["lasso", "", "Delta"]))
+def test_unknown_encoding_is_a_user_error(kind):
+    with pytest.raises(NircError, match="unknown encoding"):
+        Encoder(kind, 2, 5)
+
+
+def test_bad_theta_is_a_user_error():
+    with pytest.raises(NircError, match="θ"):
+        Encoder("delta", 2, 5, theta=[0.1, 0.0])
