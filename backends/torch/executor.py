@@ -153,7 +153,10 @@ class TorchExecutor:
 
     # -- construction ------------------------------------------------------------------------------
     def _t(self, a, dtype: torch.dtype | None = None) -> torch.Tensor:
-        return torch.as_tensor(np.asarray(a), dtype=dtype or self.dtype, device=self.device)
+        a = np.asarray(a)
+        if not a.flags.writeable:  # e.g. a broadcast view: torch wants memory it may own
+            a = a.copy()
+        return torch.as_tensor(a, dtype=dtype or self.dtype, device=self.device)
 
     def _pop(self, name: str, info: dict) -> _Pop:
         b = f"populations/{name}"

@@ -42,13 +42,26 @@ def _fits(idx: np.ndarray, incoming: list[np.ndarray], chip) -> bool:
     return syn <= chip.max_synapses_per_core and axons <= chip.max_input_axons
 
 
-def bisect_until_fits(idx: np.ndarray, w_rec, rate, incoming, chip, seed: int = 0) -> list[np.ndarray]:
-    if len(idx) <= 1 or _fits(idx, incoming, chip):
+def split_until_fits(idx: np.ndarray, w_rec, rate, incoming, chip, seed: int = 0, parts: int | None = None
+                     ) -> list[np.ndarray]:
+    """Split ``idx`` into ``parts`` (default ⌈size / max neurons per core⌉) traffic-aware pieces by
+    recursive Kernighan–Lin bisection with size-preserving swaps; a piece that still breaks a
+    core limit (synapses, input axons) is split further."""
+    if parts is None:
+        parts = max(1, -(-len(idx) // chip.max_neurons_per_core))
+    if len(idx) <= 1 or (parts == 1 and _fits(idx, incoming, chip)):
         return [idx]
-    a, b = nx.community.kernighan_lin_bisection(_traffic_graph(idx, w_rec, rate), weight="weight", seed=seed)
+    parts = max(parts, 2)
+    k_a = parts // 2
+    size_a = int(round(len(idx) * k_a / parts))
+    g = _traffic_graph(idx, w_rec, rate)
+    init = (set(idx[:size_a].tolist()), set(idx[size_a:].tolist()))  # index order ≈ grid order: local
+    a, b = nx.community.kernighan_lin_bisection(g, partition=init, weight="weight", seed=seed)
     a, b = np.array(sorted(a)), np.array(sorted(b))
-    return bisect_until_fits(a, w_rec, rate, incoming, chip, seed) + bisect_until_fits(b, w_rec, rate, incoming,
-                                                                                       chip, seed)
+    if len(a) != size_a:  # networkx does not promise to return the halves in the order given
+        a, b = b, a
+    return (split_until_fits(a, w_rec, rate, incoming, chip, seed, k_a)
+            + split_until_fits(b, w_rec, rate, incoming, chip, seed, parts - k_a))
 
 
 class Partition:
@@ -64,7 +77,7 @@ class Partition:
             rec = [c.weight for c in g.incoming(p.name) if c.src == p.name]
             w_rec = sum(rec) if rec else None
             rate = ctx.calibration.get(p.name, {}).get("spike_counts", np.zeros(p.size)).astype(np.float64)
-            parts = bisect_until_fits(np.arange(p.size), w_rec, rate, incoming, ctx.chip)
+            parts = split_until_fits(np.arange(p.size), w_rec, rate, incoming, ctx.chip)
             core = np.empty(p.size, dtype=np.int64)
             for k, part in enumerate(parts):
                 core[part] = next_core + k

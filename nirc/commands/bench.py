@@ -1,0 +1,172 @@
+"""`nirc bench`: throughput of every backend (single stream and batched, default and 10,000-neuron
+liquids, with peak memory), liquid feature-extraction throughput, and closed-loop latency.
+
+Every figure is measured here and now; each case runs in a fresh worker process so that its
+peak resident memory (ru_maxrss) is its own. Nothing is compared with a hard-coded result except
+the Lava reference the design quotes, which is printed as such (not measured here).
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import resource
+import sys
+import time
+import traceback
+
+import numpy as np
+
+LAVA_REFERENCE_STEPS_PER_S = 350.0  # DESIGN §5/issue 5: Lava's bit-accurate Python sim, 90–200 neurons, upper end
+INPUT_RATE = 0.1
+
+
+def synthetic_liquid_graph(neurons: int, channels: int = 42, seed: int = 0, target_fanin: float = 12.0):
+    """A liquid of the design's kind for benchmarking: grid positions, E/I split, connection
+    probability C·exp(−D/λ) drawn row by row (sparse) so that 10,000 neurons fit in memory."""
+    import scipy.sparse as sp
+
+    from models.liquid import LiquidConfig, grid_positions
+    from nirc.ir import Connection, Discretization, Graph, InputNode, OutputNode, Population
+
+    cfg = LiquidConfig(neurons=neurons, seed=seed)
+    rng = np.random.default_rng(seed)
+    pos = grid_positions(neurons)
+    inhib = rng.random(neurons) < cfg.inhibitory_fraction
+    rows, cols, vals = [], [], []
+    c = {(False, False): cfg.c_ee, (False, True): cfg.c_ei, (True, False): cfg.c_ie, (True, True): cfg.c_ii}
+    mag = {(False, False): cfg.w_ee, (False, True): cfg.w_ei, (True, False): cfg.w_ie, (True, True): cfg.w_ii}
+    cmat = np.array([[c[(a, b)] for b in (False, True)] for a in (False, True)])  # [pre_inh, post_inh]
+    wmat = np.array([[mag[(a, b)] for b in (False, True)] for a in (False, True)])
+    chunk = 512
+    for s in range(0, neurons, chunk):
+        post = np.arange(s, min(neurons, s + chunk))
+        d = np.linalg.norm(pos[post][:, None, :] - pos[None, :, :], axis=-1)
+        prob = np.clip(cmat[inhib[None, :].astype(int), inhib[post][:, None].astype(int)] * np.exp(-d / cfg.lam), 0, 1)
+        r, k = np.nonzero(rng.random(prob.shape) < prob)
+        w = wmat[inhib[k].astype(int), inhib[post[r]].astype(int)] * rng.uniform(0.5, 1.5, len(r))
+        rows.append(post[r])
+        cols.append(k)
+        vals.append(np.where(inhib[k], -w, w))
+    w_rec = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                          shape=(neurons, neurons)).toarray()
+    w_in = ((rng.random((neurons, channels)) < cfg.p_input) & ~inhib[:, None]) * cfg.w_in * rng.uniform(
+        0.5, 1.5, (neurons, channels))
+    return Graph(
+        inputs={"input": InputNode("input", channels)},
+        populations={"liquid": Population("liquid", neurons, cfg.delta_i, cfg.delta_v, cfg.v_th, cfg.bias)},
+        connections={"input_to_liquid": Connection("input_to_liquid", "input", "liquid", w_in),
+                     "liquid_to_liquid": Connection("liquid_to_liquid", "liquid", "liquid", w_rec)},
+        outputs={"counts": OutputNode("counts", "liquid")},
+        discretization=Discretization(dt=1e-3, steps_per_sample=10),
+    )
+
+
+def _case(target: str, neurons: int, steps: int, batch: int, out) -> None:
+    try:
+        from backends.registry import load_executor
+        from nirc.compiler import compile_graph
+
+        g = synthetic_liquid_graph(neurons)
+        t0 = time.perf_counter()
+        art = compile_graph(g, target)
+        compile_s = time.perf_counter() - t0
+        ex = load_executor(art)
+        rng = np.random.default_rng(0)
+        raster = (rng.random((steps, 42)) < INPUT_RATE).astype(np.uint8)
+        if batch > 1:
+            if not hasattr(ex, "run_batch"):
+                out.put({"skipped": f"{target} has no batched mode"})
+                return
+            rasters = np.broadcast_to(raster, (batch, *raster.shape)).copy()
+            ex.run_batch(rasters[:, :10])
+            t0 = time.perf_counter()
+            ex.run_batch(rasters)
+            wall = time.perf_counter() - t0
+        else:
+            ex.run_raster(raster[:10])
+            t0 = time.perf_counter()
+            ex.run_raster(raster)
+            wall = time.perf_counter() - t0
+        rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        out.put({"steps_per_s": steps * batch / wall, "stream_steps_per_s": steps / wall, "wall_s": wall,
+                 "compile_s": compile_s, "peak_rss_mb": rss, "spikes": int(ex.counters.spikes)})
+    except Exception as e:  # a missing or broken backend is reported, not fatal to the table
+        out.put({"error": f"{type(e).__name__}: {e}", "trace": traceback.format_exc(limit=3)})
+
+
+def run_case(target: str, neurons: int, steps: int, batch: int = 1, timeout: float = 600) -> dict:
+    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+    q = ctx.Queue()
+    p = ctx.Process(target=_case, args=(target, neurons, steps, batch, q))
+    p.start()
+    try:
+        res = q.get(timeout=timeout)
+    except Exception:
+        res = {"error": f"timed out after {timeout:.0f} s"}
+    p.join(5)
+    if p.is_alive():
+        p.kill()
+    return {"target": target, "neurons": neurons, "batch": batch, "steps": steps, **res}
+
+
+def feature_throughput(samples: int = 2000) -> dict:
+    """Liquid feature extraction (training path): samples per second on the default liquid."""
+    from models.lsm import TrainConfig, liquid_counts, liquid_network
+    from models.liquid import build_liquid
+    from nirc.encoding import Encoder
+
+    cfg = TrainConfig()
+    rng = np.random.default_rng(0)
+    x = np.cumsum(rng.normal(0, 0.05, (samples, 21)), axis=0)
+    enc = Encoder("delta", 21, cfg.steps, np.full(21, 0.01))
+    liq = build_liquid(cfg.liquid, enc.channels)
+    net = liquid_network(liq, cfg.liquid, enc.channels)
+    t0 = time.perf_counter()
+    liquid_counts(net, enc, x, np.zeros(samples, dtype=int), cfg.steps)
+    wall = time.perf_counter() - t0
+    return {"samples": samples, "neurons": cfg.liquid.neurons, "steps_per_sample": cfg.steps,
+            "samples_per_s": samples / wall}
+
+
+def run_bench_command(a) -> None:
+    quick = bool(getattr(a, "quick", False))
+    steps_small, steps_big = (500, 50) if quick else (5000, 300)
+    results = {"backends": [], "machine": {"cpus": mp.cpu_count()}}
+    cases = [(t, 128, steps_small, 1) for t in ("numpy", "torch", "onnx", "fixedpoint")]
+    cases += [("torch", 128, steps_small // 5, 64)]
+    cases += [(t, 10_000, steps_big, 1) for t in ("numpy", "torch", "fixedpoint")]
+    if not quick:
+        cases += [("torch", 10_000, steps_big // 5, 16)]
+    print(f"{'target':12s} {'neurons':>8s} {'batch':>6s} {'steps/s':>12s} {'per stream':>11s} {'peak MB':>8s}")
+    for t, n, s, b in cases:
+        r = run_case(t, n, s, b)
+        results["backends"].append(r)
+        if "error" in r or "skipped" in r:
+            print(f"{t:12s} {n:8d} {b:6d}   {r.get('error') or r.get('skipped')}")
+        else:
+            print(f"{t:12s} {n:8d} {b:6d} {r['steps_per_s']:12.0f} {r['stream_steps_per_s']:11.0f} "
+                  f"{r['peak_rss_mb']:8.0f}")
+        sys.stdout.flush()
+    fp = [r for r in results["backends"] if r["target"] == "fixedpoint" and r["neurons"] == 128 and "steps_per_s" in r]
+    if fp:
+        ratio = fp[0]["steps_per_s"] / LAVA_REFERENCE_STEPS_PER_S
+        results["fixedpoint_vs_lava_reference"] = ratio
+        print(f"fixed point, 128 neurons: {fp[0]['steps_per_s']:.0f} steps/s = {ratio:.0f}x the Lava reference "
+              f"({LAVA_REFERENCE_STEPS_PER_S:.0f} steps/s, quoted by the design, not measured here; target ≥ 100x)")
+    ft = feature_throughput(500 if quick else 2000)
+    results["feature_extraction"] = ft
+    print(f"liquid feature extraction: {ft['samples_per_s']:.0f} samples/s ({ft['neurons']} neurons, "
+          f"T={ft['steps_per_sample']})")
+    try:
+        from runtime.bench import closed_loop_bench
+
+        results["closed_loop"] = closed_loop_bench(quick=quick)
+    except ImportError:
+        results["closed_loop"] = {"skipped": "runtime.bench not available"}
+    if a.json:
+        from nirc.cli import _write_json
+
+        _write_json(a.json, results)
+        print(f"wrote {a.json}")
+    _ = json

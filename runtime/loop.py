@@ -1,0 +1,313 @@
+"""The closed control loop of DESIGN §5: a feedforward controller drives the MuJoCo arm.
+
+Per control period k (100 Hz, t_k = k·10 ms):
+
+1. the desired state of the upcoming period, ``x_d[k] = (q_d(t_k), q̇_d(t_k), q̈_d[k])`` with
+   ``q̈_d[k] = (q̇_d(t_{k+1}) − q̇_d(t_k)) / 10 ms``: the same forward-difference convention as the
+   training data (there ``q̈[k]`` is the mean acceleration over the period in which ``τ[k]`` acted),
+   so the network is asked the inverse-dynamics question it was trained on;
+2. the feedforward ``τ_ff[k] = controller(x_d[k], τ_prev)``; for a compiled model that is
+   ``executor.step`` (encode, T chip steps, read out), the only thing timed as latency;
+3. ten 1 kHz physics steps of ``clip(τ_ff[k] + Kp·(q_d − q) + Kd·(q̇_d − q̇), ±effort)``
+   (:meth:`runtime.plant.Simulator.servo`, the PD term against the reference at each step, gains
+   from :meth:`runtime.plant.Plant.pd_gains`);
+4. the measured state at t_{k+1} and the previous torque for the next period:
+   ``--prev-torque applied`` (the paper's choice) feeds the mean applied torque over the period as
+   a torque sensor reports it, i.e. plus the profile's measurement noise (the training data's
+   torques carry the same noise; the ``nominal`` profile has none); ``feedforward`` feeds back
+   ``τ_ff[k]`` itself. Because the applied torque contains the PD term, feeding it back makes the
+   feedback accumulate from period to period like integral action; the report says whether the
+   loop stayed stable.
+
+At k = 0 there is no previous period: the previous torque is the nominal static gravity torque
+at the start pose, which holds the arm at rest there (the trajectory starts at rest).
+
+Instability stops the run (the result records why and when): a non-finite feedforward or state,
+a joint outside its range by more than :data:`LIMIT_MARGIN_RAD`, or torques clipped at the effort
+limits in every servo step for :data:`SATURATION_STOP_S` seconds in a row.
+
+The reference (trajectory, needed torque, nominal RNEA, sensor noise) is computed once per run
+and shared by every controller compared on it. The trajectory stream of ``seed`` is distinct from
+the one ``nirc data --seed`` uses (:data:`RUN_STREAM`), so a run never replays a training
+trajectory.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import astuple, dataclass, field
+
+import numpy as np
+
+from nirc.energy import Counters
+from nirc.errors import NircError
+from runtime.collect import _progress
+from runtime.plant import CONTROL_DT, SIM_DT, SUBSTEPS, Plant
+from runtime.trajectory import ReachingTrajectory, plant_reaching
+
+PREV_TORQUE_MODES = ("applied", "feedforward")
+RUN_STREAM = 0x6E697263  # spawn key of the run's random streams ("nirc"); data collection uses 0 and 1
+LIMIT_MARGIN_RAD = 0.1  # a joint this far outside its URDF range counts as a runaway (soft limits give a bit)
+SATURATION_STOP_S = 0.5  # fully saturated servo for this long in a row: the controller has lost the arm
+MAX_SECONDS = 24 * 3600.0
+COUNTER_FIELDS = tuple(Counters.__dataclass_fields__)
+
+
+@dataclass
+class Reference:
+    """The desired motion of one run, sampled for the controllers, plus what is shared between them.
+
+    K = ``steps`` control periods. Rows of the control-rate arrays are periods; ``q_ctrl`` has K+1
+    rows (t_0 .. t_K) so that the state after the last period can be compared too.
+    """
+
+    plant: Plant
+    trajectory: ReachingTrajectory
+    seed: int
+    steps: int
+    x: np.ndarray  # [K, 3·dof] desired (q, q̇, forward-difference q̈) fed to the controller
+    q_ctrl: np.ndarray  # [K+1, dof] desired q at t_0 .. t_K
+    q_fine: np.ndarray  # [K·SUBSTEPS, dof] servo references at 1 kHz
+    qd_fine: np.ndarray
+    needed: np.ndarray  # [K, dof] mean MuJoCo inverse-dynamics torque over each period
+    rnea: np.ndarray  # [K, dof] nominal RNEA at x (the baseline feedforward)
+    noise: np.ndarray  # [K, dof] torque-sensor noise added to the measured applied torque
+    tau_start: np.ndarray  # [dof] previous torque at k = 0: nominal gravity at the start pose
+    kp: np.ndarray = field(repr=False, default=None)
+    kd: np.ndarray = field(repr=False, default=None)
+
+    @property
+    def seconds(self) -> float:
+        return self.steps * CONTROL_DT
+
+
+def control_steps(seconds: float) -> int:
+    """Control periods in ``seconds`` of simulated time (rounded; at least one)."""
+    s = float(seconds)
+    if not np.isfinite(s) or s <= 0:
+        raise NircError(f"--seconds {seconds} must be a positive duration")
+    if s > MAX_SECONDS:
+        raise NircError(f"--seconds {seconds} is too long (limit {MAX_SECONDS:.0f} s)")
+    return max(1, int(round(s / CONTROL_DT)))
+
+
+def make_reference(plant: Plant, seconds: float, seed: int = 0, omega: float | None = None) -> Reference:
+    """Draw the run's trajectory from ``seed`` and precompute everything that does not depend on the
+    controller: desired inputs, 1 kHz servo references, needed torque, nominal RNEA, sensor noise."""
+    k_steps = control_steps(seconds)
+    seed = int(seed)
+    if seed < 0:
+        raise NircError(f"--seed {seed} must be >= 0")
+    traj_ss, noise_ss = (np.random.SeedSequence(seed, spawn_key=(RUN_STREAM, i)) for i in (0, 1))
+    # one extra period: the last period's q̈ needs q̇_d(t_K), and tracking is scored at t_K
+    traj = plant_reaching(plant, (k_steps + 1) * CONTROL_DT, np.random.default_rng(traj_ss))
+    t_fine = np.arange(k_steps * SUBSTEPS + 1) * SIM_DT
+    q_f, qd_f, qdd_f = traj.sample(t_fine)
+    q_c, qd_c = q_f[::SUBSTEPS], qd_f[::SUBSTEPS]  # t_0 .. t_K
+    qdd_c = (qd_c[1:] - qd_c[:-1]) / CONTROL_DT
+    x = np.concatenate([q_c[:-1], qd_c[:-1], qdd_c], axis=1)
+    # The torque the plant needs over period k is the mean of its inverse dynamics along the desired
+    # motion at the servo instants: the counterpart of the logged (mean applied) torque.
+    n_f = k_steps * SUBSTEPS
+    needed_f = plant.inverse_dynamics_mujoco(q_f[:n_f], qd_f[:n_f], qdd_f[:n_f])
+    needed = needed_f.reshape(k_steps, SUBSTEPS, plant.dof).mean(1)
+    dof = plant.dof
+    rnea = plant.rnea(x[:, :dof], x[:, dof:2 * dof], x[:, 2 * dof:])
+    rnea = np.atleast_2d(rnea)
+    noise = np.random.default_rng(noise_ss).standard_normal((k_steps, dof)) * plant.tau_noise_std
+    kp, kd = plant.pd_gains(omega)
+    return Reference(plant=plant, trajectory=traj, seed=seed, steps=k_steps, x=x, q_ctrl=q_c,
+                     q_fine=q_f[:n_f], qd_fine=qd_f[:n_f], needed=needed, rnea=rnea, noise=noise,
+                     tau_start=np.asarray(plant.gravity(q_c[0]), dtype=np.float64), kp=kp, kd=kd)
+
+
+# ------------------------------------------------------------------------------------ controllers
+class Controller:
+    """A feedforward source: ``__call__(k, x_desired, prev_tau) -> τ_ff`` once per control period."""
+
+    name = "controller"
+    timed = False  # whether the call is a model evaluation whose latency the report gives
+
+    def reset(self) -> None:  # noqa: B027 - optional hook
+        """Called once before a run."""
+
+    def __call__(self, k: int, x: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def counters(self) -> Counters | None:
+        """Event counters since :meth:`reset` (spiking controllers only)."""
+        return None
+
+
+class TableController(Controller):
+    """A precomputed feedforward per period (nominal RNEA, or zeros for PD only)."""
+
+    def __init__(self, name: str, table: np.ndarray):
+        self.name = name
+        self.table = np.asarray(table, dtype=np.float64)
+
+    def __call__(self, k: int, x: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
+        return self.table[k]
+
+
+class ExecutorController(Controller):
+    """A compiled model: any backend's executor (``backends.registry.load_executor``)."""
+
+    timed = True
+
+    def __init__(self, executor, name: str | None = None):
+        self.executor = executor
+        self.name = name or str(getattr(executor, "target", "model"))
+
+    def reset(self) -> None:
+        # neuron state and encoder history from a previous run must not leak into this one
+        self.executor.reset()
+        self.executor.reset_counters()
+
+    def __call__(self, k: int, x: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
+        return np.asarray(self.executor.step(x, prev_tau), dtype=np.float64)
+
+    def counters(self) -> Counters:
+        return self.executor.counters
+
+
+def pd_only(ref: Reference) -> TableController:
+    return TableController("pd_only", np.zeros_like(ref.needed))
+
+
+def nominal_rnea(ref: Reference) -> TableController:
+    return TableController("rnea", ref.rnea)
+
+
+# ------------------------------------------------------------------------------------ the loop
+@dataclass
+class LoopResult:
+    """What one run did. Arrays have the planned length; rows after a stop are NaN."""
+
+    name: str
+    prev_torque: str
+    steps: int  # control periods completed
+    q: np.ndarray  # [K+1, dof] measured at t_0 .. t_K
+    qd: np.ndarray
+    tau_ff: np.ndarray  # [K, dof]
+    tau_applied: np.ndarray  # [K, dof] mean applied (clipped) torque per period
+    latency_s: np.ndarray  # [steps] seconds per controller call (timed controllers only, else empty)
+    step_counters: np.ndarray | None  # [steps, len(COUNTER_FIELDS)] events per period, spiking only
+    counters: Counters | None  # totals over the run
+    saturations: int  # servo steps with any joint clipped
+    wall_s: float  # wall time of the whole loop
+    stopped: dict | None  # {"reason", "at_s"} when instability ended the run early
+
+    @property
+    def stable(self) -> bool:
+        return self.stopped is None
+
+
+def run_loop(ref: Reference, ctrl: Controller, prev_torque: str = "applied", progress: bool = False,
+             clock: Callable[[], float] = time.perf_counter) -> LoopResult:
+    """Drive ``ref.plant`` along ``ref`` with ``ctrl``'s feedforward plus the 1 kHz PD servo."""
+    if prev_torque not in PREV_TORQUE_MODES:
+        raise NircError(f"--prev-torque {prev_torque!r}: valid values are {', '.join(PREV_TORQUE_MODES)}")
+    plant = ref.plant
+    dof, n = plant.dof, ref.steps
+    lo = plant.q_lower - LIMIT_MARGIN_RAD
+    hi = plant.q_upper + LIMIT_MARGIN_RAD
+    sat_stop = max(1, int(round(SATURATION_STOP_S / CONTROL_DT)))
+    feed_applied = prev_torque == "applied"
+    q = np.full((n + 1, dof), np.nan)
+    qd = np.full((n + 1, dof), np.nan)
+    tau_ff = np.full((n, dof), np.nan)
+    tau_app = np.full((n, dof), np.nan)
+    lat = np.zeros(n)
+    snaps: list[tuple] | None = None
+
+    sim = plant.simulator()
+    sim.reset(ref.q_ctrl[0])
+    q[0], qd[0] = sim.q, sim.qd
+    ctrl.reset()
+    if ctrl.counters() is not None:
+        snaps = [astuple(ctrl.counters())]
+    prev = ref.tau_start.copy()
+    stopped = None
+    sat_run = 0
+    done = calls = 0
+    bar = _progress(n, f"nirc run {ctrl.name}", progress)
+    if bar is not None:
+        bar.unit = "step"
+    t_start = clock()
+    for k in range(n):
+        x = ref.x[k]
+        t0 = clock()
+        ff = ctrl(k, x, prev)
+        lat[k] = clock() - t0
+        calls = k + 1
+        if snaps is not None:
+            snaps.append(astuple(ctrl.counters()))
+        tau_ff[k] = ff
+        if not np.all(np.isfinite(ff)):
+            stopped = _stop("the controller produced a non-finite feedforward torque", k * CONTROL_DT)
+            break
+        s = slice(k * SUBSTEPS, (k + 1) * SUBSTEPS)
+        sat_before = sim.saturations
+        applied = sim.servo(ff, ref.q_fine[s], ref.qd_fine[s], ref.kp, ref.kd)
+        tau_app[k] = applied
+        qk, qdk = sim.data.qpos, sim.data.qvel
+        q[k + 1], qd[k + 1] = qk, qdk
+        done = k + 1
+        t_now = (k + 1) * CONTROL_DT
+        if not (np.all(np.isfinite(qk)) and np.all(np.isfinite(qdk))):
+            stopped = _stop("the simulation diverged (non-finite joint state)", t_now)
+            break
+        out = np.flatnonzero((qk < lo) | (qk > hi))
+        if out.size:
+            j = int(out[0])
+            stopped = _stop(f"joint {plant.joint_names[j]} reached {float(qk[j]):.3f} rad, more than "
+                            f"{LIMIT_MARGIN_RAD} rad outside its range [{plant.q_lower[j]:.3f}, "
+                            f"{plant.q_upper[j]:.3f}]", t_now)
+            break
+        sat_run = sat_run + 1 if sim.saturations - sat_before == SUBSTEPS else 0
+        if sat_run >= sat_stop:
+            stopped = _stop(f"torque saturated at the effort limits in every servo step for "
+                            f"{sat_run * CONTROL_DT:.2f} s", t_now)
+            break
+        prev = applied + ref.noise[k] if feed_applied else ff
+        if bar is not None and done % 25 == 0:
+            bar.update(25)
+    wall = clock() - t_start
+    if bar is not None:
+        bar.update(done - bar.n)
+        bar.close()
+    step_counters = None if snaps is None else np.diff(np.asarray(snaps, dtype=np.int64), axis=0)
+    return LoopResult(name=ctrl.name, prev_torque=prev_torque, steps=done, q=q, qd=qd, tau_ff=tau_ff,
+                      tau_applied=tau_app, latency_s=lat[:calls] if ctrl.timed else np.zeros(0),
+                      step_counters=step_counters, counters=_copy(ctrl), saturations=int(sim.saturations),
+                      wall_s=float(wall), stopped=stopped)
+
+
+def _copy(ctrl: Controller) -> Counters | None:
+    c = ctrl.counters()
+    return None if c is None else Counters(**c.as_dict())
+
+
+def _stop(reason: str, at_s: float) -> dict:
+    return {"reason": reason, "at_s": round(float(at_s), 6)}
+
+
+__all__ = [
+    "COUNTER_FIELDS",
+    "LIMIT_MARGIN_RAD",
+    "PREV_TORQUE_MODES",
+    "RUN_STREAM",
+    "SATURATION_STOP_S",
+    "Controller",
+    "ExecutorController",
+    "LoopResult",
+    "Reference",
+    "TableController",
+    "control_steps",
+    "make_reference",
+    "nominal_rnea",
+    "pd_only",
+    "run_loop",
+]

@@ -1,0 +1,162 @@
+"""Rebuild the shipped default models ``models/pretrained/{icub,baxter}.pt`` deterministically.
+
+For each plant this does what these commands do, through the Python APIs::
+
+    nirc data  --plant P --seed 0 -o P.npz          # default profile and size
+    nirc train P.npz --seed 0 -o models/pretrained/P.pt
+
+(the training recipe is whatever ``models.lsm.TrainConfig`` defaults to when the tool runs), then
+scores the model on the dataset's test split with the numpy backend (``nirc eval``) and writes a
+JSON sidecar ``P.json`` plus ``README.md`` recording how each file was made: seeds, sizes, the
+equivalent commands, validation and test nMSE beside the trivial baselines, versions and the
+file's SHA-256. Run from the repository root::
+
+    python tools/make_pretrained.py [--plant icub|baxter] [--out models/pretrained]
+
+Same code and library versions → same files (the data is bit-identical per seed; the readout
+is trained on CPU from a fixed seed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import platform
+import sys
+import time
+from argparse import Namespace
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:  # run as a script from a checkout
+    sys.path.insert(0, str(REPO))
+
+DATA_SEED = 0
+TRAIN_SEED = 0
+PROFILE = "default"
+MAX_BYTES = 2 * 2**20  # shipped files stay small (package data)
+PLANTS = ("icub", "baxter")
+
+
+def train_args(seed: int) -> Namespace:
+    """The argument namespace `nirc train DATA --seed S` produces (so the recipe is the CLI's)."""
+    return Namespace(encoding="delta", neurons=None, steps=None, epochs=None, no_prev_torque=False, search=None,
+                     particles=8, iterations=8, workers=None, seed=seed)
+
+
+def build(plant: str, out_dir: Path, progress: bool = True) -> dict:
+    """Collect, train, save ``<plant>.pt`` and return its provenance record."""
+    import numpy as np
+    import torch
+
+    import nirc
+    from models.lsm import train_lsm
+    from models.train_cli import calibration_raster, config_from_args
+    from nirc.commands.evaluate import evaluate
+    from nirc.compiler import compile_file
+    from nirc.modelfile import save_model
+    from runtime.collect import collect_dataset
+
+    t0 = time.perf_counter()
+    ds = collect_dataset(plant, seed=DATA_SEED, profile=PROFILE, progress=progress)
+    cfg = config_from_args(train_args(TRAIN_SEED))
+    model = train_lsm(ds, cfg, progress=progress)
+    model["calibration"] = {"raster": calibration_raster(model, ds)}
+    # wall-clock figures would make the file differ from run to run
+    for k in ("feature_seconds", "train_seconds"):
+        model["history"].pop(k, None)
+    path = out_dir / f"{plant}.pt"
+    save_model(path, model)
+    size = path.stat().st_size
+    if size > MAX_BYTES:
+        raise SystemExit(f"{path}: {size} bytes exceeds the {MAX_BYTES}-byte budget for shipped models")
+    ev = evaluate(compile_file(str(path), "numpy"), ds)
+    h = model["history"]
+    c = model["config"]
+    return {
+        "file": path.name,
+        "bytes": size,
+        "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+        "plant": plant,
+        "commands": [f"nirc data --plant {plant} --seed {DATA_SEED} --profile {PROFILE} -o {plant}.npz",
+                     f"nirc train {plant}.npz --seed {TRAIN_SEED} -o {plant}.pt"],
+        "data": {"profile": PROFILE, "seed": DATA_SEED, "samples": ds.n, "train_end": ds.train_end,
+                 "dt": float(ds.dt)},
+        "train": {"seed": TRAIN_SEED, "encoding": c["encoding"], "steps_per_sample": c["steps"],
+                  "neurons": c["liquid"]["neurons"], "hidden": c["readout"]["hidden"],
+                  "prev_torque": c["readout"]["prev_torque"], "residual": c["readout"]["residual"],
+                  "epochs": c["epochs"], "best_epoch": h.get("best_epoch"), "lr": c["lr"]},
+        "validation_nmse_mean": h["val_nmse_mean"],
+        "validation_nmse": h["val_nmse"],
+        "test_nmse_mean": ev["nmse_mean"],
+        "test_nmse": ev["nmse"],
+        "test_baselines_nmse_mean": {k: v["nmse_mean"] for k, v in ev["baselines"].items()
+                                     if isinstance(v, dict) and "nmse_mean" in v},
+        "beats_best_trivial": bool(ev["beats_best_trivial"]),
+        "mean_spikes_per_sample": h.get("mean_spikes_per_sample"),
+        "versions": {"nirc": nirc.__version__, "python": platform.python_version(), "numpy": np.__version__,
+                     "torch": torch.__version__},
+        "build_seconds": round(time.perf_counter() - t0, 1),
+    }
+
+
+def write_readme(out_dir: Path, records: dict[str, dict]) -> None:
+    lines = [
+        "# Shipped default models",
+        "",
+        "`nirc run --plant P` without a model runs `P.pt` from this folder (compiled for `--target` on",
+        "the fly). Rebuild them with `python tools/make_pretrained.py` (deterministic: fixed seeds);",
+        "each `P.json` sidecar records how its file was made.",
+        "",
+        "| plant | neurons | T | readout | data (seed, samples, train) | val nMSE | test nMSE | "
+        "persistence | extrapolation | nominal RNEA | size |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for plant, r in records.items():
+        b = r["test_baselines_nmse_mean"]
+        t = r["train"]
+        lines.append(
+            f"| {plant} | {t['neurons']} | {t['steps_per_sample']} | MLP {t['hidden']}, prev torque "
+            f"{'on' if t['prev_torque'] else 'off'}{', residual' if t['residual'] else ''} | "
+            f"{r['data']['seed']}, {r['data']['samples']}, {r['data']['train_end']} | "
+            f"{r['validation_nmse_mean']:.5f} | {r['test_nmse_mean']:.5f} | "
+            f"{b.get('persistence', float('nan')):.5f} | {b.get('extrapolation', float('nan')):.5f} | "
+            f"{b.get('nominal_rnea', float('nan')):.4f} | {r['bytes'] / 1024:.0f} KiB |")
+    lines += ["", "How each was made (equivalent commands):", ""]
+    for plant, r in records.items():
+        lines += [f"* {plant}: `" + " && ".join(r["commands"]) + "`"]
+    lines += ["", "Test nMSE is `nirc eval` on the numpy target over the dataset's test split (the part of the",
+              "trajectory after `train_end`, never trained on). `nirc run` drives a different trajectory from",
+              "the training one for any seed (see runtime/loop.py).", ""]
+    (out_dir / "README.md").write_text("\n".join(lines))
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--plant", choices=PLANTS, default=None, help="only this plant (default: both)")
+    p.add_argument("--out", default=str(REPO / "models" / "pretrained"))
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    a = p.parse_args(argv)
+    out_dir = Path(a.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    records = {}
+    for plant in (a.plant,) if a.plant else PLANTS:
+        r = build(plant, out_dir, progress=not a.quiet)
+        (out_dir / f"{plant}.json").write_text(json.dumps(r, indent=2) + "\n")
+        print(f"wrote {out_dir / r['file']}: {r['train']['neurons']} neurons, {r['bytes'] / 1024:.0f} KiB, "
+              f"val nMSE {r['validation_nmse_mean']:.5f}, test nMSE {r['test_nmse_mean']:.5f} "
+              f"(persistence {r['test_baselines_nmse_mean'].get('persistence', float('nan')):.5f}) "
+              f"[{r['build_seconds']} s]")
+        records[plant] = r
+    # the README describes every shipped file, also those not rebuilt this time
+    for plant in PLANTS:
+        side = out_dir / f"{plant}.json"
+        if plant not in records and side.is_file():
+            records[plant] = json.loads(side.read_text())
+    write_readme(out_dir, {k: records[k] for k in PLANTS if k in records})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
