@@ -122,7 +122,8 @@ class _Builder:
 
     def op(self, op_type: str, *inputs: str, out: str | None = None, **attrs) -> str:
         name = out or self.fresh(op_type.lower())
-        self.nodes.append(helper.make_node(op_type, list(inputs), [name], name=self.fresh(f"n_{op_type}"), **attrs))
+        node = helper.make_node(op_type, list(inputs), [name], name=self.fresh(f"n_{op_type}"), **attrs)
+        self.nodes.append(node)
         return name
 
 
@@ -143,7 +144,8 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
     state = {e.key: f"state/{e.key}" for e in spec}
     graph_inputs = [helper.make_tensor_value_info(f"input/{n}", TensorProto.DOUBLE, [T, int(i["size"])])
                     for n, i in m["inputs"].items()]
-    graph_inputs += [helper.make_tensor_value_info(f"state/{e.key}", _DT[e.dtype], list(e.shape)) for e in spec]
+    graph_inputs += [helper.make_tensor_value_info(f"state/{e.key}", _DT[e.dtype], list(e.shape))
+                     for e in spec]
     host = m.get("host") if readout else None
     if host and needs_prev_tau(art):
         graph_inputs.append(helper.make_tensor_value_info("prev_tau", TensorProto.DOUBLE, [int(host["dof"])]))
@@ -164,12 +166,13 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
         if src in m["inputs"]:
             last = g.op("Unsqueeze", state[f"last/{src}"], ax0)
             if T > 1:
-                head = g.op("Slice", f"input/{src}", g.const([0], "int64", "s0"), g.const([T - 1], "int64", "s1"),
-                            ax0)
+                head = g.op("Slice", f"input/{src}", g.const([0], "int64", "s0"),
+                            g.const([T - 1], "int64", "s1"), ax0)
                 prev = g.op("Concat", last, head, axis=0)
             else:
                 prev = last
-            drive[dst] = acc(drive[dst], g.op("MatMul", prev, g.const(np.ascontiguousarray(w.T), hint=f"w_{c}")))
+            wt = g.const(np.ascontiguousarray(w.T), hint=f"w_{c}")
+            drive[dst] = acc(drive[dst], g.op("MatMul", prev, wt))
         else:
             recurrent.append((c, src, dst, g.const(w, hint=f"w_{c}")))
         b = art.arrays.get(f"connections/{c}/bias")
@@ -177,7 +180,8 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
             tk = g.op("Add", state["t"], g.const(np.arange(T), "int64", "k"))
             on = g.op("Unsqueeze", g.op("Cast", g.op("Greater", tk, g.const(0, "int64", "zero")),
                                         to=TensorProto.DOUBLE), g.const([1], "int64", "axes1"))
-            drive[dst] = acc(drive[dst], g.op("Mul", on, g.const(np.asarray(b, np.float64)[None], hint=f"b_{c}")))
+            bias = g.const(np.asarray(b, np.float64)[None], hint=f"b_{c}")
+            drive[dst] = acc(drive[dst], g.op("Mul", on, bias))
 
     params = {}
     for p, info in m["populations"].items():
@@ -211,9 +215,11 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
                 free = g.op("LessOrEqual", r_cur[p], zero_i)
                 v_new = g.op("Mul", v_new, g.op("Cast", free, to=TensorProto.DOUBLE))
                 s = g.op("And", g.op("Greater", v_new, q["v_th"]), free)
-                r_new = g.op("Add", g.op("Sub", r_cur[p], g.const(1, "int64", "one")),
-                             g.op("Mul", g.const(q["r"] + 1, "int64", "r1"), g.op("Cast", s, to=TensorProto.INT64)))
-                r_cur[p] = g.op("Mul", r_new, g.op("Cast", g.op("Greater", r_new, zero_i), to=TensorProto.INT64))
+                spiked = g.op("Cast", s, to=TensorProto.INT64)
+                restart = g.op("Mul", g.const(q["r"] + 1, "int64", "r1"), spiked)
+                r_new = g.op("Add", g.op("Sub", r_cur[p], g.const(1, "int64", "one")), restart)
+                positive = g.op("Cast", g.op("Greater", r_new, zero_i), to=TensorProto.INT64)
+                r_cur[p] = g.op("Mul", r_new, positive)
             else:
                 s = g.op("Greater", v_new, q["v_th"])
             v_cur[p] = g.op("Mul", v_new, g.op("Cast", g.op("Not", s), to=TensorProto.DOUBLE))
@@ -247,7 +253,8 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
         outputs += _readout(art, g, host, spikes, ax0)
     graph = helper.make_graph(g.nodes, f"nirc_{'sample' if readout else 'step'}_{T}", graph_inputs, outputs,
                               initializer=g.inits)
-    model = helper.make_model(graph, producer_name="nirc", opset_imports=[helper.make_opsetid("", ONNX_OPSET)])
+    model = helper.make_model(graph, producer_name="nirc",
+                              opset_imports=[helper.make_opsetid("", ONNX_OPSET)])
     model.ir_version = ONNX_IR_VERSION
     onnx.checker.check_model(model, full_check=True)
     return model
@@ -275,7 +282,8 @@ def _readout(art: Artifact, g: _Builder, host: dict, spikes: dict[str, list[str]
         if k < layers - 1:
             z = g.op("Relu", z)
     if host["residual"]:  # the MLP predicts the change of torque, in units of σ_Δ
-        g.op("Add", "prev_tau", g.op("Mul", z, g.const(art.array("host/delta_std"), hint="delta_std")), out="torque")
+        delta_std = g.const(art.array("host/delta_std"), hint="delta_std")
+        g.op("Add", "prev_tau", g.op("Mul", z, delta_std), out="torque")
     else:
         g.op("Add", g.op("Mul", z, tau_std), tau_mean, out="torque")
     return [helper.make_tensor_value_info("torque", TensorProto.DOUBLE, [dof]),

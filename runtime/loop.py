@@ -34,15 +34,16 @@ trajectory.
 
 from __future__ import annotations
 
+import sys
 import time
 from collections.abc import Callable
-from dataclasses import astuple, dataclass, field
+from dataclasses import dataclass, field
+from operator import attrgetter
 
 import numpy as np
 
 from nirc.energy import Counters
 from nirc.errors import NircError
-from runtime.collect import _progress
 from runtime.plant import CONTROL_DT, SIM_DT, SUBSTEPS, Plant
 from runtime.trajectory import ReachingTrajectory, plant_reaching
 
@@ -52,6 +53,7 @@ LIMIT_MARGIN_RAD = 0.1  # a joint this far outside its URDF range counts as a ru
 SATURATION_STOP_S = 0.5  # fully saturated servo for this long in a row: the controller has lost the arm
 MAX_SECONDS = 24 * 3600.0
 COUNTER_FIELDS = tuple(Counters.__dataclass_fields__)
+_snapshot = attrgetter(*COUNTER_FIELDS)  # ~10x cheaper than dataclasses.astuple, called every step
 
 
 @dataclass
@@ -113,13 +115,26 @@ def make_reference(plant: Plant, seconds: float, seed: int = 0, omega: float | N
     needed_f = plant.inverse_dynamics_mujoco(q_f[:n_f], qd_f[:n_f], qdd_f[:n_f])
     needed = needed_f.reshape(k_steps, SUBSTEPS, plant.dof).mean(1)
     dof = plant.dof
-    rnea = plant.rnea(x[:, :dof], x[:, dof:2 * dof], x[:, 2 * dof:])
+    rnea = plant.rnea(x[:, :dof], x[:, dof : 2 * dof], x[:, 2 * dof :])
     rnea = np.atleast_2d(rnea)
     noise = np.random.default_rng(noise_ss).standard_normal((k_steps, dof)) * plant.tau_noise_std
     kp, kd = plant.pd_gains(omega)
-    return Reference(plant=plant, trajectory=traj, seed=seed, steps=k_steps, x=x, q_ctrl=q_c,
-                     q_fine=q_f[:n_f], qd_fine=qd_f[:n_f], needed=needed, rnea=rnea, noise=noise,
-                     tau_start=np.asarray(plant.gravity(q_c[0]), dtype=np.float64), kp=kp, kd=kd)
+    return Reference(
+        plant=plant,
+        trajectory=traj,
+        seed=seed,
+        steps=k_steps,
+        x=x,
+        q_ctrl=q_c,
+        q_fine=q_f[:n_f],
+        qd_fine=qd_f[:n_f],
+        needed=needed,
+        rnea=rnea,
+        noise=noise,
+        tau_start=np.asarray(plant.gravity(q_c[0]), dtype=np.float64),
+        kp=kp,
+        kd=kd,
+    )
 
 
 # ------------------------------------------------------------------------------------ controllers
@@ -204,8 +219,13 @@ class LoopResult:
         return self.stopped is None
 
 
-def run_loop(ref: Reference, ctrl: Controller, prev_torque: str = "applied", progress: bool = False,
-             clock: Callable[[], float] = time.perf_counter) -> LoopResult:
+def run_loop(
+    ref: Reference,
+    ctrl: Controller,
+    prev_torque: str = "applied",
+    progress: bool = False,
+    clock: Callable[[], float] = time.perf_counter,
+) -> LoopResult:
     """Drive ``ref.plant`` along ``ref`` with ``ctrl``'s feedforward plus the 1 kHz PD servo."""
     if prev_torque not in PREV_TORQUE_MODES:
         raise NircError(f"--prev-torque {prev_torque!r}: valid values are {', '.join(PREV_TORQUE_MODES)}")
@@ -227,14 +247,12 @@ def run_loop(ref: Reference, ctrl: Controller, prev_torque: str = "applied", pro
     q[0], qd[0] = sim.q, sim.qd
     ctrl.reset()
     if ctrl.counters() is not None:
-        snaps = [astuple(ctrl.counters())]
+        snaps = [_snapshot(ctrl.counters())]
     prev = ref.tau_start.copy()
     stopped = None
     sat_run = 0
     done = calls = 0
     bar = _progress(n, f"nirc run {ctrl.name}", progress)
-    if bar is not None:
-        bar.unit = "step"
     t_start = clock()
     for k in range(n):
         x = ref.x[k]
@@ -243,7 +261,7 @@ def run_loop(ref: Reference, ctrl: Controller, prev_torque: str = "applied", pro
         lat[k] = clock() - t0
         calls = k + 1
         if snaps is not None:
-            snaps.append(astuple(ctrl.counters()))
+            snaps.append(_snapshot(ctrl.counters()))
         tau_ff[k] = ff
         if not np.all(np.isfinite(ff)):
             stopped = _stop("the controller produced a non-finite feedforward torque", k * CONTROL_DT)
@@ -262,14 +280,19 @@ def run_loop(ref: Reference, ctrl: Controller, prev_torque: str = "applied", pro
         out = np.flatnonzero((qk < lo) | (qk > hi))
         if out.size:
             j = int(out[0])
-            stopped = _stop(f"joint {plant.joint_names[j]} reached {float(qk[j]):.3f} rad, more than "
-                            f"{LIMIT_MARGIN_RAD} rad outside its range [{plant.q_lower[j]:.3f}, "
-                            f"{plant.q_upper[j]:.3f}]", t_now)
+            stopped = _stop(
+                f"joint {plant.joint_names[j]} reached {float(qk[j]):.3f} rad, more than "
+                f"{LIMIT_MARGIN_RAD} rad outside its range [{plant.q_lower[j]:.3f}, "
+                f"{plant.q_upper[j]:.3f}]",
+                t_now,
+            )
             break
         sat_run = sat_run + 1 if sim.saturations - sat_before == SUBSTEPS else 0
         if sat_run >= sat_stop:
-            stopped = _stop(f"torque saturated at the effort limits in every servo step for "
-                            f"{sat_run * CONTROL_DT:.2f} s", t_now)
+            stopped = _stop(
+                f"torque saturated at the effort limits in every servo step for {sat_run * CONTROL_DT:.2f} s",
+                t_now,
+            )
             break
         prev = applied + ref.noise[k] if feed_applied else ff
         if bar is not None and done % 25 == 0:
@@ -279,10 +302,32 @@ def run_loop(ref: Reference, ctrl: Controller, prev_torque: str = "applied", pro
         bar.update(done - bar.n)
         bar.close()
     step_counters = None if snaps is None else np.diff(np.asarray(snaps, dtype=np.int64), axis=0)
-    return LoopResult(name=ctrl.name, prev_torque=prev_torque, steps=done, q=q, qd=qd, tau_ff=tau_ff,
-                      tau_applied=tau_app, latency_s=lat[:calls] if ctrl.timed else np.zeros(0),
-                      step_counters=step_counters, counters=_copy(ctrl), saturations=int(sim.saturations),
-                      wall_s=float(wall), stopped=stopped)
+    return LoopResult(
+        name=ctrl.name,
+        prev_torque=prev_torque,
+        steps=done,
+        q=q,
+        qd=qd,
+        tau_ff=tau_ff,
+        tau_applied=tau_app,
+        latency_s=lat[:calls] if ctrl.timed else np.zeros(0),
+        step_counters=step_counters,
+        counters=_copy(ctrl),
+        saturations=int(sim.saturations),
+        wall_s=float(wall),
+        stopped=stopped,
+    )
+
+
+def _progress(total: int, desc: str, enabled: bool):
+    """A tqdm bar on stderr in control steps (none when disabled or tqdm is missing)."""
+    if not enabled:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:  # progress is a nicety, never a requirement
+        return None
+    return tqdm(total=total, desc=desc, unit="step", file=sys.stderr, leave=False, mininterval=0.5)
 
 
 def _copy(ctrl: Controller) -> Counters | None:

@@ -6,22 +6,28 @@ two episodes, and a few closed-loop-style ``step`` calls) through the numpy refe
 other backend case, compares shapes first and values second, and returns what it measured.
 
 Tolerances are stated here, once, next to what was observed when they were set (synthetic
-liquids of 40–100 neurons, T = 6–10, CPU):
+liquids of 40–100 neurons, T = 5–8, ~30 raster steps and 16 samples, CPU):
 
-===========  =====================  ==============  =========================  ===============
-case         spikes                 counts          torque                     counters
-===========  =====================  ==============  =========================  ===============
-torch64      identical              identical       rtol 1e-12 (observed 0)    equal
-onnx         identical              identical       rtol 1e-6 + atol 1e-9·σ_τ  equal
-                                                    (observed ≤ 3e-16 abs)
-torch32      agreement ≥ 99 %       —               |Δτ| ≤ 0.05·σ_τ            —
-             (observed 100 %)                       (observed ≤ 1e-6·σ_τ)
-===========  =====================  ==============  =========================  ===============
+===========  =====================  ==============  ==========================  ===============
+case         spikes                 counts          torque                      counters
+===========  =====================  ==============  ==========================  ===============
+torch64      identical              identical       rtol 1e-12 (observed: 0)    equal
+onnx         identical              identical       rtol 1e-6 + atol 1e-9·σ_τ   equal
+                                                    (observed ≤ 1.1e-16 abs,
+                                                    ≤ 4e-15 rel, ≤ 4e-16·σ_τ)
+torch32      agreement ≥ 99 %       not required    |Δτ| ≤ 0.05·σ_τ             not required
+             (observed: 100 %)                      (observed: 0)
+===========  =====================  ==============  ==========================  ===============
 
-σ_τ is the artifact's per-joint torque scale (``host/tau_std``). float32 spikes may flip where a
-voltage lands within float32 rounding of the threshold; a flipped spike changes a count by one,
-hence the torque bound in units of σ_τ rather than a relative one. Cases for other targets (the
-fixed-point backend) are passed through ``extra`` with their own, looser, :class:`Tolerance`.
+σ_τ is the artifact's per-joint torque scale (``host/tau_std``). float32 voltages differ from
+float64 by ~1e-6; a spike flips only where a voltage lands that close to the threshold, and a
+flipped spike changes a count by one, hence the torque bound in units of σ_τ rather than a
+relative one. The liquid is chaotic: after a first flip the float32 raster drifts away from the
+float64 one (observed on a 256-neuron delta liquid: first flip at step 17,014 of 20,000, 99.4 %
+agreement overall), so the 99 % bound is for runs of a few thousand steps from reset. Cases
+for other targets (the fixed-point backend) are passed through ``extra`` with their own, looser,
+:class:`Tolerance`; only ``spikes/<P>`` keys of ``run_raster`` are compared (fixed point also
+returns ``u/<P>``, ``v/<P>``).
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cache
 from typing import Any
 
 import numpy as np
@@ -122,7 +128,7 @@ def seeded_inputs(art: Artifact, seed: int = 0, windows: int = 3, samples: int =
     return Inputs(raster, x, prev_tau, episode, h.encode(x))
 
 
-def run_all(ex, inp: Inputs, steps_per_sample: int) -> dict[str, Any]:
+def run_all(ex, inp: Inputs, steps_per_sample: int, window: str | None) -> dict[str, Any]:
     """Every executor call on ``inp``; returns arrays and counters keyed by what produced them."""
     out: dict[str, Any] = {}
     ex.reset()
@@ -133,7 +139,6 @@ def run_all(ex, inp: Inputs, steps_per_sample: int) -> dict[str, Any]:
     out["raster/counters"] = ex.counters.as_dict()
     if inp.x is None:
         return out
-    window = ex.host.window
     ex.reset()
     ex.reset_counters()
     spikes = np.asarray(ex.run_raster(inp.sample_raster)[f"spikes/{window}"])
@@ -144,7 +149,8 @@ def run_all(ex, inp: Inputs, steps_per_sample: int) -> dict[str, Any]:
     out["dataset/counters"] = ex.counters.as_dict()
     ex.reset()
     ex.reset_counters()
-    out["step/torque"] = np.stack([np.asarray(ex.step(inp.x[k], inp.prev_tau[k])) for k in range(len(inp.x) // 2)])
+    half = len(inp.x) // 2
+    out["step/torque"] = np.stack([np.asarray(ex.step(inp.x[k], inp.prev_tau[k])) for k in range(half)])
     out["step/counters"] = ex.counters.as_dict()
     return out
 
@@ -201,12 +207,13 @@ def check_backends(make_artifact: Callable[[str], Artifact], seed: int = 0,
     ref_art = make_artifact("numpy")
     inp = seeded_inputs(ref_art, seed, **input_options)
     T = int(ref_art.manifest["steps_per_sample"])
-    ref = run_all(load_backend(ref_art, "numpy"), inp, T)
+    window = (ref_art.manifest.get("host") or {}).get("window_population")
+    ref = run_all(load_backend(ref_art, "numpy"), inp, T, window)
     tau_scale = host_side(ref_art).readout.tau_std if ref_art.manifest.get("host") else None
     report = {}
     for case in (*cases, *extra):
         ex = load_backend(make_artifact(case.target), case.package or case.target, **case.options)
-        report[case.name] = compare(ref, run_all(ex, inp, T), case.tol, tau_scale, case.name)
+        report[case.name] = compare(ref, run_all(ex, inp, T, window), case.tol, tau_scale, case.name)
     return report
 
 
@@ -224,11 +231,12 @@ def synthetic_dataset(n: int = 240, dof: int = 7, seed: int = 0):
     qdd = np.gradient(qd, 0.01, axis=0)
     tau = np.cumsum(rng.normal(0, 0.05, (n, dof)), axis=0)
     episode = np.r_[np.zeros(n // 2), np.ones(n - n // 2)].astype(np.int64)
-    meta = {"plant": "synthetic", "joints": [f"j{i}" for i in range(dof)], "units": {}, "train_end": 2 * n // 3}
+    meta = {"plant": "synthetic", "joints": [f"j{i}" for i in range(dof)], "units": {},
+            "train_end": 2 * n // 3}
     return Dataset(q, qd, qdd, tau, episode, 0.01, meta)
 
 
-@lru_cache(maxsize=None)
+@cache
 def trained_model(encoding: str = "delta", neurons: int = 64, steps: int = 8, seed: int = 0) -> dict:
     """A small trained LSM model dict (a few epochs: accuracy is irrelevant, the program is what counts)."""
     from models.liquid import LiquidConfig
@@ -264,7 +272,8 @@ def rich_graph(host: bool = True):
                                                 bias=rng.uniform(0.0, 0.1, m))
     g.connections["aux_to_liquid"] = Connection("aux_to_liquid", "aux", "liquid", w_al)
     c = g.connections["input_to_liquid"]
-    c.bias = rng.uniform(-0.02, 0.05, n) * (rng.random(n) < 0.5)
+    g.connections[c.name] = Connection(c.name, c.src, c.dst, c.weight,
+                                       bias=rng.uniform(-0.02, 0.05, n) * (rng.random(n) < 0.5))
     if not host:
         g.host = None
     return g

@@ -61,7 +61,7 @@ def test_counters_equal_numpy_torch64_onnx():
 @pytest.mark.parametrize("pkg", ["numpy", "torch", "onnx"])
 def test_raster_split_anywhere_equals_one_call(pkg):
     """State carries across calls, whatever the split (partial windows on onnx)."""
-    art = art_for("rich", pkg if pkg != "numpy" else "numpy")
+    art = art_for("rich", pkg)
     r = seeded_inputs(art, seed=5, windows=4).raster
     opts = {"dtype": "float64"} if pkg == "torch" else {}
     ex = load_backend(art, pkg, **opts)
@@ -100,8 +100,9 @@ def test_step_batch_equals_single_streams(fixture):
     art = art_for(fixture, "torch")
     inps = [seeded_inputs(art, seed=s, samples=6) for s in range(3)]
     batch = load_backend(art, "torch", dtype="float64")
-    got = np.stack([batch.step_batch(np.stack([i.x[k] for i in inps]), np.stack([i.prev_tau[k] for i in inps]))
-                    for k in range(6)], axis=1)  # [B, N, dof]
+    xs = np.stack([i.x for i in inps])  # [B, N, 3·dof]
+    taus = np.stack([i.prev_tau for i in inps])
+    got = np.stack([batch.step_batch(xs[:, k], taus[:, k]) for k in range(6)], axis=1)  # [B, N, dof]
     single = load_backend(art, "torch", dtype="float64")
     ref = load_backend(art, "numpy")
     for b, inp in enumerate(inps):

@@ -41,12 +41,24 @@ PLANTS = ("icub", "baxter")
 
 def train_args(seed: int) -> Namespace:
     """The argument namespace `nirc train DATA --seed S` produces (so the recipe is the CLI's)."""
-    return Namespace(encoding="delta", neurons=None, steps=None, epochs=None, no_prev_torque=False, search=None,
-                     particles=8, iterations=8, workers=None, seed=seed)
+    return Namespace(
+        encoding="delta",
+        neurons=None,
+        steps=None,
+        epochs=None,
+        no_prev_torque=False,
+        search=None,
+        particles=8,
+        iterations=8,
+        workers=None,
+        seed=seed,
+    )
 
 
-def build(plant: str, out_dir: Path, progress: bool = True) -> dict:
-    """Collect, train, save ``<plant>.pt`` and return its provenance record."""
+def build(plant: str, out_dir: Path, progress: bool = True) -> tuple[dict, float]:
+    """Collect, train, save ``<plant>.pt``; return its provenance record and the build time (s).
+
+    The record holds no wall-clock figure, so a rebuild with the same code rewrites it unchanged."""
     import numpy as np
     import torch
 
@@ -79,26 +91,45 @@ def build(plant: str, out_dir: Path, progress: bool = True) -> dict:
         "bytes": size,
         "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
         "plant": plant,
-        "commands": [f"nirc data --plant {plant} --seed {DATA_SEED} --profile {PROFILE} -o {plant}.npz",
-                     f"nirc train {plant}.npz --seed {TRAIN_SEED} -o {plant}.pt"],
-        "data": {"profile": PROFILE, "seed": DATA_SEED, "samples": ds.n, "train_end": ds.train_end,
-                 "dt": float(ds.dt)},
-        "train": {"seed": TRAIN_SEED, "encoding": c["encoding"], "steps_per_sample": c["steps"],
-                  "neurons": c["liquid"]["neurons"], "hidden": c["readout"]["hidden"],
-                  "prev_torque": c["readout"]["prev_torque"], "residual": c["readout"]["residual"],
-                  "epochs": c["epochs"], "best_epoch": h.get("best_epoch"), "lr": c["lr"]},
+        "commands": [
+            f"nirc data --plant {plant} --seed {DATA_SEED} --profile {PROFILE} -o {plant}.npz",
+            f"nirc train {plant}.npz --seed {TRAIN_SEED} -o {plant}.pt",
+        ],
+        "data": {
+            "profile": PROFILE,
+            "seed": DATA_SEED,
+            "samples": ds.n,
+            "train_end": ds.train_end,
+            "dt": float(ds.dt),
+        },
+        "train": {
+            "seed": TRAIN_SEED,
+            "encoding": c["encoding"],
+            "steps_per_sample": c["steps"],
+            "neurons": c["liquid"]["neurons"],
+            "hidden": c["readout"]["hidden"],
+            "prev_torque": c["readout"]["prev_torque"],
+            "residual": c["readout"]["residual"],
+            "epochs": c["epochs"],
+            "best_epoch": h.get("best_epoch"),
+            "lr": c["lr"],
+        },
         "validation_nmse_mean": h["val_nmse_mean"],
         "validation_nmse": h["val_nmse"],
         "test_nmse_mean": ev["nmse_mean"],
         "test_nmse": ev["nmse"],
-        "test_baselines_nmse_mean": {k: v["nmse_mean"] for k, v in ev["baselines"].items()
-                                     if isinstance(v, dict) and "nmse_mean" in v},
+        "test_baselines_nmse_mean": {
+            k: v["nmse_mean"] for k, v in ev["baselines"].items() if isinstance(v, dict) and "nmse_mean" in v
+        },
         "beats_best_trivial": bool(ev["beats_best_trivial"]),
         "mean_spikes_per_sample": h.get("mean_spikes_per_sample"),
-        "versions": {"nirc": nirc.__version__, "python": platform.python_version(), "numpy": np.__version__,
-                     "torch": torch.__version__},
-        "build_seconds": round(time.perf_counter() - t0, 1),
-    }
+        "versions": {
+            "nirc": nirc.__version__,
+            "python": platform.python_version(),
+            "numpy": np.__version__,
+            "torch": torch.__version__,
+        },
+    }, round(time.perf_counter() - t0, 1)
 
 
 def write_readme(out_dir: Path, records: dict[str, dict]) -> None:
@@ -122,13 +153,19 @@ def write_readme(out_dir: Path, records: dict[str, dict]) -> None:
             f"{r['data']['seed']}, {r['data']['samples']}, {r['data']['train_end']} | "
             f"{r['validation_nmse_mean']:.5f} | {r['test_nmse_mean']:.5f} | "
             f"{b.get('persistence', float('nan')):.5f} | {b.get('extrapolation', float('nan')):.5f} | "
-            f"{b.get('nominal_rnea', float('nan')):.4f} | {r['bytes'] / 1024:.0f} KiB |")
+            f"{b.get('nominal_rnea', float('nan')):.4f} | {r['bytes'] / 1024:.0f} KiB |"
+        )
     lines += ["", "How each was made (equivalent commands):", ""]
     for plant, r in records.items():
         lines += [f"* {plant}: `" + " && ".join(r["commands"]) + "`"]
-    lines += ["", "Test nMSE is `nirc eval` on the numpy target over the dataset's test split (the part of the",
-              "trajectory after `train_end`, never trained on). `nirc run` drives a different trajectory from",
-              "the training one for any seed (see runtime/loop.py).", ""]
+    lines += [
+        "",
+        "Test nMSE is `nirc eval` on the numpy target over the dataset's test split (the part of the",
+        "trajectory after `train_end`, never trained on). `nirc run` drives a different trajectory from",
+        "the training one for any seed (see runtime/loop.py). The files differ from what the two commands",
+        "write only in leaving out the wall-clock figures `nirc train` stores in `history`.",
+        "",
+    ]
     (out_dir / "README.md").write_text("\n".join(lines))
 
 
@@ -142,12 +179,14 @@ def main(argv: list[str] | None = None) -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
     records = {}
     for plant in (a.plant,) if a.plant else PLANTS:
-        r = build(plant, out_dir, progress=not a.quiet)
+        r, secs = build(plant, out_dir, progress=not a.quiet)
         (out_dir / f"{plant}.json").write_text(json.dumps(r, indent=2) + "\n")
-        print(f"wrote {out_dir / r['file']}: {r['train']['neurons']} neurons, {r['bytes'] / 1024:.0f} KiB, "
-              f"val nMSE {r['validation_nmse_mean']:.5f}, test nMSE {r['test_nmse_mean']:.5f} "
-              f"(persistence {r['test_baselines_nmse_mean'].get('persistence', float('nan')):.5f}) "
-              f"[{r['build_seconds']} s]")
+        print(
+            f"wrote {out_dir / r['file']}: {r['train']['neurons']} neurons, {r['bytes'] / 1024:.0f} KiB, "
+            f"val nMSE {r['validation_nmse_mean']:.5f}, test nMSE {r['test_nmse_mean']:.5f} "
+            f"(persistence {r['test_baselines_nmse_mean'].get('persistence', float('nan')):.5f}) "
+            f"[{secs} s]"
+        )
         records[plant] = r
     # the README describes every shipped file, also those not rebuilt this time
     for plant in PLANTS:

@@ -143,7 +143,7 @@ class IntConnection:
     weight: np.ndarray | sp.csr_matrix
     exp: int = 0
     bias: np.ndarray | None = None
-    mode: str = field(default="", compare=False)  # sign mode, derived
+    mode: str = field(default="", init=False, compare=False)  # sign mode, derived from the values
 
     def __post_init__(self):
         owner = f"connection {self.name}"
@@ -377,7 +377,7 @@ class _Recurrent:
 
     # spiking fraction of the sources above which the full product beats the gather
     DENSE_GATHER_FRACTION = 0.2
-    SPARSE_GATHER_FRACTION = 0.3
+    SPARSE_GATHER_FRACTION = 0.1
 
     def __init__(self, w: np.ndarray | sp.csr_matrix, src: slice, dst: slice, exp: int,
                  bias: np.ndarray | None, sparse: bool | str):
@@ -405,7 +405,9 @@ class _Recurrent:
         else:
             dense = w.toarray() if sp.issparse(w) else np.asarray(w)
             self.wt = np.ascontiguousarray((dense * scale).T, dtype=dtype)  # [src, dst]
-            self.gather_max = int(self.DENSE_GATHER_FRACTION * n_src)
+            # below ~256 × 256 one BLAS product beats gathering rows whatever the spike count
+            small = n_dst * n_src < 1 << 16
+            self.gather_max = -1 if small else int(self.DENSE_GATHER_FRACTION * n_src)
         # a floored path's always-on channel, before the floor, in the units of the matrix
         self.bias = None if bias is None else (bias * scale).astype(dtype)
         # what such a channel alone contributes to a[t] << 6 (a step without source spikes)
@@ -467,12 +469,13 @@ class FixedPointCore:
         self.chunk_steps = int(chunk_steps) if chunk_steps else max(64, min(4096, (1 << 18) // max(1, n)))
 
         # input paths: precomputed per chunk with a matrix product; constant parts per step
-        self._input_conns = [c for c in net.connections.values() if c.src in net.inputs]
         self._constant = np.zeros(n)  # ×64 units, sent every step (linear connection biases)
         self._recurrent: list[_Recurrent] = []
         self._input_paths: list[tuple[str, np.ndarray | sp.csr_matrix, slice, int, np.ndarray | None]] = []
-        for c in self._input_conns:
-            w = c.weight.astype(np.float64) if sp.issparse(c.weight) else c.weight.astype(np.float64)
+        for c in net.connections.values():
+            if c.src not in net.inputs:
+                continue
+            w = c.weight.astype(np.float64)  # integer sums in float64 are exact (< 2^53)
             b = None if c.bias is None else c.bias.astype(np.float64)
             self._input_paths.append((c.src, w, net.slice(c.dst), c.exp, b))
         # population paths: linear ones (e ≥ 0) are exact multiplications, floored ones keep their own sum
@@ -509,11 +512,6 @@ class FixedPointCore:
             self._fan_out[c.src] = self._fan_out.get(c.src, 0) + f
             if c.bias is not None:
                 self._bias_synops_per_step += int(np.count_nonzero(c.bias))
-        self._fan_out_pop = np.zeros(n, dtype=np.int64)
-        for p in net.populations:
-            if p in self._fan_out:
-                self._fan_out_pop[net.slice(p)] = self._fan_out[p]
-        self._cores_given = cores is not None
         cores = dict(cores or {})
         core_of = np.zeros(n, dtype=np.int64)
         for p in net.populations:

@@ -36,7 +36,8 @@ class OnnxExecutor:
             raise NircError(f"{art.path}: artifact is for target {art.target!r}, not a float target; "
                             f"compile with --target onnx")
         if optimization not in _OPT_LEVELS:
-            raise NircError(f"onnx executor: optimization {optimization!r} must be one of {', '.join(_OPT_LEVELS)}")
+            raise NircError(f"onnx executor: optimization {optimization!r} must be one of "
+                            f"{', '.join(_OPT_LEVELS)}")
         import onnxruntime as ort
 
         if SAMPLE_MODEL not in art.blobs or STEP_MODEL not in art.blobs:
@@ -51,12 +52,13 @@ class OnnxExecutor:
             "basic": ort.GraphOptimizationLevel.ORT_ENABLE_BASIC,
             "extended": ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED,
             "all": ort.GraphOptimizationLevel.ORT_ENABLE_ALL}[optimization]
+        cpu = ["CPUExecutionProvider"]
         try:
-            self._sample = ort.InferenceSession(art.blobs[SAMPLE_MODEL], opts, providers=["CPUExecutionProvider"])
-            self._step1 = ort.InferenceSession(art.blobs[STEP_MODEL], opts, providers=["CPUExecutionProvider"])
+            self._sample = ort.InferenceSession(art.blobs[SAMPLE_MODEL], opts, providers=cpu)
+            self._step1 = ort.InferenceSession(art.blobs[STEP_MODEL], opts, providers=cpu)
         except Exception as e:  # a corrupt or foreign blob: say which file
-            raise NircError(f"{art.path}: model.onnx cannot be loaded by onnxruntime ({type(e).__name__}: {e})") \
-                from None
+            raise NircError(f"{art.path}: the ONNX program cannot be loaded by onnxruntime "
+                            f"({type(e).__name__}: {e})") from None
         m = art.manifest
         self.steps = int(m["steps_per_sample"])
         self.inputs = {n: int(i["size"]) for n, i in m["inputs"].items()}
@@ -110,8 +112,8 @@ class OnnxExecutor:
         while k < steps:
             whole = steps - k >= T
             n = T if whole else 1
-            res = self._call(self._sample if whole else self._step1, self._sample_out if whole else self._step_out,
-                             {s: r[k:k + n] for s, r in rasters.items()}, None)
+            session, names = (self._sample, self._sample_out) if whole else (self._step1, self._step_out)
+            res = self._call(session, names, {s: r[k:k + n] for s, r in rasters.items()}, None)
             for p in self.populations:
                 chunks[p].append(res[f"spikes/{p}"])
             k += n
@@ -153,9 +155,10 @@ class OnnxExecutor:
 
     # -- executor interface ------------------------------------------------------------------------
     def run_raster(self, raster: np.ndarray) -> dict[str, np.ndarray]:
-        """Spiking part on a [steps, inputs] raster (any number of steps): ``{"spikes/<P>": bool [steps, n]}``."""
+        """Spiking part on a [steps, inputs] raster of any length: ``{"spikes/<P>": bool [steps, n]}``."""
         if len(self.inputs) != 1:
-            raise NircError(f"{self.art.path}: the graph has {len(self.inputs)} inputs; pass one raster per input")
+            raise NircError(f"{self.art.path}: the graph has {len(self.inputs)} inputs; "
+                            "pass one raster per input")
         name, width = next(iter(self.inputs.items()))
         r = check_raster(raster, width, self.art.manifest["inputs"][name]["kind"], self.art.path)
         rasters = {name: np.asarray(r, dtype=np.float64)}
@@ -171,8 +174,12 @@ class OnnxExecutor:
             raise NircError(f"{self.art.path}: artifact has no host program; only `nirc sim` can run it")
         return self.host
 
-    def _samples(self, x_raw: np.ndarray, prev_tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Torque [N, dof] and counts [N, n] for N consecutive samples (state carries over)."""
+    def _samples(self, x_raw: np.ndarray, prev_tau: np.ndarray,
+                 readout: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """Torque [N, dof] and counts [N, n] for N consecutive samples (state carries over).
+
+        ``readout=False``: only the counts are wanted; the program still evaluates the readout
+        (it is one graph) but the host charges no readout MACs and no control samples for it."""
         h = self._need_host()
         x_raw = np.atleast_2d(np.asarray(x_raw, dtype=np.float64))
         prev_tau = np.atleast_2d(np.asarray(prev_tau, dtype=np.float64))
@@ -193,26 +200,23 @@ class OnnxExecutor:
         self.t += len(raster)
         if len(x_raw):
             self._count({name: raster}, {p: np.concatenate(s) for p, s in spikes.items()}, last, t0)
-        self.counters.samples += len(x_raw)
-        self.counters.host_macs += h.macs_per_sample * len(x_raw)
+        if readout:
+            self.counters.samples += len(x_raw)
+            self.counters.host_macs += h.macs_per_sample * len(x_raw)
         return tau, counts
 
     def counts_for(self, x_raw: np.ndarray) -> np.ndarray:
         """Spike counts [N, n] for N consecutive samples (state carries over)."""
         h = self._need_host()
         x_raw = np.atleast_2d(x_raw)
-        # the readout runs in the same program; its torque is discarded here, so are its MACs
-        macs = self.counters.host_macs
-        counts = self._samples(x_raw, np.zeros((len(x_raw), h.dof)))[1]
-        self.counters.host_macs = macs
-        self.counters.samples -= len(x_raw)
-        return counts
+        return self._samples(x_raw, np.zeros((len(x_raw), h.dof)), readout=False)[1]
 
     def step(self, x: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
         """One control sample: raw x [3·dof] and previous torque [dof] → torque [dof]."""
         return self._samples(np.asarray(x)[None], np.asarray(prev_tau)[None])[0][0]
 
-    def run_dataset(self, x: np.ndarray, prev_tau: np.ndarray, episode: np.ndarray | None = None) -> np.ndarray:
+    def run_dataset(self, x: np.ndarray, prev_tau: np.ndarray,
+                    episode: np.ndarray | None = None) -> np.ndarray:
         """Teacher-forced torque [N, dof]; the state and the encoder restart at every episode."""
         self._need_host()
         x = np.atleast_2d(np.asarray(x, dtype=np.float64))
@@ -221,7 +225,7 @@ class OnnxExecutor:
         if episode.shape != (len(x),):
             raise NircError(f"episode has shape {episode.shape}, expected ({len(x)},)")
         out = np.zeros((len(x), self.host.dof))
-        starts = np.flatnonzero(np.r_[True, episode[1:] != episode[:-1]]) if len(x) else np.zeros(0, dtype=int)
+        starts = np.flatnonzero(np.r_[True, episode[1:] != episode[:-1]]) if len(x) else np.zeros(0, int)
         for s, e in zip(starts, np.r_[starts[1:], len(x)], strict=True):
             self.reset()
             out[s:e] = self._samples(x[s:e], prev_tau[s:e])[0]

@@ -105,7 +105,8 @@ class _BatchEncoder:
         B, N, d = x.shape
         T, e = self.proto.steps, self.proto
         if e.kind == "delta":
-            prev = np.concatenate([x[:, :1] if self._prev is None else self._prev[:, None], x[:, :-1]], axis=1)
+            first = x[:, :1] if self._prev is None else self._prev[:, None]
+            prev = np.concatenate([first, x[:, :-1]], axis=1)
             dx = x - prev
             if self._prev is None:
                 dx[:, 0] = x[:, 0]  # the first sample after reset is sent as it is (nirc.encoding)
@@ -183,7 +184,8 @@ class TorchExecutor:
             v={k: v.clone() for k, v in z.items()},
             refr={p.name: (torch.zeros(batch, p.size, dtype=torch.int64, device=self.device)
                            if p.params.refractory > 0 else None) for p in self.pops},
-            last={**{n: torch.zeros(batch, s, dtype=self.dtype, device=self.device) for n, s in self.inputs.items()},
+            last={**{n: torch.zeros(batch, s, dtype=self.dtype, device=self.device)
+                     for n, s in self.inputs.items()},
                   **{k: v.clone() for k, v in z.items()}},
         )
 
@@ -215,13 +217,16 @@ class TorchExecutor:
         n_in, n = sum(self.inputs.values()), sum(p.size for p in self.pops)
         # raster + its shifted copy; input drive; the bool spikes on the device and on the host;
         # counting adds the shifted spikes as floats and the received/active masks
-        per = 2 * n_in * item + n * item + 2 * n + (n * item + 2 * n + n_in * item if self.count_events else 0)
+        per = 2 * n_in * item + n * item + 2 * n
+        if self.count_events:
+            per += n * item + 2 * n + n_in * item
         state = batch * (4 * n + n_in) * item
         return int(batch) * int(steps) * per + state
 
     def _check_memory(self, batch: int, steps: int) -> None:
         need = self.bytes_needed(batch, steps)
-        limit = self.max_bytes if self.max_bytes is not None else int(_free_bytes(self.device) * MEMORY_FRACTION)
+        limit = self.max_bytes if self.max_bytes is not None else \
+            int(_free_bytes(self.device) * MEMORY_FRACTION)
         if need > limit:
             per_stream = max(1, self.bytes_needed(1, steps))
             most = max(0, limit // per_stream)
@@ -245,7 +250,8 @@ class TorchExecutor:
         last_before = dict(st.last) if self.count_events else {}
         t0 = st.t
         # input-driven currents for all steps at once: row t holds W·x[t−1] (one-step delay)
-        drive = {p.name: torch.zeros(B, steps, p.size, dtype=self.dtype, device=self.device) for p in self.pops}
+        drive = {p.name: torch.zeros(B, steps, p.size, dtype=self.dtype, device=self.device)
+                 for p in self.pops}
         tsteps = torch.arange(t0, t0 + steps, device=self.device)
         prev_in = {n: torch.cat([st.last[n][:, None], r[:, :-1]], dim=1) for n, r in x.items()}
         for c in self.conns:
@@ -266,10 +272,9 @@ class TorchExecutor:
                 new[p.name] = s.to(self.dtype)
                 out[p.name][:, t] = s
             prev = new
-        if steps:
-            for n, r in x.items():
-                st.last[n] = r[:, -1]
-            st.last.update(prev)
+        for n, r in x.items():
+            st.last[n] = r[:, -1]
+        st.last.update(prev)
         st.t += steps
         if self.count_events:
             self._count(x, out, last_before, t0, B)
@@ -286,7 +291,8 @@ class TorchExecutor:
             c.input_spikes += int(per.sum())
             c.synops += int(per @ self._fanout[n])
         seq = {**{n: (r != 0) for n, r in x.items()}, **out}
-        received = {p.name: torch.zeros(B, steps, p.size, dtype=torch.bool, device=self.device) for p in self.pops}
+        received = {p.name: torch.zeros(B, steps, p.size, dtype=torch.bool, device=self.device)
+                    for p in self.pops}
         tsteps = torch.arange(t0, t0 + steps, device=self.device)
         for k in self.conns:
             prev = torch.cat([(last[k.src] != 0)[:, None], seq[k.src][:, :-1]], dim=1).to(self.dtype)
@@ -317,7 +323,8 @@ class TorchExecutor:
         name, width, kind = self._single_input()
         shape = tuple(rasters.shape) if hasattr(rasters, "shape") else np.shape(rasters)
         if len(shape) != 3 or shape[2] != width:
-            raise NircError(f"{self.art.path}: raster batch has shape {shape}, expected [batch, steps, {width}]")
+            raise NircError(f"{self.art.path}: raster batch has shape {shape}, "
+                            f"expected [batch, steps, {width}]")
         self._check_memory(shape[0], shape[1])
         if isinstance(rasters, torch.Tensor):
             r = rasters.to(self.device)
@@ -359,7 +366,8 @@ class TorchExecutor:
         self.counters.host_macs += h.macs_per_sample
         return h.readout(counts, np.asarray(prev_tau, dtype=np.float64)[None])[0]
 
-    def run_dataset(self, x: np.ndarray, prev_tau: np.ndarray, episode: np.ndarray | None = None) -> np.ndarray:
+    def run_dataset(self, x: np.ndarray, prev_tau: np.ndarray,
+                    episode: np.ndarray | None = None) -> np.ndarray:
         """Teacher-forced torque [N, dof]; the state and the encoder restart at every episode."""
         h = self._need_host()
         x = np.atleast_2d(np.asarray(x, dtype=np.float64))
@@ -394,7 +402,8 @@ class TorchExecutor:
         h = self._need_host()
         x = np.asarray(x_raw, dtype=np.float64)
         if x.ndim != 3 or x.shape[2] != len(h.x_mean):
-            raise NircError(f"the model expects samples [batch, N, {len(h.x_mean)}] (q, q̇, q̈ for {h.dof} joints), "
+            raise NircError(f"the model expects samples [batch, N, {len(h.x_mean)}] "
+                            f"(q, q̇, q̈ for {h.dof} joints), "
                             f"got shape {x.shape}")
         B, N = x.shape[:2]
         self._check_memory(B, N * h.steps)

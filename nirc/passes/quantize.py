@@ -28,13 +28,15 @@ compiler pass around it.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from nirc.errors import NircError
+from nirc.ir import Graph
+from nirc.passes.base import CompileContext
 
 DECAY_UNITY = 4096
 U_LIMIT = 2**23  # u wraps beyond ±2^23
@@ -377,22 +379,55 @@ def quantize(populations: Mapping[str, Any], connections: Mapping[str, Any], cal
     return QuantizedNetwork(qpops, qconns), report
 
 
+def readout_calibration_inputs(graph: Graph, ctx: CompileContext, seed: int = 0) -> np.ndarray | None:
+    """The readout inputs z0 the calibration run implies, for choosing int8 activation scales:
+    spike counts of the window population per T-step sample, normalized like the host does,
+    and, with the previous-torque input, seeded standard-normal columns (the normalized torque;
+    the calibration has no torques). None when there is no host program or no recorded spikes."""
+    h = graph.host
+    if h is None:
+        return None
+    cal = ctx.calibration.get(h.window_population, {})
+    spikes = cal.get("spikes")
+    if spikes is None:
+        return None
+    T = int(graph.discretization.steps_per_sample)
+    spikes = np.asarray(spikes)
+    samples = spikes.shape[0] // T
+    if samples == 0:
+        return None
+    counts = spikes[: samples * T].reshape(samples, T, -1).sum(1)
+    z = (counts - np.asarray(h.feat_mean)) / np.asarray(h.feat_std)
+    if h.prev_torque:
+        z = np.concatenate([z, np.random.default_rng(seed).standard_normal((samples, int(h.dof)))], axis=1)
+    return z
+
+
 class Quantize:
     """Compiler pass: attach the integer parameters of DESIGN §3 to every population and connection.
 
     Sets ``Population.quant`` (du, dv, vth, bias_mant, bias_exp), ``Population.scale``,
     ``Connection.mantissa``/``exp``/``bias_mantissa``; report under ``graph.reports["quantize"]``;
     its warnings also go to the compile context.
+
+    ``readout_quantizer``: a function ``(layers, calib_inputs) -> program`` whose result has
+    ``host_program()``; by default :func:`nirc.readout_int8.quantize_readout`. The pass stores
+    the int8 readout in ``graph.host.quant_readout``, calibrated on
+    :func:`readout_calibration_inputs`.
     """
 
     name = "quantize"
     requires = frozenset({"calibrated"})
     ensures = frozenset({"quantized"})
 
-    def __init__(self, headroom: float = 2.0):
-        self.headroom = float(headroom)
+    def __init__(self, headroom: float = 2.0, readout_quantizer: Callable[..., Any] | None = None,
+                 int8_readout: bool = True):
+        from nirc.readout_int8 import quantize_readout
 
-    def run(self, graph, ctx):
+        self.headroom = float(headroom)
+        self.readout_quantizer = (readout_quantizer or quantize_readout) if int8_readout else None
+
+    def run(self, graph: Graph, ctx: CompileContext) -> Graph:
         q, report = quantize(graph.populations, graph.connections, ctx.calibration, self.headroom)
         for name, qp in q.populations.items():
             p = graph.populations[name]
@@ -401,6 +436,16 @@ class Quantize:
         for name, qc in q.connections.items():
             c = graph.connections[name]
             c.mantissa, c.exp, c.bias_mantissa = qc.mantissa, qc.exp, qc.bias_mantissa
+        if self.readout_quantizer is not None and graph.host is not None and graph.host.layers:
+            z0 = readout_calibration_inputs(graph, ctx)
+            if z0 is None:
+                report["warnings"].append("int8 readout: no calibration spikes of the window population; "
+                                          "the readout stays float")
+            else:
+                program = self.readout_quantizer(graph.host.layers, z0)
+                graph.host.quant_readout = program.host_program()
+                report["readout_int8"] = {k: v for k, v in program.report.items()
+                                          if isinstance(v, int | float | str)}
         graph.reports[self.name] = report
         ctx.warnings.extend(f"quantize: {w}" for w in report["warnings"])
         return graph

@@ -1,0 +1,191 @@
+"""fixedpoint target: executes a compiled artifact on the bit-accurate Loihi-1 cores (DESIGN §3)
+with the int8 host readout; the encoder and the spike-count window are the shared host program.
+
+Timing: within control sample k the cores run steps kT … kT+T−1; the spike counts over those
+steps are the sample's features. Inputs presented at step t reach the current at step t+1.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from backends.fixedpoint.core import FixedPointCore, IntConnection, IntNetwork, IntPopulation
+from backends.fixedpoint.readout import QuantReadout, run_readout
+from nirc.artifact import Artifact
+from nirc.energy import Counters
+from nirc.errors import NircError
+from nirc.hostprog import check_raster, host_side
+from nirc.readout import mlp_forward
+
+READOUT_PREFIX = "host/readout_int8/"
+# above this many weight entries a connection is handed to the core as CSR (the 10k-neuron liquid)
+_SPARSE_ENTRIES = 1 << 22
+
+
+def int_network(art: Artifact) -> IntNetwork:
+    """The integer network of a fixed-point artifact (its arrays, validated again by the core)."""
+    m = art.manifest
+    for name, inp in m["inputs"].items():
+        if inp.get("kind", "spikes") != "spikes":
+            raise NircError(f"{art.path}: input {name} carries currents ({inp['kind']}, direct encoding); "
+                            "Loihi-1 cores take spikes: train with --encoding delta or rate")
+    pops = []
+    for name, p in m["populations"].items():
+        b = f"populations/{name}"
+        params = [art.array(f"{b}/{q}") for q in ("du", "dv", "vth", "bias_mant", "bias_exp")]
+        pops.append(IntPopulation(name, int(p["size"]), *params, int(p.get("refractory", 0))))
+    conns = []
+    for name in m["connections"]:
+        b = f"connections/{name}"
+        w = art.array(f"{b}/weight")
+        if w.size > _SPARSE_ENTRIES:
+            w = sp.csr_matrix(w)
+        conns.append(IntConnection(name, art.string(f"{b}/src"), art.string(f"{b}/dst"), w,
+                                   int(art.array(f"{b}/exp")), art.arrays.get(f"{b}/bias")))
+    return IntNetwork({n: int(i["size"]) for n, i in m["inputs"].items()}, pops, conns)
+
+
+def core_map(art: Artifact) -> tuple[dict[str, np.ndarray] | None, np.ndarray | None]:
+    """Core id per neuron and the cores' mesh positions, when the artifact was partitioned."""
+    cores = {p: art.arrays[f"populations/{p}/core"] for p in art.population_names()
+             if f"populations/{p}/core" in art.arrays}
+    info = art.manifest.get("cores") or {}
+    pos = np.asarray(info["positions"], dtype=np.int64).reshape(-1, 2) if info.get("positions") else None
+    return (cores or None), pos
+
+
+def int8_readout(art: Artifact) -> QuantReadout | None:
+    arrays = {k[len(READOUT_PREFIX):]: v for k, v in art.arrays.items() if k.startswith(READOUT_PREFIX)}
+    if not arrays:
+        return None
+    meta = (art.manifest.get("host") or {}).get("readout_int8")
+    return QuantReadout.from_arrays(arrays, meta)
+
+
+class FixedPointExecutor:
+    """The executor interface of docs/ARCHITECTURE.md on :class:`~backends.fixedpoint.core.FixedPointCore`.
+
+    ``readout``: "auto" (the artifact's int8 readout when it has one, else the float readout),
+    "int8" (required) or "float". ``sparse``: passed to the core ("auto", True, False).
+    """
+
+    target = "fixedpoint"
+
+    def __init__(self, art: Artifact, readout: str = "auto", sparse: bool | str = "auto"):
+        if art.target != "fixedpoint":
+            raise NircError(f"{art.path}: artifact is for target {art.target!r}, not fixedpoint; "
+                            "compile with --target fixedpoint")
+        if readout not in ("auto", "int8", "float"):
+            raise NircError(f"fixedpoint: readout must be auto, int8 or float, got {readout!r}")
+        self.art = art
+        self.net = int_network(art)
+        cores, positions = core_map(art)
+        self.core = FixedPointCore(self.net, cores=cores, core_positions=positions, sparse=sparse)
+        self.inputs = dict(self.net.inputs)
+        self.host = host_side(art) if art.manifest.get("host") else None
+        host_manifest = art.manifest.get("host") or {}
+        self.reset_per_sample = bool(host_manifest.get("reset_per_sample", False))
+        self.quant_readout = int8_readout(art) if self.host is not None and readout != "float" else None
+        if readout == "int8" and self.quant_readout is None:
+            raise NircError(f"{art.path}: artifact has no int8 readout (host/readout_int8); "
+                            "use readout='float'")
+        self.readout_kind = "int8" if self.quant_readout is not None else "float"
+        if self.host is not None and self.quant_readout is not None:
+            n_in = self.quant_readout.weight[0].shape[1]
+            n_float = np.asarray(self.host.readout.layers[0][0]).shape[1]
+            if n_in != n_float:
+                raise NircError(f"{art.path}: int8 readout takes {n_in} inputs, the float readout {n_float}")
+        self.reset()
+
+    # ----- state and counters -------------------------------------------------------------------
+    @property
+    def counters(self) -> Counters:
+        return self.core.counters
+
+    def reset(self) -> None:
+        """Zero the neuron state (and the encoder's memory); counters are kept."""
+        self.core.reset()
+        if self.host is not None:
+            self.host.encoder.reset()
+
+    def reset_counters(self) -> None:
+        self.core.reset_counters()
+
+    def per_core_counters(self) -> dict[str, np.ndarray]:
+        return self.core.per_core_counters()
+
+    # ----- the spiking part ---------------------------------------------------------------------
+    def run_raster(self, raster: np.ndarray, record_uv: bool = True) -> dict[str, np.ndarray]:
+        """Raster [steps, n_inputs] of 0/1 → ``spikes/<P>`` (bool) and ``u/<P>``, ``v/<P>`` (int)."""
+        if len(self.inputs) != 1:
+            raise NircError(f"{self.art.path}: the graph has {len(self.inputs)} inputs; "
+                            "pass one raster per input")
+        name, width = next(iter(self.inputs.items()))
+        r = check_raster(raster, width, "spikes", self.art.path)
+        return self.core.run({name: r}, record_uv=record_uv)
+
+    # ----- the host part ------------------------------------------------------------------------
+    def _need_host(self):
+        if self.host is None:
+            raise NircError(f"{self.art.path}: artifact has no host program; only `nirc sim` can run it")
+        return self.host
+
+    def counts_for(self, x_raw: np.ndarray) -> np.ndarray:
+        """Spike counts [N, n] of the window population for N consecutive samples."""
+        h = self._need_host()
+        x_raw = np.atleast_2d(np.asarray(x_raw, dtype=np.float64))
+        if self.reset_per_sample:
+            rows = []
+            for x in x_raw:
+                self.core.reset()  # the liquid restarts; the encoder keeps its previous sample
+                rows.append(self._counts(h, x[None]))
+            return np.concatenate(rows) if rows else np.zeros((0, self.net.populations[h.window].size))
+        return self._counts(h, x_raw)
+
+    def _counts(self, h, x_raw: np.ndarray) -> np.ndarray:
+        spikes = self.run_raster(h.encode(x_raw), record_uv=False)[f"spikes/{h.window}"]
+        return spikes.reshape(-1, h.steps, spikes.shape[1]).sum(1)
+
+    def readout(self, counts: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
+        """Counts [N, n] and previous torque [N, dof] → torque [N, dof] (int8 or float MLP)."""
+        spec = self._need_host().readout
+        z0 = spec.inputs(counts, prev_tau)
+        if self.quant_readout is not None:
+            out = run_readout(self.quant_readout, z0)
+        else:
+            out = mlp_forward(spec.layers, z0)
+        return spec.finish(out, prev_tau)
+
+    @property
+    def macs_per_sample(self) -> int:
+        if self.quant_readout is not None:
+            return self.quant_readout.macs
+        return self._need_host().macs_per_sample
+
+    def step(self, x: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
+        """One control sample: raw state [3·dof] and previous torque [dof] → torque [dof]."""
+        counts = self.counts_for(np.asarray(x, dtype=np.float64)[None])
+        self.counters.samples += 1
+        self.counters.host_macs += self.macs_per_sample
+        return self.readout(counts, np.asarray(prev_tau, dtype=np.float64)[None])[0]
+
+    def run_dataset(self, x: np.ndarray, prev_tau: np.ndarray, episode: np.ndarray | None = None
+                    ) -> np.ndarray:
+        """Teacher-forced evaluation [N, dof]; the state is reset at the start of every episode."""
+        h = self._need_host()
+        x = np.asarray(x, dtype=np.float64)
+        episode = np.zeros(len(x), dtype=np.int64) if episode is None else np.asarray(episode)
+        counts = np.zeros((len(x), self.net.populations[h.window].size))
+        starts = np.flatnonzero(np.r_[True, episode[1:] != episode[:-1]]) if len(x) else np.zeros(0, int)
+        for s, e in zip(starts, np.r_[starts[1:], len(x)], strict=True):
+            self.reset()
+            counts[s:e] = self.counts_for(x[s:e])
+        self.counters.samples += len(x)
+        self.counters.host_macs += self.macs_per_sample * len(x)
+        return self.readout(counts, np.asarray(prev_tau, dtype=np.float64))
+
+
+def load(art: Artifact, **options) -> FixedPointExecutor:
+    """``options``: ``readout`` ("auto" | "int8" | "float"), ``sparse`` ("auto" | True | False)."""
+    return FixedPointExecutor(art, **options)

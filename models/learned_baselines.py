@@ -1,0 +1,339 @@
+"""Learned baselines for the paper's accuracy comparison (Figs. 6, 7): MLP, PC-ESN and LSTM.
+
+Every baseline here shares the LSM's data handling so that the comparison is about the model,
+not about the protocol:
+
+* **splits** — training samples are k < train_end with a previous sample in the same episode;
+  the last ``val_fraction`` (15 %, as ``TrainConfig``) of them is the validation tail used for
+  early stopping / hyperparameter choice; predictions are returned on the shared test indices
+  (:func:`nirc.metrics.test_indices`) and scored by the caller with :func:`nirc.metrics.score`;
+* **normalization** — x = (q, q̇, q̈) and τ standardized with training-split statistics;
+* **previous torque** — the previous *applied* torque τ[k−1] (teacher forced, as ``nirc eval``
+  feeds the LSM) is an optional input; when it is on, the target is the residual
+  (τ[k] − τ[k−1]) / std, the LSM's default readout, so the prev-torque variants of every model
+  start from persistence and learn the correction.
+
+Models:
+
+* :func:`mlp_baseline` — the LSM's readout (``models.readout.fit_mlp``, same hidden sizes) on the
+  raw normalized state instead of spike counts;
+* :func:`esn_baseline` — PC-ESN after Polydoros et al. (2015): the input is projected on its
+  principal components (here an offline PCA of the training split, standing in for the
+  original's online Generalized Hebbian layer), drives a 100-unit leaky tanh reservoir with
+  spectral radius < 1, and a linear readout sees the reservoir state and the input. The original
+  learns its readout online; here it is ridge regression, with the leak rate and ridge strength
+  chosen on the validation tail. With ``prev_torque`` the previous applied torque is a reservoir
+  and readout input (PC-ESN's use of the measured torque as a recurrent input);
+* :func:`lstm_baseline` — a one-layer LSTM (hidden 64) on windows of the input sequence, trained
+  by truncated BPTT on windows of ``window`` samples (zero initial state); at prediction time the
+  window ending at sample k gives τ̂[k], so training and prediction see the same context length.
+
+Each function returns a :class:`LearnedResult` with the test-index predictions (raw N·m), the
+validation nMSE and the training time. All are deterministic for a given seed (on one machine
+and thread count: torch's CPU kernels may differ in the last bits across thread counts).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from models.readout import fit_mlp
+from nirc import metrics
+from nirc.dataset import Dataset
+from nirc.errors import NircError
+from nirc.readout import mlp_forward
+
+
+@dataclass
+class LearnedResult:
+    """Predictions of one learned baseline on the shared test split."""
+
+    name: str
+    pred: np.ndarray  # [len(idx), dof] predicted torque (raw units) at the test indices
+    idx: np.ndarray  # the test indices (nirc.metrics.test_indices)
+    train_seconds: float  # wall time of fitting (and hyperparameter choice), prediction excluded
+    val_nmse_mean: float  # mean nMSE on the validation tail (variance of the training split)
+    config: dict = field(default_factory=dict)
+
+    def score(self, ds: Dataset) -> dict:
+        """``{"nmse": [...], "nmse_mean": x}`` on the test split (:func:`nirc.metrics.score`)."""
+        return metrics.score(ds, self.pred, self.idx)
+
+
+# ---------------------------------------------------------------- shared data handling
+@dataclass
+class _Prepared:
+    """Normalized inputs and targets of a dataset, with the LSM's train/validation split."""
+
+    u: np.ndarray  # [N, d_in] model input per sample: normalized x (and normalized previous torque)
+    y: np.ndarray  # [N, dof] normalized target (residual when prev_torque)
+    prev: np.ndarray  # [N, dof] previous applied torque, raw
+    tr: np.ndarray  # training sample indices
+    va: np.ndarray  # validation tail indices
+    idx: np.ndarray  # test indices
+    tau_mean: np.ndarray
+    tau_std: np.ndarray
+    delta_std: np.ndarray
+    residual: bool
+    train_var: np.ndarray  # per-joint variance of τ on the training split (validation nMSE denominator)
+
+    def decode(self, y_hat: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """Normalized model output at ``rows`` → torque in raw units."""
+        if self.residual:
+            return self.prev[rows] + y_hat * self.delta_std
+        return self.tau_mean + y_hat * self.tau_std
+
+    def val_nmse(self, ds: Dataset, y_hat_va: np.ndarray) -> float:
+        pred = self.decode(y_hat_va, self.va)
+        return float((((pred - ds.tau[self.va]) ** 2).mean(0) / self.train_var).mean())
+
+
+def split_train_val(ds: Dataset, val_fraction: float = 0.15) -> tuple[np.ndarray, np.ndarray]:
+    """The LSM's split: k in [1, train_end) with k−1 in the same episode; the last fraction validates."""
+    if not 0 < val_fraction < 0.5:
+        raise NircError(f"val_fraction must be in (0, 0.5), got {val_fraction}")
+    k = np.arange(1, ds.train_end)
+    k = k[ds.episode[k] == ds.episode[k - 1]]
+    n_val = max(1, int(round(len(k) * val_fraction)))
+    if len(k) - n_val < 10:
+        raise NircError(f"dataset {ds.meta.get('source', ds.plant)}: only {len(k)} usable training samples; "
+                        "a learned baseline needs at least 10 beside the validation tail")
+    return k[:-n_val], k[-n_val:]
+
+
+def _prepare(ds: Dataset, prev_torque: bool, residual: bool | None, val_fraction: float) -> _Prepared:
+    residual = prev_torque if residual is None else residual
+    if residual and not prev_torque:
+        raise NircError("a residual target needs the previous-torque input")
+    tr, va = split_train_val(ds, val_fraction)
+    x = ds.x
+    # statistics from the training split only, exactly as the LSM's normalization
+    x_mean, x_std = x[: ds.train_end].mean(0), np.maximum(x[: ds.train_end].std(0), 1e-9)
+    tau_mean = ds.tau[: ds.train_end].mean(0)
+    tau_std = np.maximum(ds.tau[: ds.train_end].std(0), 1e-9)
+    prev = ds.prev_tau
+    delta_std = np.maximum((ds.tau[tr] - prev[tr]).std(0), 1e-12)
+    xn = (x - x_mean) / x_std
+    u = np.concatenate([xn, (prev - tau_mean) / tau_std], axis=1) if prev_torque else xn
+    y = (ds.tau - prev) / delta_std if residual else (ds.tau - tau_mean) / tau_std
+    return _Prepared(u=u, y=y, prev=prev, tr=tr, va=va, idx=metrics.test_indices(ds), tau_mean=tau_mean,
+                     tau_std=tau_std, delta_std=delta_std, residual=residual,
+                     train_var=np.maximum(ds.tau[: ds.train_end].var(0), 1e-18))
+
+
+def _suffix(prev_torque: bool) -> str:
+    return "prev torque" if prev_torque else "no prev torque"
+
+
+# ---------------------------------------------------------------- MLP
+def mlp_baseline(ds: Dataset, prev_torque: bool = True, *, residual: bool | None = None,
+                 hidden: Sequence[int] = (128, 64), epochs: int = 300, lr: float = 2e-3, patience: int = 30,
+                 val_fraction: float = 0.15, seed: int = 0) -> LearnedResult:
+    """The LSM readout's MLP on [normalized x, normalized previous torque] (or x alone) → torque.
+
+    Same trainer (``fit_mlp``: Adam on MSE, early stopping on the validation tail), same hidden sizes
+    and residual target as the LSM's readout; only the spike counts are replaced by the raw state.
+    """
+    t0 = time.perf_counter()
+    p = _prepare(ds, prev_torque, residual, val_fraction)
+    fit = fit_mlp(p.u[p.tr], p.y[p.tr], p.u[p.va], p.y[p.va], hidden=list(hidden), epochs=epochs, lr=lr,
+                  patience=patience, seed=seed)
+    seconds = time.perf_counter() - t0
+    pred = p.decode(mlp_forward(fit.layers, p.u[p.idx]), p.idx)
+    val = p.val_nmse(ds, mlp_forward(fit.layers, p.u[p.va]))
+    return LearnedResult(f"MLP ({_suffix(prev_torque)})", pred, p.idx, seconds, val,
+                         {"model": "mlp", "prev_torque": prev_torque, "residual": p.residual,
+                          "hidden": list(hidden), "epochs_run": len(fit.val_loss), "best_epoch": fit.best_epoch,
+                          "seed": seed})
+
+
+# ---------------------------------------------------------------- PC-ESN
+def _principal_components(u_train: np.ndarray, keep_variance: float = 0.999) -> tuple[np.ndarray, np.ndarray]:
+    """(mean, projection [d, m]) onto the leading unit-norm principal directions of the training input.
+
+    Like PC-ESN's Hebbian layer the projection decorrelates without whitening: dividing by the
+    square root of tiny eigenvalues would blow nearly constant training directions up on test data.
+    The ``m`` kept components explain ``keep_variance`` of the training variance.
+    """
+    mean = u_train.mean(0)
+    evals, evecs = np.linalg.eigh(np.atleast_2d(np.cov(u_train - mean, rowvar=False)))
+    order = np.argsort(evals)[::-1]
+    evals, evecs = np.maximum(evals[order], 0.0), evecs[:, order]
+    frac = np.cumsum(evals) / max(float(evals.sum()), 1e-300)
+    m = int(np.searchsorted(frac, keep_variance) + 1)
+    return mean, evecs[:, : min(m, len(evals))]
+
+
+def _run_reservoir(u: np.ndarray, episode: np.ndarray, w_in: np.ndarray, w: np.ndarray, b: np.ndarray,
+                   leak: float) -> np.ndarray:
+    """Leaky tanh reservoir states [N, n]; the state restarts at zero at every episode start."""
+    n = w.shape[0]
+    drive = u @ w_in.T + b  # the input part of every step at once; only the recurrence is sequential
+    h = np.zeros(n)
+    out = np.empty((len(u), n))
+    for k in range(len(u)):
+        if k == 0 or episode[k] != episode[k - 1]:
+            h = np.zeros(n)
+        h = (1.0 - leak) * h + leak * np.tanh(drive[k] + w @ h)
+        out[k] = h
+    return out
+
+
+def _ridge(f: np.ndarray, y: np.ndarray, lam: float) -> np.ndarray:
+    """Ridge weights [d, dof] for features f (last column the constant 1, left unpenalized)."""
+    reg = lam * np.eye(f.shape[1])
+    reg[-1, -1] = 0.0
+    return np.linalg.solve(f.T @ f + reg, f.T @ y)
+
+
+def esn_baseline(ds: Dataset, prev_torque: bool = True, *, residual: bool | None = None, reservoir: int = 100,
+                 spectral_radius: float = 0.9, input_scale: float = 0.5, leaks: Sequence[float] = (0.1, 0.3, 1.0),
+                 ridges: Sequence[float] = (1e-3, 1e-1, 10.0, 1e2, 1e3, 1e4), keep_variance: float = 0.999, washout: int = 20, val_fraction: float = 0.15,
+                 seed: int = 0) -> LearnedResult:
+    """PC-ESN: principal components of the input → 100-unit leaky tanh reservoir → ridge readout on [state, input, 1].
+
+    The leak rate and the ridge strength are chosen on the validation tail (best validation nMSE),
+    the readout is fitted on the training samples after a ``washout`` of each episode's first
+    samples (the reservoir's transient from the zero state).
+    """
+    if not 0 < spectral_radius < 1:
+        raise NircError(f"ESN spectral radius must be in (0, 1) (echo-state property), got {spectral_radius}")
+    t0 = time.perf_counter()
+    p = _prepare(ds, prev_torque, residual, val_fraction)
+    mean, proj = _principal_components(p.u[p.tr], keep_variance)
+    v = (p.u - mean) @ proj
+    rng = np.random.default_rng(seed)
+    w = rng.standard_normal((reservoir, reservoir))
+    w *= spectral_radius / max(np.abs(np.linalg.eigvals(w)).max(), 1e-12)
+    w_in = rng.uniform(-input_scale, input_scale, (reservoir, v.shape[1])) / np.sqrt(v.shape[1])
+    b = rng.uniform(-0.1, 0.1, reservoir)
+    starts = ds.episode_starts()
+    since_start = np.arange(ds.n) - starts[np.searchsorted(starts, np.arange(ds.n), side="right") - 1]
+    fit_rows = p.tr[since_start[p.tr] >= washout]
+    if len(fit_rows) < 10:
+        fit_rows = p.tr  # short episodes: a washout would leave nothing to fit
+    best: tuple[float, float, float, np.ndarray, np.ndarray] | None = None
+    for leak in leaks:
+        states = _run_reservoir(v, ds.episode, w_in, w, b, float(leak))
+        feats = np.concatenate([states, v, np.ones((ds.n, 1))], axis=1)
+        for lam in ridges:
+            wo = _ridge(feats[fit_rows], p.y[fit_rows], float(lam))
+            val = p.val_nmse(ds, feats[p.va] @ wo)
+            if best is None or val < best[0]:
+                best = (val, float(leak), float(lam), wo, feats)
+    assert best is not None
+    val, leak, lam, wo, feats = best
+    seconds = time.perf_counter() - t0
+    pred = p.decode(feats[p.idx] @ wo, p.idx)
+    return LearnedResult(f"PC-ESN ({_suffix(prev_torque)})", pred, p.idx, seconds, val,
+                         {"model": "pc-esn", "prev_torque": prev_torque, "residual": p.residual,
+                          "reservoir": reservoir, "spectral_radius": spectral_radius, "input_scale": input_scale,
+                          "leak": leak, "ridge": lam, "pca_components": int(proj.shape[1]), "washout": washout,
+                          "seed": seed})
+
+
+# ---------------------------------------------------------------- LSTM
+def _window_rows(ends: np.ndarray, window: int, episode_start: np.ndarray) -> np.ndarray:
+    """[len(ends), window] sample indices of the window ending at each k, clamped to k's episode start.
+
+    Positions before the episode start repeat its first sample (the arm "held" that state), so
+    every window has the same length and never mixes episodes.
+    """
+    offs = np.arange(-window + 1, 1)
+    rows = ends[:, None] + offs[None, :]
+    return np.maximum(rows, episode_start[ends][:, None])
+
+
+def lstm_baseline(ds: Dataset, prev_torque: bool = True, *, residual: bool | None = None, hidden: int = 64,
+                  window: int = 32, burn_in: int = 8, stride: int = 2, epochs: int = 8, lr: float = 3e-3,
+                  batch: int = 64, patience: int = 3, val_fraction: float = 0.15, seed: int = 0) -> LearnedResult:
+    """One-layer LSTM on windows of [normalized x, (normalized previous torque)] → torque.
+
+    Truncated BPTT: training windows of ``window`` samples end every ``stride`` training samples,
+    start from a zero state, and are scored on their steps after ``burn_in`` (the first steps have
+    too little context). Validation and test predictions come from the window ending at each
+    sample; the weights of the epoch with the best validation loss are kept.
+    """
+    import torch
+    from torch import nn
+
+    if window < 2 or not 0 <= burn_in < window:
+        raise NircError(f"LSTM window {window} / burn-in {burn_in}: need window ≥ 2 and 0 ≤ burn-in < window")
+    t0 = time.perf_counter()
+    p = _prepare(ds, prev_torque, residual, val_fraction)
+    starts = ds.episode_starts()
+    ep_start = starts[np.searchsorted(starts, np.arange(ds.n), side="right") - 1]
+    is_tr = np.zeros(ds.n, dtype=bool)
+    is_tr[p.tr] = True
+    ends = p.tr[::-1][::stride][::-1]  # include the last training sample
+    rows_tr = _window_rows(ends, window, ep_start)
+    # loss mask: after the burn-in, on real (not padded) training samples only
+    padded = np.concatenate([np.zeros((len(ends), 1), bool), rows_tr[:, 1:] == rows_tr[:, :-1]], axis=1)
+    mask_tr = is_tr[rows_tr] & ~padded
+    mask_tr[:, :burn_in] = False
+
+    u32 = torch.from_numpy(p.u.astype(np.float32))
+    y32 = torch.from_numpy(p.y.astype(np.float32))
+
+    with torch.random.fork_rng(devices=[]):  # seed locally; leave the caller's global RNG untouched
+        torch.manual_seed(seed)
+        gen = torch.Generator().manual_seed(seed)
+
+        class Net(nn.Module):
+            def __init__(self) -> None:
+                super().__init__()
+                self.lstm = nn.LSTM(p.u.shape[1], hidden, batch_first=True)
+                self.head = nn.Linear(hidden, ds.dof)
+
+            def forward(self, seq: torch.Tensor) -> torch.Tensor:
+                return self.head(self.lstm(seq)[0])
+
+        net = Net()
+        opt = torch.optim.Adam(net.parameters(), lr=lr)
+        xr, yr, mr = torch.from_numpy(rows_tr), y32, torch.from_numpy(mask_tr)
+
+        def last_step(rows_np: np.ndarray) -> np.ndarray:
+            out = []
+            net.eval()
+            with torch.no_grad():
+                for s in range(0, len(rows_np), 1024):
+                    r = torch.from_numpy(rows_np[s:s + 1024])
+                    out.append(net(u32[r])[:, -1].double().numpy())
+            return np.concatenate(out) if out else np.zeros((0, ds.dof))
+
+        rows_va = _window_rows(p.va, window, ep_start)
+        best_val, best_state, best_epoch, val_hist = float("inf"), None, -1, []
+        for epoch in range(epochs):
+            net.train()
+            perm = torch.randperm(len(xr), generator=gen)
+            for s in range(0, len(perm), batch):
+                b = perm[s:s + batch]
+                r, m = xr[b], mr[b]
+                opt.zero_grad()
+                err = (net(u32[r]) - yr[r]) ** 2
+                loss = (err * m[..., None]).sum() / (m.sum().clamp(min=1) * ds.dof)
+                loss.backward()
+                nn.utils.clip_grad_norm_(net.parameters(), 1.0)  # LSTMs on unscaled sequences spike early
+                opt.step()
+            val = p.val_nmse(ds, last_step(rows_va))
+            val_hist.append(val)
+            if val < best_val:
+                best_val, best_epoch = val, epoch
+                best_state = {k: t.detach().clone() for k, t in net.state_dict().items()}
+            if epoch - best_epoch >= patience:
+                break
+        assert best_state is not None
+        net.load_state_dict(best_state)
+        seconds = time.perf_counter() - t0
+        pred = p.decode(last_step(_window_rows(p.idx, window, ep_start)), p.idx)
+    return LearnedResult(f"LSTM ({_suffix(prev_torque)})", pred, p.idx, seconds, best_val,
+                         {"model": "lstm", "prev_torque": prev_torque, "residual": p.residual, "hidden": hidden,
+                          "window": window, "burn_in": burn_in, "stride": stride, "epochs_run": len(val_hist),
+                          "best_epoch": best_epoch, "val_nmse": val_hist, "seed": seed})
+
+
+__all__ = ["LearnedResult", "esn_baseline", "lstm_baseline", "mlp_baseline", "split_train_val"]

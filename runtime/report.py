@@ -1,0 +1,407 @@
+"""The closed-loop report (DESIGN §7): figures from :class:`runtime.loop.LoopResult` runs, as plain JSON.
+
+Definitions (each is also stated in the report where it could be ambiguous):
+
+* tracking error: measured minus desired joint position at the control instants t_1 .. t_n after
+  each completed period (RMSE per joint, and the mean over joints);
+* torque nMSE: ``mean((τ_ff − τ_needed)²) / var(τ_needed)`` per joint, τ_needed the mean MuJoCo
+  inverse-dynamics torque along the desired motion over each period, its variance taken over the
+  whole planned run (so runs stopped early share the denominator);
+* energy: ``nirc.energy.energy_breakdown`` of the executor's event counters; the total is the sum
+  of the breakdown (so the two agree exactly in floating point);
+* the non-spiking baseline: an ANN that replaces the liquid by a dense ReLU layer as wide as the
+  liquid on the raw state (3·dof inputs), followed by the same readout MLP; its MACs per control
+  step times the profile's host MAC energy. Its accuracy is not measured: it is the size a
+  conventional network of the same structure has, so a reader can compare energies.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nirc.energy import Counters, energy_breakdown, mac_energy
+from runtime.loop import LoopResult, Reference
+from runtime.plant import CONTROL_DT, SIM_DT, SUBSTEPS
+
+ENERGY_PROFILE = "loihi1"
+
+
+def plain(obj: Any) -> Any:
+    """numpy → Python recursively; non-finite floats become None (strict JSON has no NaN)."""
+    if isinstance(obj, dict):
+        return {str(k): plain(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return plain(obj.tolist())
+    if isinstance(obj, np.bool_ | bool):
+        return bool(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating | float):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    return obj
+
+
+def write_report(path: str | os.PathLike, report: dict) -> Path:
+    """Write the report atomically as strict JSON."""
+    from nirc.atomic import atomic_write_text
+
+    return atomic_write_text(path, json.dumps(plain(report), indent=2, allow_nan=False) + "\n")
+
+
+# ------------------------------------------------------------------------------------ figures
+def tracking(res: LoopResult, ref: Reference) -> dict:
+    n = res.steps
+    if n == 0:
+        return {"rmse_rad": [None] * ref.plant.dof, "rmse_rad_mean": None, "max_abs_rad": None}
+    e = res.q[1 : n + 1] - ref.q_ctrl[1 : n + 1]
+    rmse = np.sqrt((e**2).mean(0))
+    return {
+        "rmse_rad": rmse,
+        "rmse_rad_mean": float(rmse.mean()),
+        "max_abs_rad": float(np.abs(e).max()),
+        "scored_at": "measured − desired q at t_1 .. t_n (after each completed control period)",
+    }
+
+
+def _nmse(pred: np.ndarray, true: np.ndarray, var: np.ndarray) -> tuple[np.ndarray, float | None]:
+    if len(pred) == 0:
+        return np.full(true.shape[1], np.nan), None
+    with np.errstate(divide="ignore", invalid="ignore"):
+        per = ((pred - true) ** 2).mean(0) / np.where(var > 0, var, np.nan)
+    return per, float(per.mean()) if np.all(np.isfinite(per)) else None
+
+
+def torque(res: LoopResult, ref: Reference) -> dict:
+    n = res.steps
+    var = ref.needed.var(0)
+    ff, needed, applied = res.tau_ff[:n], ref.needed[:n], res.tau_applied[:n]
+    per, mean = _nmse(ff, needed, var)
+    per_a, mean_a = _nmse(ff, applied, applied.var(0) if n > 1 else var)
+    return {
+        "nmse": per,
+        "nmse_mean": mean,
+        "needed_variance": var,
+        "nmse_vs_applied": per_a,
+        "nmse_vs_applied_mean": mean_a,
+        "rmse_nm": np.sqrt(((ff - needed) ** 2).mean(0)) if n else None,
+        # period-to-period change: a feedforward much rougher than the needed torque is ringing
+        "ff_step_rms_nm": np.sqrt((np.diff(ff, axis=0) ** 2).mean(0)) if n > 1 else None,
+        "needed_step_rms_nm": np.sqrt((np.diff(needed, axis=0) ** 2).mean(0)) if n > 1 else None,
+        "needed": "mean MuJoCo inverse dynamics (mj_inverse) along the desired motion over each period",
+        "nmse_vs_applied_note": "feedforward vs the mean applied torque of the same period (what the "
+        "model was trained to predict), variance of the applied torque",
+    }
+
+
+def non_spiking_baseline(art, profile: str = ENERGY_PROFILE) -> dict:
+    """MACs and energy per control step of the readout-equivalent ANN (see the module docstring)."""
+    from nirc.hostprog import host_side
+
+    h = host_side(art)
+    width = int(art.manifest["populations"][h.window]["size"])
+    input_macs = 3 * h.dof * width
+    macs = input_macs + h.macs_per_sample
+    return {
+        "macs_per_step": int(macs),
+        "j_per_step": mac_energy(macs, profile),
+        "counted": f"dense ReLU layer {3 * h.dof}→{width} (as wide as the liquid) on the raw state "
+        f"({input_macs} MACs) + the same readout MLP ({h.macs_per_sample} MACs), "
+        f"× host MAC energy; accuracy not measured",
+    }
+
+
+def energy(counters: Counters, steps: int, art, profile: str = ENERGY_PROFILE) -> dict:
+    br = energy_breakdown(counters, profile)
+    total = sum(br.values())  # the total is the sum: it equals the breakdown exactly
+    per = max(steps, 1)
+    base = non_spiking_baseline(art, profile)
+    return {
+        "profile": profile,
+        "total_j": total,
+        "per_step_j": total / per,
+        "breakdown_j": br,
+        "breakdown_per_step_j": {k: v / per for k, v in br.items()},
+        "non_spiking_baseline_j_per_step": base["j_per_step"],
+        "non_spiking_baseline": base,
+    }
+
+
+def energy_per_step(step_counters: np.ndarray, profile: str = ENERGY_PROFILE) -> np.ndarray:
+    """Energy (J) of each control step from the per-step event counts (columns in the order of
+    ``runtime.loop.COUNTER_FIELDS``, i.e. of :class:`nirc.energy.Counters`)."""
+    return np.array(
+        [sum(energy_breakdown(Counters(*map(int, row)), profile).values()) for row in step_counters]
+    )
+
+
+def spiking_block(res: LoopResult, art, profile: str = ENERGY_PROFILE) -> dict:
+    """spikes, synops, neuron updates, energy, cores, latency and speed of a model run."""
+    c = res.counters or Counters()
+    steps = max(res.steps, 1)
+    lat = res.latency_s
+    cores = art.manifest.get("cores") or {}
+    sim_s = res.steps * CONTROL_DT
+    return {
+        "spikes": {
+            "total": c.spikes,
+            "per_step": c.spikes / steps,
+            "input_total": c.input_spikes,
+            "input_per_step": c.input_spikes / steps,
+        },
+        "synops": {"total": c.synops, "per_step": c.synops / steps},
+        "neuron_updates": {
+            "active": c.updates_active,
+            "inactive": c.updates_inactive,
+            "active_per_step": c.updates_active / steps,
+            "inactive_per_step": c.updates_inactive / steps,
+        },
+        "energy": energy(c, res.steps, art, profile),
+        "cores": {"used": int(cores.get("count", 0)), "mesh": cores.get("mesh")},
+        "latency_s": {
+            "p50": float(np.percentile(lat, 50)) if lat.size else None,
+            "p99": float(np.percentile(lat, 99)) if lat.size else None,
+            "mean": float(lat.mean()) if lat.size else None,
+            "max": float(lat.max()) if lat.size else None,
+            "timed": "executor.step per control step (encode, T chip steps, readout), perf_counter",
+        },
+        "realtime_factor": sim_s / res.wall_s if res.wall_s > 0 else None,
+        "wall_s": res.wall_s,
+        "counters": c.as_dict(),
+        "chip_steps_per_control_step": int(art.manifest.get("steps_per_sample", 0)),
+    }
+
+
+def baseline_block(res: LoopResult, ref: Reference) -> dict:
+    tr = tracking(res, ref)
+    out = {
+        "rmse_rad": tr["rmse_rad"],
+        "rmse_rad_mean": tr["rmse_rad_mean"],
+        "stable": res.stable,
+        "stopped": res.stopped,
+        "saturations": res.saturations,
+        "realtime_factor": res.steps * CONTROL_DT / res.wall_s if res.wall_s > 0 else None,
+    }
+    return out
+
+
+def run_summary(res: LoopResult, ref: Reference, art) -> dict:
+    """The per-target figures shown in a --compare table (and stored under ``compare``)."""
+    sp = spiking_block(res, art)
+    tq = torque(res, ref)
+    return {
+        "target": art.target,
+        "rmse_rad_mean": tracking(res, ref)["rmse_rad_mean"],
+        "rmse_rad": tracking(res, ref)["rmse_rad"],
+        "torque_nmse_mean": tq["nmse_mean"],
+        "spikes_per_step": sp["spikes"]["per_step"],
+        "synops_per_step": sp["synops"]["per_step"],
+        "energy_per_step_j": sp["energy"]["per_step_j"],
+        "latency_s": sp["latency_s"],
+        "realtime_factor": sp["realtime_factor"],
+        "cores_used": sp["cores"]["used"],
+        "saturations": res.saturations,
+        "stable": res.stable,
+        "stopped": res.stopped,
+    }
+
+
+def build_report(
+    ref: Reference,
+    model: LoopResult,
+    art,
+    pd: LoopResult,
+    rnea: LoopResult,
+    *,
+    model_path: str,
+    profile_name: str,
+    seconds: float,
+    extra: dict | None = None,
+) -> dict:
+    """The full report of a run of ``art`` with its PD-only and nominal-RNEA baselines."""
+    import nirc
+
+    plant = ref.plant
+    rnea_b = baseline_block(rnea, ref)
+    rnea_t = torque(rnea, ref)
+    rnea_b["torque"] = {"nmse": rnea_t["nmse"], "nmse_mean": rnea_t["nmse_mean"]}
+    sp = spiking_block(model, art)
+    rep = {
+        "nirc_version": nirc.__version__,
+        "plant": plant.name,
+        "profile": profile_name,
+        "joints": plant.joint_names,
+        "target": art.target,
+        "model": model_path,
+        "seconds": float(seconds),
+        "seed": ref.seed,
+        "prev_torque": model.prev_torque,
+        "first_prev_torque": "nominal static gravity torque at the start pose (the arm starts at rest there)",
+        "measured_torque_noise_std": plant.tau_noise_std,  # on the applied torque fed back (applied mode)
+        "control_hz": round(1.0 / CONTROL_DT),
+        "sim_hz": round(1.0 / SIM_DT),
+        "servo_steps_per_control_step": SUBSTEPS,
+        "control_steps": model.steps,
+        "control_steps_planned": ref.steps,
+        "stable": model.stable,
+        "stopped": model.stopped,
+        "gains": {"kp": ref.kp, "kd": ref.kd},
+        "trajectory": {"segments": int(len(ref.trajectory.times) - 1), "duration_s": ref.trajectory.duration},
+        "tracking": tracking(model, ref),
+        "baseline_pd_only": baseline_block(pd, ref),
+        "baseline_rnea": rnea_b,
+        "torque": torque(model, ref),
+        **{
+            k: sp[k]
+            for k in (
+                "spikes",
+                "synops",
+                "neuron_updates",
+                "energy",
+                "cores",
+                "latency_s",
+                "realtime_factor",
+                "wall_s",
+                "counters",
+                "chip_steps_per_control_step",
+            )
+        },
+        "saturations": model.saturations,
+        "saturated_fraction": model.saturations / max(1, model.steps * SUBSTEPS),
+    }
+    if extra:
+        rep.update(extra)
+    return rep
+
+
+# ------------------------------------------------------------------------------------ table
+def _f(v, fmt: str, scale: float = 1.0) -> str:
+    """Format a table cell of the width in ``fmt``: a dash when missing, exponent form when too wide."""
+    width = int(fmt.split(".")[0])
+    if v is None:
+        return "-".rjust(width)
+    s = format(v * scale, fmt)
+    return s if len(s) <= width else format(v * scale, f"{width}.{max(width - 7, 1)}e")
+
+
+def format_table(rep: dict) -> str:
+    """The short end-of-run table: one row per controller, then the energy breakdown and speed."""
+    rows = []
+    targets = {
+        rep["target"]: {
+            "rmse_rad_mean": rep["tracking"]["rmse_rad_mean"],
+            "torque_nmse_mean": rep["torque"]["nmse_mean"],
+            "spikes_per_step": rep["spikes"]["per_step"],
+            "synops_per_step": rep["synops"]["per_step"],
+            "energy_per_step_j": rep["energy"]["per_step_j"],
+            "latency_s": rep["latency_s"],
+            "realtime_factor": rep["realtime_factor"],
+            "stable": rep["stable"],
+            "stopped": rep["stopped"],
+        }
+    }
+    for t, s in (rep.get("compare") or {}).get("targets", {}).items():
+        targets.setdefault(t, s)
+    for t, s in targets.items():
+        lat = s["latency_s"]
+        rows.append(
+            (
+                f"model ({t})",
+                s["rmse_rad_mean"],
+                s["torque_nmse_mean"],
+                s["spikes_per_step"],
+                s["synops_per_step"],
+                s["energy_per_step_j"],
+                lat["p50"],
+                lat["p99"],
+                s["realtime_factor"],
+                s["stable"],
+            )
+        )
+    b = rep["baseline_rnea"]
+    rows.append(
+        (
+            "nominal RNEA",
+            b["rmse_rad_mean"],
+            b["torque"]["nmse_mean"],
+            None,
+            None,
+            None,
+            None,
+            None,
+            b["realtime_factor"],
+            b["stable"],
+        )
+    )
+    b = rep["baseline_pd_only"]
+    rows.append(
+        ("PD only", b["rmse_rad_mean"], None, None, None, None, None, None, b["realtime_factor"], b["stable"])
+    )
+    head = (
+        f"{'':22s} {'track RMSE':>10s} {'torque':>8s} {'spikes':>8s} {'synops':>9s} {'energy':>9s} "
+        f"{'latency ms':>13s} {'RTF':>6s} {'stable':>6s}"
+    )
+    head2 = (
+        f"{'':22s} {'mean (rad)':>10s} {'nMSE':>8s} {'/step':>8s} {'/step':>9s} {'µJ/step':>9s} "
+        f"{'p50 / p99':>13s} {'':>6s} {'':>6s}"
+    )
+    lines = [
+        f"nirc run {rep['plant']}/{rep['profile']}: {rep['control_steps']} control steps "
+        f"({rep['control_steps'] / rep['control_hz']:.2f} s of {rep['seconds']:g} s), seed {rep['seed']}, "
+        f"prev torque: {rep['prev_torque']}, model {rep['model']}",
+        head,
+        head2,
+    ]
+    for name, rm, nm, spk, syn, en, p50, p99, rtf, st in rows:
+        lat = "-" if p50 is None else f"{p50 * 1e3:.3f} / {p99 * 1e3:.3f}"
+        lines.append(
+            f"{name:22s} {_f(rm, '10.5f')} {_f(nm, '8.4f')} {_f(spk, '8.1f')} {_f(syn, '9.0f')} "
+            f"{_f(en, '9.3f', 1e6)} {lat:>13s} {_f(rtf, '6.1f')} {'yes' if st else 'NO':>6s}"
+        )
+    e = rep["energy"]
+    parts = ", ".join(f"{k} {v * 1e6:.3f}" for k, v in e["breakdown_per_step_j"].items())
+    lines.append(
+        f"energy per step ({rep['target']}, {e['profile']}): {e['per_step_j'] * 1e6:.3f} µJ = {parts} µJ; "
+        f"non-spiking ANN baseline {e['non_spiking_baseline_j_per_step'] * 1e6:.3f} µJ "
+        f"({e['non_spiking_baseline']['macs_per_step']} MACs)"
+    )
+    lines.append(
+        f"cores used: {rep['cores']['used']}; saturated servo steps: {rep['saturations']} "
+        f"({100 * rep['saturated_fraction']:.2f}%)"
+    )
+    for t, why in (rep.get("compare") or {}).get("skipped", {}).items():
+        lines.append(f"skipped {t}: {why}")
+    for name, blk in (
+        ("model", rep),
+        ("nominal RNEA", rep["baseline_rnea"]),
+        ("PD only", rep["baseline_pd_only"]),
+    ):
+        if blk.get("stopped"):
+            lines.append(f"{name} run STOPPED at {blk['stopped']['at_s']:.2f} s: {blk['stopped']['reason']}")
+    for t, s in (rep.get("compare") or {}).get("targets", {}).items():
+        if s.get("stopped") and t != rep["target"]:
+            lines.append(f"model ({t}) run STOPPED at {s['stopped']['at_s']:.2f} s: {s['stopped']['reason']}")
+    return "\n".join(lines)
+
+
+__all__ = [
+    "ENERGY_PROFILE",
+    "build_report",
+    "energy",
+    "energy_per_step",
+    "format_table",
+    "non_spiking_baseline",
+    "plain",
+    "run_summary",
+    "tracking",
+    "torque",
+    "write_report",
+]

@@ -1,0 +1,89 @@
+"""The int8 host readout of the fixed-point target."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from backends.fixedpoint.readout import (
+    QuantReadout,
+    quantize_input,
+    quantize_readout,
+    readout_macs,
+    run_readout,
+    run_readout_int,
+)
+from nirc.errors import NircError
+from nirc.readout import mlp_forward, mlp_macs
+
+
+def random_mlp(rng, sizes):
+    pairs = zip(sizes[:-1], sizes[1:], strict=True)
+    return [(rng.normal(0, 1 / np.sqrt(i), (o, i)), rng.normal(0, 0.1, o)) for i, o in pairs]
+
+
+def rel_rms(a, b):
+    return float(np.sqrt(np.mean((a - b) ** 2)) / np.sqrt(np.mean(b**2)))
+
+
+@pytest.mark.parametrize("sizes", [(519, 64, 7), (40, 32, 32, 7), (20, 7)])
+@pytest.mark.parametrize("seed", range(3))
+def test_int8_readout_within_a_few_percent(sizes, seed):
+    rng = np.random.default_rng(seed)
+    layers = random_mlp(rng, sizes)
+    calib = rng.normal(0, 1, (2000, sizes[0]))
+    qr = quantize_readout(layers, calib)
+    x = rng.normal(0, 1, (500, sizes[0]))  # fresh data, same distribution
+    y, y_float = run_readout(qr, x), mlp_forward(layers, x)
+    assert rel_rms(y, y_float) < 0.03
+    assert qr.report["calibration_rel_rms_error"] < 0.03
+    # one vector at a time gives the same as a batch
+    np.testing.assert_array_equal(run_readout(qr, x[3]), y[3])
+
+
+def test_integer_program_ranges_and_macs():
+    rng = np.random.default_rng(0)
+    layers = random_mlp(rng, (50, 16, 4))
+    qr = quantize_readout(layers, rng.normal(0, 1, (300, 50)))
+    for w in qr.weight:
+        assert w.min() >= -127 and w.max() <= 127
+    x_q = quantize_input(qr, rng.normal(0, 1, (10, 50)))
+    assert x_q.min() >= -127 and x_q.max() <= 127
+    acc = run_readout_int(qr, x_q)
+    assert acc.dtype == np.int64 and np.abs(acc).max() < 2**31
+    assert readout_macs(qr) == qr.macs == mlp_macs(layers) == 50 * 16 + 16 * 4
+    # hidden activations are unsigned int8: requantized ReLU outputs lie in [0, 127]
+    h = np.maximum((x_q @ qr.weight[0].T) + qr.bias[0], 0)
+    h = np.clip((h * qr.mult[0] + (1 << (qr.shift[0] - 1))) >> qr.shift[0], 0, 127)
+    assert h.min() >= 0 and h.max() <= 127 and h.max() > 64  # the scale uses the range
+
+
+def test_round_trip_through_plain_arrays():
+    rng = np.random.default_rng(1)
+    layers = random_mlp(rng, (30, 12, 3))
+    qr = quantize_readout(layers, rng.normal(0, 1, (200, 30)))
+    arrays, meta = qr.to_arrays()
+    assert all(isinstance(v, np.ndarray) for v in arrays.values())
+    assert arrays["0/weight"].dtype == np.int8 and arrays["0/bias"].dtype == np.int32
+    assert arrays["0/mult"].dtype == np.int32 and "1/mult" not in arrays
+    assert meta["layers"] == 2 and meta["macs"] == 30 * 12 + 12 * 3
+    back = QuantReadout.from_arrays(arrays, meta)
+    x = rng.normal(0, 1, (20, 30))
+    np.testing.assert_array_equal(run_readout(back, x), run_readout(qr, x))
+    hp = qr.host_program()
+    assert set(hp) == {"arrays", "meta"}
+
+
+def test_out_of_range_inputs_saturate_and_errors():
+    rng = np.random.default_rng(2)
+    layers = random_mlp(rng, (8, 4, 2))
+    qr = quantize_readout(layers, rng.normal(0, 1, (100, 8)))
+    assert np.all(np.isfinite(run_readout(qr, np.full(8, 1e6))))
+    with pytest.raises(NircError, match=r"calibration inputs have shape \(5, 7\), expected \[N ≥ 1, 8\]"):
+        quantize_readout(layers, np.zeros((5, 7)))
+    with pytest.raises(NircError, match="no layers"):
+        quantize_readout([], np.zeros((5, 7)))
+    arrays, meta = qr.to_arrays()
+    del arrays["1/bias"]
+    with pytest.raises(NircError, match="array '1/bias' missing"):
+        QuantReadout.from_arrays(arrays, meta)
