@@ -147,8 +147,8 @@ def mlp_baseline(ds: Dataset, prev_torque: bool = True, *, residual: bool | None
     val = p.val_nmse(ds, mlp_forward(fit.layers, p.u[p.va]))
     return LearnedResult(f"MLP ({_suffix(prev_torque)})", pred, p.idx, seconds, val,
                          {"model": "mlp", "prev_torque": prev_torque, "residual": p.residual,
-                          "hidden": list(hidden), "epochs_run": len(fit.val_loss), "best_epoch": fit.best_epoch,
-                          "seed": seed})
+                          "hidden": list(hidden), "epochs_run": len(fit.val_loss),
+                          "best_epoch": fit.best_epoch, "seed": seed})
 
 
 # ---------------------------------------------------------------- PC-ESN
@@ -190,11 +190,12 @@ def _ridge(f: np.ndarray, y: np.ndarray, lam: float) -> np.ndarray:
     return np.linalg.solve(f.T @ f + reg, f.T @ y)
 
 
-def esn_baseline(ds: Dataset, prev_torque: bool = True, *, residual: bool | None = None, reservoir: int = 100,
-                 spectral_radius: float = 0.9, input_scale: float = 0.5, leaks: Sequence[float] = (0.1, 0.3, 1.0),
-                 ridges: Sequence[float] = (1e-3, 1e-1, 10.0, 1e2, 1e3, 1e4), keep_variance: float = 0.999, washout: int = 20, val_fraction: float = 0.15,
-                 seed: int = 0) -> LearnedResult:
-    """PC-ESN: principal components of the input → 100-unit leaky tanh reservoir → ridge readout on [state, input, 1].
+def esn_baseline(ds: Dataset, prev_torque: bool = True, *, residual: bool | None = None,
+                 reservoir: int = 100, spectral_radius: float = 0.9, input_scale: float = 0.5,
+                 leaks: Sequence[float] = (0.1, 0.3, 1.0),
+                 ridges: Sequence[float] = (1e-3, 1e-1, 10.0, 1e2, 1e3, 1e4), keep_variance: float = 0.999,
+                 washout: int = 20, val_fraction: float = 0.15, seed: int = 0) -> LearnedResult:
+    """PC-ESN: input principal components → leaky tanh reservoir → ridge readout on [state, input, 1].
 
     The leak rate and the ridge strength are chosen on the validation tail (best validation nMSE),
     the readout is fitted on the training samples after a ``washout`` of each episode's first
@@ -231,9 +232,9 @@ def esn_baseline(ds: Dataset, prev_torque: bool = True, *, residual: bool | None
     pred = p.decode(feats[p.idx] @ wo, p.idx)
     return LearnedResult(f"PC-ESN ({_suffix(prev_torque)})", pred, p.idx, seconds, val,
                          {"model": "pc-esn", "prev_torque": prev_torque, "residual": p.residual,
-                          "reservoir": reservoir, "spectral_radius": spectral_radius, "input_scale": input_scale,
-                          "leak": leak, "ridge": lam, "pca_components": int(proj.shape[1]), "washout": washout,
-                          "seed": seed})
+                          "reservoir": reservoir, "spectral_radius": spectral_radius,
+                          "input_scale": input_scale, "leak": leak, "ridge": lam,
+                          "pca_components": int(proj.shape[1]), "washout": washout, "seed": seed})
 
 
 # ---------------------------------------------------------------- LSTM
@@ -250,7 +251,8 @@ def _window_rows(ends: np.ndarray, window: int, episode_start: np.ndarray) -> np
 
 def lstm_baseline(ds: Dataset, prev_torque: bool = True, *, residual: bool | None = None, hidden: int = 64,
                   window: int = 32, burn_in: int = 8, stride: int = 2, epochs: int = 8, lr: float = 3e-3,
-                  batch: int = 64, patience: int = 3, val_fraction: float = 0.15, seed: int = 0) -> LearnedResult:
+                  batch: int = 64, patience: int = 3, val_fraction: float = 0.15, seed: int = 0
+                  ) -> LearnedResult:
     """One-layer LSTM on windows of [normalized x, (normalized previous torque)] → torque.
 
     Truncated BPTT: training windows of ``window`` samples end every ``stride`` training samples,
@@ -262,7 +264,7 @@ def lstm_baseline(ds: Dataset, prev_torque: bool = True, *, residual: bool | Non
     from torch import nn
 
     if window < 2 or not 0 <= burn_in < window:
-        raise NircError(f"LSTM window {window} / burn-in {burn_in}: need window ≥ 2 and 0 ≤ burn-in < window")
+        raise NircError(f"LSTM window {window} / burn-in {burn_in}: need window >= 2 and 0 <= burn-in < window")
     t0 = time.perf_counter()
     p = _prepare(ds, prev_torque, residual, val_fraction)
     starts = ds.episode_starts()
@@ -331,8 +333,8 @@ def lstm_baseline(ds: Dataset, prev_torque: bool = True, *, residual: bool | Non
         seconds = time.perf_counter() - t0
         pred = p.decode(last_step(_window_rows(p.idx, window, ep_start)), p.idx)
     return LearnedResult(f"LSTM ({_suffix(prev_torque)})", pred, p.idx, seconds, best_val,
-                         {"model": "lstm", "prev_torque": prev_torque, "residual": p.residual, "hidden": hidden,
-                          "window": window, "burn_in": burn_in, "stride": stride, "epochs_run": len(val_hist),
+                         {"model": "lstm", "prev_torque": prev_torque, "residual": p.residual,
+                          "hidden": hidden, "window": window, "burn_in": burn_in, "stride": stride, "epochs_run": len(val_hist),
                           "best_epoch": best_epoch, "val_nmse": val_hist, "seed": seed})
 
 

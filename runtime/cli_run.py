@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
-import math
 import os
 import sys
 from pathlib import Path
@@ -115,8 +114,6 @@ def _validate(a) -> None:
     control_steps(a.seconds)  # raises on zero, negative, non-finite or absurd durations
     if int(a.seed) < 0:
         raise NircError(f"--seed {a.seed} must be >= 0")
-    if not (isinstance(a.seconds, float | int) and math.isfinite(a.seconds)):
-        raise NircError(f"--seconds {a.seconds} must be a finite number")
 
 
 def _primary_target(a, model_path: str) -> str:

@@ -244,6 +244,7 @@ def run_loop(
 
     sim = plant.simulator()
     sim.reset(ref.q_ctrl[0])
+    bad_before = _bad_state_warnings(sim)
     q[0], qd[0] = sim.q, sim.qd
     ctrl.reset()
     if ctrl.counters() is not None:
@@ -276,6 +277,13 @@ def run_loop(
         t_now = (k + 1) * CONTROL_DT
         if not (np.all(np.isfinite(qk)) and np.all(np.isfinite(qdk))):
             stopped = _stop("the simulation diverged (non-finite joint state)", t_now)
+            break
+        if _bad_state_warnings(sim) != bad_before:
+            stopped = _stop(
+                "the simulation diverged (MuJoCo found a non-finite or huge joint position, "
+                "velocity or acceleration and reset the state)",
+                t_now,
+            )
             break
         out = np.flatnonzero((qk < lo) | (qk > hi))
         if out.size:
@@ -317,6 +325,17 @@ def run_loop(
         wall_s=float(wall),
         stopped=stopped,
     )
+
+
+def _bad_state_warnings(sim) -> int:
+    """MuJoCo's count of bad-state warnings. A diverging simulation does not go non-finite: on a NaN
+    or huge qpos/qvel/qacc MuJoCo warns and silently resets the state to qpos0, so the loop watches
+    these counters besides checking the state for finiteness."""
+    import mujoco
+
+    w, kinds = sim.data.warning, mujoco.mjtWarning
+    bad = (kinds.mjWARN_BADQPOS, kinds.mjWARN_BADQVEL, kinds.mjWARN_BADQACC)
+    return sum(int(w[int(k)].number) for k in bad)
 
 
 def _progress(total: int, desc: str, enabled: bool):

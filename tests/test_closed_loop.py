@@ -344,3 +344,28 @@ def test_compare_runs_every_available_target(tiny_model, tmp_path, capsys):
             assert cmp["targets"][t]["rmse_rad_mean"] == pytest.approx(
                 cmp["targets"]["numpy"]["rmse_rad_mean"], rel=1e-3
             )
+
+
+def test_silent_mujoco_reset_counts_as_divergence(ref, monkeypatch, tmp_path):
+    """MuJoCo resets a diverging state to qpos0 instead of going NaN; the loop must notice."""
+    import mujoco
+
+    monkeypatch.chdir(tmp_path)  # MuJoCo appends its warning to ./MUJOCO_LOG.TXT
+
+    from runtime.loop import nominal_rnea, run_loop
+    from runtime.plant import Simulator
+
+    orig = Simulator.servo
+    calls = []
+
+    def servo(self, *args):
+        calls.append(1)
+        if len(calls) == 5:
+            self.data.qvel[:] = 1e30  # the next mj_step finds a huge velocity and resets
+            mujoco.mj_step(self.model, self.data)
+        return orig(self, *args)
+
+    monkeypatch.setattr(Simulator, "servo", servo)
+    r = run_loop(ref, nominal_rnea(ref))
+    assert not r.stable and r.steps == 5
+    assert "reset the state" in r.stopped["reason"] and r.stopped["at_s"] == pytest.approx(0.05)

@@ -58,7 +58,6 @@ class Plan:
 
     quick: bool
     sim_samples: int | None  # None: the plant's default dataset size (iCub 7,958, the paper's)
-    real_max_samples: int | None  # None: the whole recording
     lsm_neurons: int | None  # None: TrainConfig's default liquid
     lsm_epochs: int | None  # None: TrainConfig's default
     mlp_epochs: int
@@ -73,10 +72,10 @@ class Plan:
 def plan_for(quick: bool) -> Plan:
     """The run sizes: tiny everything for ``--quick``, the paper's sizes otherwise."""
     if quick:
-        return Plan(quick=True, sim_samples=1500, real_max_samples=3000, lsm_neurons=100, lsm_epochs=25,
+        return Plan(quick=True, sim_samples=1500, lsm_neurons=100, lsm_epochs=25,
                     mlp_epochs=40, lstm_epochs=3, lstm_stride=4, pso_particles=(2, 3), pso_iterations=2,
                     pso_epochs=10, pso_neurons=(100, 110))
-    return Plan(quick=False, sim_samples=None, real_max_samples=None, lsm_neurons=None, lsm_epochs=None,
+    return Plan(quick=False, sim_samples=None, lsm_neurons=None, lsm_epochs=None,
                 mlp_epochs=300, lstm_epochs=8, lstm_stride=2, pso_particles=(4, 8, 12), pso_iterations=8,
                 pso_epochs=None, pso_neurons=None)
 
@@ -101,31 +100,13 @@ class Progress:
 
 
 # ---------------------------------------------------------------- datasets
-def truncate_dataset(ds: Dataset, cap: int) -> Dataset:
-    """At most ``cap`` samples: the start of the training split and the start of the test split.
-
-    The split proportion is kept; the two pieces become different episodes (they are not
-    contiguous in time), so no model or baseline ever bridges the gap.
-    """
-    if ds.n <= cap:
-        return ds
-    a = max(2, int(round(cap * ds.train_end / ds.n)))
-    b = max(3, cap - a)
-    rows = np.r_[np.arange(min(a, ds.train_end)), np.arange(ds.train_end, min(ds.n, ds.train_end + b))]
-    ep = ds.episode[rows] + (rows >= ds.train_end) * (int(ds.episode.max()) + 1)
-    meta = dict(ds.meta, train_end=int(min(a, ds.train_end)),
-                quick_truncated=f"first {min(a, ds.train_end)} training and first {len(rows) - min(a, ds.train_end)} "
-                                f"test samples of {ds.n} (train_end {ds.train_end})")
-    return Dataset(ds.q[rows], ds.qd[rows], ds.qdd[rows], ds.tau[rows], ep, ds.dt, meta).validate("truncated")
-
-
 def dataset_info(ds: Dataset) -> dict:
     from nirc.metrics import test_indices
 
     return {"plant": ds.plant, "source": ds.meta.get("source", ""), "samples": ds.n, "train_end": ds.train_end,
             "test_samples": int(len(test_indices(ds))), "dof": ds.dof, "joints": ds.joints,
             "episodes": int(len(ds.episode_starts())), "dt": ds.dt,
-            **({"quick_truncated": ds.meta["quick_truncated"]} if "quick_truncated" in ds.meta else {})}
+            }
 
 
 def load_datasets(plants: tuple[str, ...], plan: Plan, seed: int, log: Progress) -> dict[str, dict]:
@@ -153,8 +134,6 @@ def load_datasets(plants: tuple[str, ...], plan: Plan, seed: int, log: Progress)
             out[key] = {"reason": f"not available: {e}"}
             log.line(f"{key}: not available ({e})")
             continue
-        if plan.real_max_samples is not None:
-            ds = truncate_dataset(ds, plan.real_max_samples)
         out[key] = {"ds": ds}
     return out
 
@@ -329,7 +308,7 @@ def plot_accuracy(title: str, joints: list[str], rows: dict[str, dict], path: Pa
     x = np.arange(len(groups))
     for i, n in enumerate(names):
         vals = [*rows[n]["nmse"], rows[n]["nmse_mean"]]
-        ax.bar(x - 0.425 + (i + 0.5) * width, np.maximum(vals, 1e-12), width, label=n, color=cmap(i % 20),
+        ax.bar(x - 0.425 + (i + 0.5) * width, np.maximum(vals, 1e-12), width, label=n, color=cmap(ROWS.index(n)),
                edgecolor="black" if n.startswith("LSM") else "none", linewidth=0.6)
     ax.set_yscale("log")  # nMSE spans orders of magnitude between persistence and state-only models
     ax.set_xticks(x, groups, rotation=30, ha="right", fontsize=8)
@@ -349,7 +328,7 @@ def plot_summary(accuracy: dict[str, dict], path: Path) -> None:
     x = np.arange(len(keys))
     for i, n in enumerate(ROWS):
         vals = [accuracy[k]["rows"][n].get("nmse_mean", np.nan) for k in keys]
-        ax.bar(x - 0.425 + (i + 0.5) * width, vals, width, label=n, color=cmap(i % 20))
+        ax.bar(x - 0.425 + (i + 0.5) * width, vals, width, label=n, color=cmap(i))  # same colour per model as above
     ax.set_yscale("log")
     ax.set_xticks(x, [DATASETS[k][0] for k in keys], fontsize=8)
     ax.set_ylabel("mean test nMSE (log)")
@@ -454,8 +433,8 @@ def report_markdown(res: dict) -> str:
             continue
         i = e["info"]
         L.append(f"Source `{i['source'] or i['plant']}`: {i['samples']} samples ({i['episodes']} episode(s)), "
-                 f"train [0, {i['train_end']}), {i['test_samples']} test samples."
-                 + (f" Quick mode: {i['quick_truncated']}." if "quick_truncated" in i else ""))
+                 f"train [0, {i['train_end']}), {i['test_samples']} test samples"
+                 + (" (the whole recording, in every mode)." if DATASETS[key][1] == "real" else "."))
         L += ["", f"![accuracy {title}]({e['figure']})", ""]
         L += accuracy_markdown(e)
     L += ["", f"Mean nMSE of every model on every dataset: ![summary]({res['summary_figure']})", ""]
@@ -541,13 +520,23 @@ def run_reproduce(output: str | os.PathLike, plants: tuple[str, ...] = SIM_PLANT
         raise NircError(f"{out}: exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
     plan = plan_for(quick)
-    torch.set_num_threads(max(1, min(torch.get_num_threads(), os.cpu_count() or 1)))
+    # One intra-op thread: the models here are small, and on a shared machine torch's spinning OpenMP
+    # workers made a 40-epoch MLP fit 10-20x slower with 2 threads than with 1 (measured).
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _run(out, plants, plan, seed)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _run(out: Path, plants: tuple[str, ...], plan: Plan, seed: int) -> dict:
     real_present = sum((shared_datasets_dir() / f).is_file() for f in REAL_FILES.values())
     n_sets = len(plants) + real_present
     total = (len(plants) + len(REAL_FILES) + n_sets * (len(ROWS) - 2) + len(plants) * 4
              + (len(plan.pso_particles) if plants else 0))
     log = Progress(total)
-    log.line(f"{'quick' if quick else 'full'} mode, plants {', '.join(plants)}, seed {seed}, output {out}")
+    log.line(f"{'quick' if plan.quick else 'full'} mode, plants {', '.join(plants)}, seed {seed}, output {out}")
     datasets = load_datasets(plants, plan, seed, log)
 
     accuracy: dict[str, dict] = {}
