@@ -183,11 +183,18 @@ def _run_reservoir(u: np.ndarray, episode: np.ndarray, w_in: np.ndarray, w: np.n
     return out
 
 
-def _ridge(f: np.ndarray, y: np.ndarray, lam: float) -> np.ndarray:
-    """Ridge weights [d, dof] for features f (last column the constant 1, left unpenalized)."""
-    reg = lam * np.eye(f.shape[1])
-    reg[-1, -1] = 0.0
-    return np.linalg.solve(f.T @ f + reg, f.T @ y)
+def _ridge_solutions(f: np.ndarray, y: np.ndarray, lams: Sequence[float]) -> list[np.ndarray]:
+    """Ridge weights [d, dof] for each λ; features f end with the constant 1, left unpenalized.
+
+    The Gram matrix is formed once and shared by all λ (the expensive product on long recordings).
+    """
+    gram, rhs = f.T @ f, f.T @ y
+    out = []
+    for lam in lams:
+        reg = float(lam) * np.eye(f.shape[1])
+        reg[-1, -1] = 0.0
+        out.append(np.linalg.solve(gram + reg, rhs))
+    return out
 
 
 def esn_baseline(ds: Dataset, prev_torque: bool = True, *, residual: bool | None = None,
@@ -221,8 +228,7 @@ def esn_baseline(ds: Dataset, prev_torque: bool = True, *, residual: bool | None
     for leak in leaks:
         states = _run_reservoir(v, ds.episode, w_in, w, b, float(leak))
         feats = np.concatenate([states, v, np.ones((ds.n, 1))], axis=1)
-        for lam in ridges:
-            wo = _ridge(feats[fit_rows], p.y[fit_rows], float(lam))
+        for lam, wo in zip(ridges, _ridge_solutions(feats[fit_rows], p.y[fit_rows], ridges), strict=True):
             val = p.val_nmse(ds, feats[p.va] @ wo)
             if best is None or val < best[0]:
                 best = (val, float(leak), float(lam), wo, feats)
@@ -250,8 +256,8 @@ def _window_rows(ends: np.ndarray, window: int, episode_start: np.ndarray) -> np
 
 
 def lstm_baseline(ds: Dataset, prev_torque: bool = True, *, residual: bool | None = None, hidden: int = 64,
-                  window: int = 32, burn_in: int = 8, stride: int = 2, epochs: int = 8, lr: float = 3e-3,
-                  batch: int = 64, patience: int = 3, val_fraction: float = 0.15, seed: int = 0
+                  window: int = 32, burn_in: int = 8, stride: int = 1, epochs: int = 8, lr: float = 3e-3,
+                  batch: int = 32, patience: int = 3, val_fraction: float = 0.15, seed: int = 0
                   ) -> LearnedResult:
     """One-layer LSTM on windows of [normalized x, (normalized previous torque)] → torque.
 
@@ -264,7 +270,8 @@ def lstm_baseline(ds: Dataset, prev_torque: bool = True, *, residual: bool | Non
     from torch import nn
 
     if window < 2 or not 0 <= burn_in < window:
-        raise NircError(f"LSTM window {window} / burn-in {burn_in}: need window >= 2 and 0 <= burn-in < window")
+        raise NircError(f"LSTM window {window} / burn-in {burn_in}: need window >= 2 and "
+                        "0 <= burn-in < window")
     t0 = time.perf_counter()
     p = _prepare(ds, prev_torque, residual, val_fraction)
     starts = ds.episode_starts()
@@ -334,8 +341,9 @@ def lstm_baseline(ds: Dataset, prev_torque: bool = True, *, residual: bool | Non
         pred = p.decode(last_step(_window_rows(p.idx, window, ep_start)), p.idx)
     return LearnedResult(f"LSTM ({_suffix(prev_torque)})", pred, p.idx, seconds, best_val,
                          {"model": "lstm", "prev_torque": prev_torque, "residual": p.residual,
-                          "hidden": hidden, "window": window, "burn_in": burn_in, "stride": stride, "epochs_run": len(val_hist),
-                          "best_epoch": best_epoch, "val_nmse": val_hist, "seed": seed})
+                          "hidden": hidden, "window": window, "burn_in": burn_in, "stride": stride,
+                          "epochs_run": len(val_hist), "best_epoch": best_epoch, "val_nmse": val_hist,
+                          "seed": seed})
 
 
 __all__ = ["LearnedResult", "esn_baseline", "lstm_baseline", "mlp_baseline", "split_train_val"]

@@ -174,7 +174,8 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
             wt = g.const(np.ascontiguousarray(w.T), hint=f"w_{c}")
             drive[dst] = acc(drive[dst], g.op("MatMul", prev, wt))
         else:
-            recurrent.append((c, src, dst, g.const(w, hint=f"w_{c}")))
+            # spikes [src] @ Wᵀ [src, dst]: onnxruntime's double MatMul is ~4x faster this way than W @ s
+            recurrent.append((c, src, dst, g.const(np.ascontiguousarray(w.T), hint=f"w_{c}")))
         b = art.arrays.get(f"connections/{c}/bias")
         if b is not None:
             tk = g.op("Add", state["t"], g.const(np.arange(T), "int64", "k"))
@@ -205,7 +206,7 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
             a = None if drive[p] is None else g.op("Gather", drive[p], g.const(k, "int64", "k"), axis=0)
             for _c, src, dst, w in recurrent:
                 if dst == p:
-                    a = acc(a, g.op("MatMul", w, prev_spk[src]))
+                    a = acc(a, g.op("MatMul", prev_spk[src], w))
             a = g.const(np.zeros(int(m["populations"][p]["size"])), hint=f"zeros_{p}") if a is None else a
             # nirc.neuron.cuba_lif_step, operation for operation (same rounding as numpy)
             i_new = g.op("Add", g.op("Mul", q["keep_i"], i_cur[p]), a)

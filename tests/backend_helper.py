@@ -6,15 +6,15 @@ two episodes, and a few closed-loop-style ``step`` calls) through the numpy refe
 other backend case, compares shapes first and values second, and returns what it measured.
 
 Tolerances are stated here, once, next to what was observed when they were set (synthetic
-liquids of 40–100 neurons, T = 5–8, ~30 raster steps and 16 samples, CPU):
+liquids of 40–64 neurons, T = 5–8, ~30 raster steps and 16 samples, seeds 0–2, CPU):
 
 ===========  =====================  ==============  ==========================  ===============
 case         spikes                 counts          torque                      counters
 ===========  =====================  ==============  ==========================  ===============
 torch64      identical              identical       rtol 1e-12 (observed: 0)    equal
 onnx         identical              identical       rtol 1e-6 + atol 1e-9·σ_τ   equal
-                                                    (observed ≤ 1.1e-16 abs,
-                                                    ≤ 4e-15 rel, ≤ 4e-16·σ_τ)
+                                                    (observed ≤ 2.2e-16 abs,
+                                                    ≤ 2e-14 rel, ≤ 7e-16·σ_τ)
 torch32      agreement ≥ 99 %       not required    |Δτ| ≤ 0.05·σ_τ             not required
              (observed: 100 %)                      (observed: 0)
 ===========  =====================  ==============  ==========================  ===============

@@ -24,13 +24,19 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from nirc.atomic import atomic_write, atomic_write_text
 from nirc.dataset import BAXTER_MAT, SARCOS_MAT, Dataset, load_dataset, shared_datasets_dir
 from nirc.errors import NircError
+
+if TYPE_CHECKING:  # the packages above the core are imported inside the commands (fast `nirc --help`)
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+    from models.lsm import TrainConfig
 
 SIM_PLANTS = ("icub", "baxter")
 ENCODINGS = ("delta", "direct", "rate")
@@ -72,11 +78,11 @@ class Plan:
 def plan_for(quick: bool) -> Plan:
     """The run sizes: tiny everything for ``--quick``, the paper's sizes otherwise."""
     if quick:
-        return Plan(quick=True, sim_samples=1500, lsm_neurons=100, lsm_epochs=25,
-                    mlp_epochs=40, lstm_epochs=3, lstm_stride=4, pso_particles=(2, 3), pso_iterations=2,
-                    pso_epochs=10, pso_neurons=(100, 110))
+        return Plan(quick=True, sim_samples=1500, lsm_neurons=100, lsm_epochs=25, mlp_epochs=40,
+                    lstm_epochs=4, lstm_stride=1, pso_particles=(2, 3), pso_iterations=2, pso_epochs=10,
+                    pso_neurons=(100, 110))
     return Plan(quick=False, sim_samples=None, lsm_neurons=None, lsm_epochs=None,
-                mlp_epochs=300, lstm_epochs=8, lstm_stride=2, pso_particles=(4, 8, 12), pso_iterations=8,
+                mlp_epochs=300, lstm_epochs=8, lstm_stride=1, pso_particles=(4, 8, 12), pso_iterations=8,
                 pso_epochs=None, pso_neurons=None)
 
 
@@ -101,12 +107,12 @@ class Progress:
 
 # ---------------------------------------------------------------- datasets
 def dataset_info(ds: Dataset) -> dict:
+    """What the report says about a dataset: source, sizes, split, joints."""
     from nirc.metrics import test_indices
 
-    return {"plant": ds.plant, "source": ds.meta.get("source", ""), "samples": ds.n, "train_end": ds.train_end,
-            "test_samples": int(len(test_indices(ds))), "dof": ds.dof, "joints": ds.joints,
-            "episodes": int(len(ds.episode_starts())), "dt": ds.dt,
-            }
+    return {"plant": ds.plant, "source": ds.meta.get("source", ""), "samples": ds.n,
+            "train_end": ds.train_end, "test_samples": int(len(test_indices(ds))), "dof": ds.dof,
+            "joints": ds.joints, "episodes": int(len(ds.episode_starts())), "dt": ds.dt}
 
 
 def load_datasets(plants: tuple[str, ...], plan: Plan, seed: int, log: Progress) -> dict[str, dict]:
@@ -140,7 +146,7 @@ def load_datasets(plants: tuple[str, ...], plan: Plan, seed: int, log: Progress)
 
 # ---------------------------------------------------------------- models
 def lsm_config(plan: Plan, seed: int, prev_torque: bool = True, encoding: str = "delta",
-               epochs: int | None = None):
+               epochs: int | None = None) -> TrainConfig:
     """TrainConfig of the run: the training defaults, sized by the plan (liquid size, epochs)."""
     from models.lsm import TrainConfig
 
@@ -154,7 +160,7 @@ def lsm_config(plan: Plan, seed: int, prev_torque: bool = True, encoding: str = 
     return replace(cfg, epochs=ep) if ep is not None else cfg
 
 
-def score_lsm(ds: Dataset, cfg, progress: bool = True) -> dict:
+def score_lsm(ds: Dataset, cfg: TrainConfig, progress: bool = True) -> dict:
     """Train the LSM, compile it for the numpy reference target and score it with ``nirc eval``'s code.
 
     Going through the compiler scores exactly what would be deployed (encoder, liquid, readout).
@@ -177,6 +183,7 @@ def score_lsm(ds: Dataset, cfg, progress: bool = True) -> dict:
 
 
 def _learned(fn: Callable, ds: Dataset, **kw: Any) -> dict:
+    """Run one learned baseline and flatten its result into a table row."""
     r = fn(ds, **kw)
     s = r.score(ds)
     return {**s, "train_seconds": r.train_seconds, "val_nmse_mean": r.val_nmse_mean, "config": r.config}
@@ -198,8 +205,9 @@ def accuracy_rows(ds: Dataset, plan: Plan, seed: int, log: Progress, name: str) 
             (f"MLP ({sfx})", lambda pt=pt: _learned(mlp_baseline, ds, prev_torque=pt, epochs=plan.mlp_epochs,
                                                     seed=seed)),
             (f"PC-ESN ({sfx})", lambda pt=pt: _learned(esn_baseline, ds, prev_torque=pt, seed=seed)),
-            (f"LSTM ({sfx})", lambda pt=pt: _learned(lstm_baseline, ds, prev_torque=pt, epochs=plan.lstm_epochs,
-                                                     stride=plan.lstm_stride, seed=seed)),
+            (f"LSTM ({sfx})", lambda pt=pt: _learned(lstm_baseline, ds, prev_torque=pt,
+                                                     epochs=plan.lstm_epochs, stride=plan.lstm_stride,
+                                                     seed=seed)),
         ]
     rows: dict[str, dict] = {}
     for row, job in jobs:
@@ -230,7 +238,8 @@ def verdict(rows: dict[str, dict]) -> dict:
     if LSM_PREV in scored:
         out["lsm_nmse"] = scored[LSM_PREV]
         out["lsm_beats_best_trivial"] = bool(scored[LSM_PREV] < scored[trivial])
-        out["lsm_ratio_to_best_trivial"] = scored[LSM_PREV] / scored[trivial] if scored[trivial] > 0 else math.inf
+        t = scored[trivial]
+        out["lsm_ratio_to_best_trivial"] = scored[LSM_PREV] / t if t > 0 else math.inf
     best = min(scored, key=lambda k: scored[k])
     out["best_overall"], out["best_overall_nmse"] = best, scored[best]
     learned = [k for k in scored if k not in (*TRIVIAL, "nominal RNEA")]
@@ -242,7 +251,10 @@ def verdict(rows: dict[str, dict]) -> dict:
 
 def encoding_table(datasets: dict[str, dict], accuracy: dict[str, dict], plan: Plan, seed: int,
                    log: Progress) -> dict[str, dict]:
-    """``{plant: {encoding: {"prev torque": row, "no prev torque": row}}}``; delta reuses the accuracy runs."""
+    """``{plant: {encoding: {"prev torque": row, "no prev torque": row}}}``.
+
+    The delta rows are the accuracy table's LSM rows (same config and seed, so the same model).
+    """
     out: dict[str, dict] = {}
     for key in SIM_PLANTS:
         if "ds" not in datasets[key]:
@@ -275,11 +287,11 @@ def pso_curves(ds: Dataset, key: str, plan: Plan, seed: int, log: Progress) -> d
     runs = []
     for n in plan.pso_particles:
         workers = max(1, min(n, os.cpu_count() or 1))
-        _, hist = pso_search(ds, base, particles=n, iterations=plan.pso_iterations, workers=workers, seed=seed,
-                             bounds=bounds, progress=True)
-        runs.append({"particles": n, "iterations": plan.pso_iterations, "best_so_far": list(hist["best_so_far"]),
-                     "best_cost": hist["best_cost"], "best_liquid": hist["best_liquid"], "seconds": hist["seconds"],
-                     "workers": workers})
+        _, hist = pso_search(ds, base, particles=n, iterations=plan.pso_iterations, workers=workers,
+                             seed=seed, bounds=bounds, progress=True)
+        runs.append({"particles": n, "iterations": plan.pso_iterations,
+                     "best_so_far": list(hist["best_so_far"]), "best_cost": hist["best_cost"],
+                     "best_liquid": hist["best_liquid"], "seconds": hist["seconds"], "workers": workers})
         log.step(f"{key}: PSO with {n} particles × {plan.pso_iterations} iterations: best validation nMSE "
                  f"{hist['best_cost']:.5f} ({hist['seconds']:.1f} s)")
     return {"dataset": key, "epochs": base.epochs, "neurons_range": list(plan.pso_neurons or (100, 512)),
@@ -287,14 +299,14 @@ def pso_curves(ds: Dataset, key: str, plan: Plan, seed: int, log: Progress) -> d
 
 
 # ---------------------------------------------------------------- figures (matplotlib, no pyplot state)
-def _save_png(fig, path: Path) -> None:
+def _save_png(fig: Figure, path: Path) -> None:
     atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110, bbox_inches="tight"))
 
 
-def _figure(w: float, h: float):
+def _figure(w: float, h: float) -> tuple[Figure, Axes]:
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(w, h))
+    fig = Figure(figsize=(w, h))  # a bare Figure renders with Agg; pyplot's global state stays untouched
     return fig, fig.subplots()
 
 
@@ -304,12 +316,15 @@ def plot_accuracy(title: str, joints: list[str], rows: dict[str, dict], path: Pa
     groups = [*joints, "mean"]
     fig, ax = _figure(max(9.0, 1.3 * len(groups)), 4.8)
     width = 0.85 / max(1, len(names))
-    cmap = __import__("matplotlib").colormaps["tab20"]
+    from matplotlib import colormaps
+
+    cmap = colormaps["tab20"]
     x = np.arange(len(groups))
     for i, n in enumerate(names):
         vals = [*rows[n]["nmse"], rows[n]["nmse_mean"]]
-        ax.bar(x - 0.425 + (i + 0.5) * width, np.maximum(vals, 1e-12), width, label=n, color=cmap(ROWS.index(n)),
-               edgecolor="black" if n.startswith("LSM") else "none", linewidth=0.6)
+        # one colour per model across all figures; the LSM bars outlined
+        ax.bar(x - 0.425 + (i + 0.5) * width, np.maximum(vals, 1e-12), width, label=n,
+               color=cmap(ROWS.index(n)), edgecolor="black" if n.startswith("LSM") else "none", linewidth=0.6)
     ax.set_yscale("log")  # nMSE spans orders of magnitude between persistence and state-only models
     ax.set_xticks(x, groups, rotation=30, ha="right", fontsize=8)
     ax.set_ylabel("test nMSE (log)")
@@ -324,11 +339,13 @@ def plot_summary(accuracy: dict[str, dict], path: Path) -> None:
     keys = [k for k in accuracy if "rows" in accuracy[k]]
     fig, ax = _figure(max(8.0, 2.6 * len(keys)), 4.6)
     width = 0.85 / len(ROWS)
-    cmap = __import__("matplotlib").colormaps["tab20"]
+    from matplotlib import colormaps
+
+    cmap = colormaps["tab20"]
     x = np.arange(len(keys))
     for i, n in enumerate(ROWS):
         vals = [accuracy[k]["rows"][n].get("nmse_mean", np.nan) for k in keys]
-        ax.bar(x - 0.425 + (i + 0.5) * width, vals, width, label=n, color=cmap(i))  # same colour per model as above
+        ax.bar(x - 0.425 + (i + 0.5) * width, vals, width, label=n, color=cmap(i))
     ax.set_yscale("log")
     ax.set_xticks(x, [DATASETS[k][0] for k in keys], fontsize=8)
     ax.set_ylabel("mean test nMSE (log)")
@@ -373,14 +390,50 @@ def plot_pso(pso: dict, path: Path) -> None:
 
 # ---------------------------------------------------------------- report
 def _f(v: float) -> str:
+    """Four significant digits: nMSE values span 1e-4 .. 10 across models."""
     return f"{v:.4g}" if np.isfinite(v) else str(v)
 
 
+MODELS_TEXT = (
+    "Models: the LSM with and without the previous applied torque as readout input; MLP, PC-ESN and "
+    "LSTM on the raw state (q, q̇, q̈) with and without it; persistence (τ[k−1]), linear extrapolation "
+    "(2τ[k−1] − τ[k−2]) and the nominal rigid-body model (RNEA on the plant's nominal parameters, "
+    "simulated plants only). The prev-torque variants of the learned models predict the residual "
+    "τ[k] − τ[k−1], as the LSM's readout does. \"The best trivial baseline\" is the better of "
+    "persistence and extrapolation."
+)
+QUICK_TEXT = (
+    "> Quick mode: small simulated datasets, tiny liquids, few epochs and a tiny swarm (the real "
+    "recordings are used whole). The numbers show that the pipeline works end to end; they are not "
+    "the paper's protocol. Run without `--quick` for that."
+)
+PAPER_TABLE_II = (
+    "For reference, the paper's Table II reports MSE 0.0177 / 0.0204 / 0.0183 (delta / direct / "
+    "rate) on BaxterRand and 0.146 / 0.229 / 0.149 on iCub, on its own data and protocol."
+)
+MODEL_NOTES = [
+    "- LSM: `models.lsm.train_lsm` with the training defaults (sized by the mode), compiled for the "
+    "numpy reference target and scored by `nirc eval`'s code on the test split.",
+    "- MLP: the LSM readout's network and trainer (`fit_mlp`, same hidden sizes, Adam, early "
+    "stopping on the validation tail) on the normalized state instead of spike counts.",
+    "- PC-ESN (after Polydoros et al. 2015): principal components of the input (offline PCA of the "
+    "training split, in place of the original's online Hebbian layer) → 100-unit leaky tanh "
+    "reservoir, spectral radius 0.9 → ridge readout on [reservoir state, input]; leak and ridge "
+    "strength chosen on the validation tail; the readout is fitted offline (the original learns "
+    "online). The prev-torque variant feeds the previous applied torque to the reservoir and the "
+    "readout.",
+    "- LSTM: one layer, 64 hidden units, truncated BPTT on 32-sample windows, prediction from the "
+    "window ending at each sample; best epoch on the validation tail.",
+    "- All learned models use the LSM's split: training samples before `train_end`, the last 15 % "
+    "of them for validation; inputs normalized with training-split statistics.",
+]
+
+
 def accuracy_markdown(entry: dict) -> list[str]:
+    """The accuracy table of one dataset plus its two measured verdict lines."""
     info, rows, v = entry["info"], entry["rows"], entry["verdict"]
     joints = info["joints"]
-    head = "| model | " + " | ".join(joints) + " | **mean** | fit s |"
-    lines = [head, "|" + "---|" * (len(joints) + 3)]
+    lines = ["| model | " + " | ".join(joints) + " | **mean** | fit s |", "|" + "---|" * (len(joints) + 3)]
     for name in ROWS:
         r = rows[name]
         if "nmse_mean" not in r:
@@ -392,103 +445,95 @@ def accuracy_markdown(entry: dict) -> list[str]:
         fit = f"{r['train_seconds']:.1f}" if "train_seconds" in r else "–"
         lines.append(f"| {name} | " + " | ".join(_f(x) for x in r["nmse"]) + f" | {mean} | {fit} |")
     lines.append("")
-    t = v["best_trivial"]
+    t, tn = v["best_trivial"], _f(v["best_trivial_nmse"])
     if "lsm_nmse" in v:
         does = "**beats**" if v["lsm_beats_best_trivial"] else "does **not** beat"
         lines.append(f"- LSM vs the best trivial baseline: the LSM (prev torque) reaches mean nMSE "
-                     f"{_f(v['lsm_nmse'])}, the best trivial baseline ({t}) {_f(v['best_trivial_nmse'])}: the LSM "
-                     f"{does} it (ratio {v['lsm_ratio_to_best_trivial']:.3f}).")
+                     f"{_f(v['lsm_nmse'])}, the best trivial baseline ({t}) {tn}: the LSM {does} it "
+                     f"(ratio {v['lsm_ratio_to_best_trivial']:.3f}).")
     else:
-        lines.append(f"- The LSM could not be scored here (see its row); best trivial baseline: {t} "
-                     f"{_f(v['best_trivial_nmse'])}.")
-    lines.append(f"- Best model overall: **{v['best_overall']}** (mean nMSE {_f(v['best_overall_nmse'])})"
-                 + (f"; best learned model: {v['best_learned']} ({_f(v['best_learned_nmse'])})."
-                    if "best_learned" in v else "."))
+        lines.append(f"- The LSM could not be scored here (see its row); best trivial baseline: {t} {tn}.")
+    best = f"- Best model overall: **{v['best_overall']}** (mean nMSE {_f(v['best_overall_nmse'])})"
+    if "best_learned" in v:
+        best += f"; best learned model: {v['best_learned']} ({_f(v['best_learned_nmse'])})"
+    lines.append(best + ".")
     return lines
 
 
+def _encoding_markdown(enc: dict) -> list[str]:
+    """Table II: one row per (plant, readout variant), one column per encoding."""
+    L = ["LSM test nMSE (mean over joints) with delta, direct and rate encoding; same liquid, seed "
+         "and readout otherwise.", "", "| dataset | readout | delta | direct | rate | best |",
+         "|---|---|---|---|---|---|"]
+    for p, by_enc in enc.items():
+        for sfx in ("prev torque", "no prev torque"):
+            vals = {e: by_enc[e][sfx].get("nmse_mean", math.nan) for e in ENCODINGS}
+            ok = {e: x for e, x in vals.items() if np.isfinite(x)}
+            best = min(ok, key=lambda e: ok[e]) if ok else "–"
+            cells = [(_f(vals[e]) if e in ok else by_enc[e][sfx].get("reason", "n/a")) for e in ENCODINGS]
+            L.append(f"| {DATASETS[p][0]} | {sfx} | " + " | ".join(cells) + f" | {best} |")
+    return L
+
+
+def _pso_markdown(pso: dict) -> list[str]:
+    """Fig. 9 as a table: the best-so-far curve and the best liquid of each particle count."""
+    lo, hi = pso["neurons_range"]
+    L = [f"On {DATASETS[pso['dataset']][0]}; objective: validation nMSE on the tail of the training "
+         f"split (LSM with {pso['epochs']} readout epochs, n ∈ [{lo}, {hi}] and the paper's Table I "
+         "ranges otherwise).", "",
+         "| particles | iterations | best validation nMSE per iteration | best liquid | s |",
+         "|---|---|---|---|---|"]
+    for r in pso["runs"]:
+        liq = ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
+                        for k, v in r["best_liquid"].items())
+        curve = " → ".join(_f(c) for c in r["best_so_far"])
+        L.append(f"| {r['particles']} | {r['iterations']} | {curve} | {liq} | {r['seconds']:.0f} |")
+    return L
+
+
 def report_markdown(res: dict) -> str:
-    plan = res["plan"]
+    """The whole ``report.md``: the three experiments, their figures and the measured verdicts."""
+    quick = res["plan"]["quick"]
     L: list[str] = ["# nirc reproduce: the paper's experiments", ""]
-    L.append(f"Mode: **{'quick' if plan['quick'] else 'full'}**, seed {res['seed']}, simulated plants: "
-             f"{', '.join(res['plants'])}; run took {res['seconds']:.0f} s. Every number below was measured in "
-             "this run (nMSE = test MSE / test-split torque variance per joint, DESIGN §2; all models are scored "
-             "on the same test samples).")
-    if plan["quick"]:
-        L.append("")
-        L.append("> Quick mode: small datasets, tiny liquids, few epochs and a tiny swarm. The numbers show that the "
-                 "pipeline works end to end; they are not the paper's protocol. Run without `--quick` for that.")
-    L += ["", "## 1. Accuracy comparison (paper Figs. 6 and 7)", ""]
-    L.append("Models: the LSM with and without the previous applied torque as readout input; MLP, PC-ESN and LSTM "
-             "on the raw state (q, q̇, q̈) with and without it; persistence (τ[k−1]), linear extrapolation "
-             "(2τ[k−1] − τ[k−2]) and the nominal rigid-body model (RNEA on the plant's nominal parameters, "
-             "simulated plants only). The prev-torque variants of the learned models predict the residual "
-             "τ[k] − τ[k−1], as the LSM's readout does. \"The best trivial baseline\" is the better of "
-             "persistence and extrapolation.")
-    for key, (title, _) in DATASETS.items():
+    L.append(f"Mode: **{'quick' if quick else 'full'}**, seed {res['seed']}, simulated plants: "
+             f"{', '.join(res['plants'])}; run took {res['seconds']:.0f} s. Every number below was "
+             "measured in this run (nMSE = test MSE / test-split torque variance per joint, DESIGN §2; "
+             "all models are scored on the same test samples).")
+    if quick:
+        L += ["", QUICK_TEXT]
+    L += ["", "## 1. Accuracy comparison (paper Figs. 6 and 7)", "", MODELS_TEXT]
+    for key, (title, kind) in DATASETS.items():
         e = res["accuracy"][key]
         L += ["", f"### {title}", ""]
         if "rows" not in e:
             L.append(f"{title}: {e['reason']}.")
             continue
         i = e["info"]
-        L.append(f"Source `{i['source'] or i['plant']}`: {i['samples']} samples ({i['episodes']} episode(s)), "
-                 f"train [0, {i['train_end']}), {i['test_samples']} test samples"
-                 + (" (the whole recording, in every mode)." if DATASETS[key][1] == "real" else "."))
+        whole = " (the whole recording, in every mode)" if kind == "real" else ""
+        L.append(f"Source `{i['source'] or i['plant']}`: {i['samples']} samples ({i['episodes']} "
+                 f"episode(s)), train [0, {i['train_end']}), {i['test_samples']} test samples{whole}.")
         L += ["", f"![accuracy {title}]({e['figure']})", ""]
         L += accuracy_markdown(e)
     L += ["", f"Mean nMSE of every model on every dataset: ![summary]({res['summary_figure']})", ""]
     L += ["## 2. Spike encoding (paper Table II)", ""]
     if res["encoding"]:
-        L.append("LSM test nMSE (mean over joints) with delta, direct and rate encoding; same liquid, seed and "
-                 "readout otherwise.")
-        L += ["", "| dataset | readout | delta | direct | rate | best |", "|---|---|---|---|---|---|"]
-        for p, by_enc in res["encoding"].items():
-            for sfx in ("prev torque", "no prev torque"):
-                vals = {e: by_enc[e][sfx].get("nmse_mean", math.nan) for e in ENCODINGS}
-                ok = {e: v for e, v in vals.items() if np.isfinite(v)}
-                best = min(ok, key=ok.get) if ok else "–"
-                cells = [(_f(vals[e]) if e in ok else by_enc[e][sfx].get("reason", "n/a")) for e in ENCODINGS]
-                L.append(f"| {DATASETS[p][0]} | {sfx} | " + " | ".join(cells) + f" | {best} |")
-        L += ["", f"![encoding]({res['encoding_figure']})", ""]
-        L.append("For reference, the paper's Table II reports MSE 0.0177 / 0.0204 / 0.0183 (delta / direct / rate) "
-                 "on BaxterRand and 0.146 / 0.229 / 0.149 on iCub, on its own data and protocol.")
+        L += _encoding_markdown(res["encoding"])
+        L += ["", f"![encoding]({res['encoding_figure']})", "", PAPER_TABLE_II]
     else:
         L.append("Not run: no simulated dataset in this run.")
     L += ["", "## 3. PSO search of the liquid (paper Fig. 9)", ""]
-    pso = res["pso"]
-    if pso:
-        L.append(f"On {DATASETS[pso['dataset']][0]}; objective: validation nMSE on the tail of the training split "
-                 f"(LSM with {pso['epochs']} readout epochs, n ∈ [{pso['neurons_range'][0]}, "
-                 f"{pso['neurons_range'][1]}] and the paper's Table I ranges otherwise).")
-        L += ["", "| particles | iterations | best validation nMSE per iteration | best liquid | s |",
-              "|---|---|---|---|---|"]
-        for r in pso["runs"]:
-            liq = ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in r["best_liquid"].items())
-            L.append(f"| {r['particles']} | {r['iterations']} | " + " → ".join(_f(c) for c in r["best_so_far"])
-                     + f" | {liq} | {r['seconds']:.0f} |")
-        L += ["", f"![pso]({pso['figure']})", ""]
+    if res["pso"]:
+        L += _pso_markdown(res["pso"])
+        L += ["", f"![pso]({res['pso']['figure']})"]
     else:
         L.append("Not run: no simulated dataset in this run.")
-    L += ["", "## Models, as run", ""]
-    L += ["- LSM: `models.lsm.train_lsm` with the training defaults (sized by the mode), compiled for the numpy "
-          "reference target and scored by `nirc eval`'s code on the test split.",
-          "- MLP: the LSM readout's network and trainer (`fit_mlp`, same hidden sizes, Adam, early stopping on "
-          "the validation tail) on the normalized state instead of spike counts.",
-          "- PC-ESN (after Polydoros et al. 2015): principal components of the input (offline PCA of the "
-          "training split, in place of the original's online Hebbian layer) → 100-unit leaky tanh reservoir, "
-          "spectral radius 0.9 → ridge readout on [reservoir state, input]; leak and ridge strength chosen on "
-          "the validation tail; the readout is fitted offline (the original learns online). The prev-torque "
-          "variant feeds the previous applied torque to the reservoir and the readout.",
-          "- LSTM: one layer, 64 hidden units, truncated BPTT on 32-sample windows, prediction from the window "
-          "ending at each sample; best epoch on the validation tail.",
-          "- All learned models use the LSM's split: training samples before `train_end`, the last 15 % of them "
-          "for validation; inputs normalized with training-split statistics."]
+    L += ["", "## Models, as run", "", *MODEL_NOTES]
     return "\n".join(L) + "\n"
 
 
 # ---------------------------------------------------------------- command
 def _jsonable(obj: Any) -> Any:
+    """Plain JSON types; a non-finite float becomes its string (JSON has no inf/nan)."""
     if isinstance(obj, dict):
         return {str(k): _jsonable(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
@@ -500,7 +545,7 @@ def _jsonable(obj: Any) -> Any:
     if isinstance(obj, np.integer):
         return int(obj)
     if isinstance(obj, float | np.floating):
-        return float(obj) if np.isfinite(obj) else str(float(obj))  # JSON has no inf/nan
+        return float(obj) if np.isfinite(obj) else str(float(obj))
     return obj
 
 
@@ -536,7 +581,8 @@ def _run(out: Path, plants: tuple[str, ...], plan: Plan, seed: int) -> dict:
     total = (len(plants) + len(REAL_FILES) + n_sets * (len(ROWS) - 2) + len(plants) * 4
              + (len(plan.pso_particles) if plants else 0))
     log = Progress(total)
-    log.line(f"{'quick' if plan.quick else 'full'} mode, plants {', '.join(plants)}, seed {seed}, output {out}")
+    mode = "quick" if plan.quick else "full"
+    log.line(f"{mode} mode, plants {', '.join(plants)}, seed {seed}, output {out}")
     datasets = load_datasets(plants, plan, seed, log)
 
     accuracy: dict[str, dict] = {}
@@ -562,7 +608,8 @@ def _run(out: Path, plants: tuple[str, ...], plan: Plan, seed: int) -> dict:
         pso["figure"] = "pso.png"
         plot_pso(pso, out / "pso.png")
 
-    res = {"format": "nirc-reproduce", "version": 1, "seed": seed, "plants": list(plants), "plan": asdict(plan),
+    res = {"format": "nirc-reproduce", "version": 1, "seed": seed, "plants": list(plants),
+           "plan": asdict(plan),
            "accuracy": accuracy, "summary_figure": "accuracy_summary.png", "encoding": enc,
            "encoding_figure": "encoding.png" if enc else None, "pso": pso, "seconds": log.elapsed()}
     atomic_write_text(out / "results.json", json.dumps(_jsonable(res), indent=2) + "\n")

@@ -28,6 +28,7 @@ def calibration_rasters(g: Graph, ctx: CompileContext, steps: int = 2000, rate: 
     given = ctx.calibration.get("raster")
     if given is not None and len(g.inputs) == 1:
         return {next(iter(g.inputs)): np.asarray(given, dtype=np.float64)}
+    steps = int(min(steps, max(200, 2e8 // max(1, sum(p.size for p in g.populations.values()) ** 2))))
     ctx.warnings.append(f"calibration: no recorded input; using {steps} steps of seeded random spikes "
                         f"at rate {rate} per channel")
     rng = np.random.default_rng(1234)

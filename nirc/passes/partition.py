@@ -21,6 +21,9 @@ from nirc.ir import Graph
 from nirc.passes.base import CompileContext
 
 
+KL_MAX_NODES = 2048  # above this, split by grid order (see split_until_fits)
+
+
 def _traffic_graph(idx: np.ndarray, w_rec: np.ndarray | None, rate: np.ndarray) -> nx.Graph:
     g = nx.Graph()
     g.add_nodes_from(idx.tolist())
@@ -54,6 +57,11 @@ def split_until_fits(idx: np.ndarray, w_rec, rate, incoming, chip, seed: int = 0
     parts = max(parts, 2)
     k_a = parts // 2
     size_a = int(round(len(idx) * k_a / parts))
+    if len(idx) > KL_MAX_NODES:
+        # Kernighan–Lin is quadratic; neurons are numbered in grid order and connect by distance,
+        # so contiguous index ranges are already spatially compact pieces.
+        return (split_until_fits(idx[:size_a], w_rec, rate, incoming, chip, seed, k_a)
+                + split_until_fits(idx[size_a:], w_rec, rate, incoming, chip, seed, parts - k_a))
     g = _traffic_graph(idx, w_rec, rate)
     init = (set(idx[:size_a].tolist()), set(idx[size_a:].tolist()))  # index order ≈ grid order: local
     a, b = nx.community.kernighan_lin_bisection(g, partition=init, weight="weight", seed=seed)
