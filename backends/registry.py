@@ -7,8 +7,12 @@ import importlib
 from nirc.artifact import Artifact
 from nirc.errors import NircError
 
-PACKAGES = {"numpy": "backends.numpy", "torch": "backends.torch", "fixedpoint": "backends.fixedpoint",
-            "onnx": "backends.onnx"}
+PACKAGES = {
+    "numpy": "backends.numpy",
+    "torch": "backends.torch",
+    "fixedpoint": "backends.fixedpoint",
+    "onnx": "backends.onnx",
+}
 
 
 def load_executor(art: Artifact, **options):

@@ -14,7 +14,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from models.liquid import PSO_BOUNDS, LiquidConfig
+from models.liquid import PSO_BOUNDS
 from models.lsm import TrainConfig, train_lsm
 from nirc.errors import NircError
 
@@ -27,8 +27,9 @@ _CFG: TrainConfig | None = None
 def particle_config(base: TrainConfig, pos: np.ndarray) -> TrainConfig:
     vals = dict(zip(KEYS, pos, strict=True))
     vals["neurons"] = int(round(vals["neurons"]))
-    return replace(base, liquid=replace(base.liquid, **{k: (v if k == "neurons" else float(v))
-                                                        for k, v in vals.items()}))
+    return replace(
+        base, liquid=replace(base.liquid, **{k: (v if k == "neurons" else float(v)) for k, v in vals.items()})
+    )
 
 
 def _init_worker(ds, cfg):
@@ -51,8 +52,16 @@ def check_bounds(bounds: dict[str, tuple[float, float]]) -> None:
             raise NircError(f"PSO range for {k} [{lo}, {hi}] is outside the paper's bounds [{plo}, {phi}]")
 
 
-def pso_search(ds, base: TrainConfig, particles: int = 8, iterations: int = 8, workers: int | None = None,
-               seed: int = 0, bounds: dict | None = None, progress: bool = True) -> tuple[TrainConfig, dict]:
+def pso_search(
+    ds,
+    base: TrainConfig,
+    particles: int = 8,
+    iterations: int = 8,
+    workers: int | None = None,
+    seed: int = 0,
+    bounds: dict | None = None,
+    progress: bool = True,
+) -> tuple[TrainConfig, dict]:
     """Returns the best config found and a history dict (best-so-far per iteration, all costs)."""
     import pyswarms as ps
     from tqdm import tqdm
@@ -64,14 +73,16 @@ def pso_search(ds, base: TrainConfig, particles: int = 8, iterations: int = 8, w
     workers = workers or min(particles, os.cpu_count() or 1)
     rng_state = np.random.get_state()
     np.random.seed(seed)  # pyswarms draws its initial swarm and velocities from numpy's global generator
-    opt = ps.single.GlobalBestPSO(n_particles=particles, dimensions=len(KEYS),
-                                  options={"c1": 1.5, "c2": 1.5, "w": 0.7}, bounds=(lo, hi))
+    opt = ps.single.GlobalBestPSO(
+        n_particles=particles, dimensions=len(KEYS), options={"c1": 1.5, "c2": 1.5, "w": 0.7}, bounds=(lo, hi)
+    )
     all_costs: list[list[float]] = []
     best_so_far: list[float] = []
     t0 = time.perf_counter()
     bar = tqdm(total=iterations * particles, desc="PSO", unit="particle", disable=not progress)
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
     with ctx.Pool(workers, initializer=_init_worker, initargs=(ds, base)) as pool:
+
         def cost(swarm: np.ndarray) -> np.ndarray:
             out = []
             for c in pool.imap(_evaluate, list(swarm)):
@@ -86,7 +97,14 @@ def pso_search(ds, base: TrainConfig, particles: int = 8, iterations: int = 8, w
     bar.close()
     np.random.set_state(rng_state)
     best_cfg = particle_config(base, np.asarray(best_pos))
-    hist = {"particles": particles, "iterations": iterations, "best_so_far": best_so_far, "costs": all_costs,
-            "best_cost": float(best_cost), "best_liquid": {k: getattr(best_cfg.liquid, k) for k in KEYS},
-            "seconds": time.perf_counter() - t0, "workers": workers}
+    hist = {
+        "particles": particles,
+        "iterations": iterations,
+        "best_so_far": best_so_far,
+        "costs": all_costs,
+        "best_cost": float(best_cost),
+        "best_liquid": {k: getattr(best_cfg.liquid, k) for k in KEYS},
+        "seconds": time.perf_counter() - t0,
+        "workers": workers,
+    }
     return best_cfg, hist

@@ -36,8 +36,13 @@ ARTIFACT_VERSION = 1
 TARGETS = ("fixedpoint", "numpy", "torch", "onnx")
 FLOAT_POP_PARAMS = ("delta_i", "delta_v", "v_th", "bias")
 INT_POP_PARAMS = ("du", "dv", "vth", "bias_mant", "bias_exp")
-INT_RANGES = {"du": (0, 4095), "dv": (0, 4095), "vth": (0, 2**17 - 1), "bias_mant": (-4096, 4095),
-              "bias_exp": (0, 7)}
+INT_RANGES = {
+    "du": (0, 4095),
+    "dv": (0, 4095),
+    "vth": (0, 2**17 - 1),
+    "bias_mant": (-4096, 4095),
+    "bias_exp": (0, 7),
+}
 MAX_MEMBERS = 100_000
 MAX_UNCOMPRESSED = 4 * 2**30
 
@@ -132,7 +137,9 @@ def load_artifact(path: str | os.PathLike) -> Artifact:
                 try:
                     arrays[name[:-4]] = np.load(io.BytesIO(data), allow_pickle=False)
                 except Exception as e:
-                    raise NircError(f"{path}: {name} is not a plain .npy array ({type(e).__name__}: {e})") from None
+                    raise NircError(
+                        f"{path}: {name} is not a plain .npy array ({type(e).__name__}: {e})"
+                    ) from None
             else:
                 blobs[name] = data
     art = Artifact(manifest, arrays, blobs, path)
@@ -149,8 +156,10 @@ def _check_header(m: Any, path: str) -> None:
     if not isinstance(v, int) or v < 1:
         raise NircError(f"{path}: bad artifact version {v!r}")
     if v > ARTIFACT_VERSION:
-        raise NircError(f"{path}: artifact format version {v} is newer than this nirc reads "
-                        f"({ARTIFACT_VERSION}); upgrade nirc")
+        raise NircError(
+            f"{path}: artifact format version {v} is newer than this nirc reads "
+            f"({ARTIFACT_VERSION}); upgrade nirc"
+        )
     if m.get("target") not in TARGETS:
         raise NircError(f"{path}: unknown target {m.get('target')!r}; known: {', '.join(TARGETS)}")
     for key in ("populations", "connections", "inputs", "semantics"):
@@ -183,10 +192,12 @@ def validate_artifact(art: Artifact) -> None:
                     continue
                 lo, hi = INT_RANGES[q]
                 if a.size and (a.min() < lo or a.max() > hi):
-                    problems.append(f"population {name}: {q} range [{a.min()}, {a.max()}] exceeds [{lo}, {hi}]")
+                    problems.append(
+                        f"population {name}: {q} range [{a.min()}, {a.max()}] exceeds [{lo}, {hi}]"
+                    )
             elif a.dtype.kind != "f" or not np.all(np.isfinite(a)):
                 problems.append(f"population {name}: {q} must be finite float")
-    for name, c in m["connections"].items():
+    for name in m["connections"]:
         base = f"connections/{name}"
         try:
             w = art.arrays[f"{base}/weight"]
@@ -198,14 +209,18 @@ def validate_artifact(art: Artifact) -> None:
             problems.append(f"connection {name}: {src} -> {dst} names an unknown node")
             continue
         if w.shape != (sizes[dst], sizes[src]):
-            problems.append(f"connection {name}: weight shape {w.shape}, expected ({sizes[dst]}, {sizes[src]})")
+            problems.append(
+                f"connection {name}: weight shape {w.shape}, expected ({sizes[dst]}, {sizes[src]})"
+            )
             continue
         if fixed:
             e = art.arrays.get(f"{base}/exp")
             if w.dtype.kind not in "iu":
                 problems.append(f"connection {name}: weight mantissas must be integer, got {w.dtype}")
             elif w.size and (w.min() < -256 or w.max() > 255):
-                problems.append(f"connection {name}: weight mantissa range [{w.min()}, {w.max()}] exceeds [-256, 255]")
+                problems.append(
+                    f"connection {name}: weight mantissa range [{w.min()}, {w.max()}] exceeds [-256, 255]"
+                )
             if e is None or e.shape != () or not (-8 <= int(e) <= 7):
                 problems.append(f"connection {name}: exponent must be a scalar in [-8, 7], got {e}")
         elif w.dtype.kind != "f" or not np.all(np.isfinite(w)):

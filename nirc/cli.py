@@ -66,9 +66,14 @@ def cmd_eval(a) -> int:
 def _chip(a):
     from nirc.passes.chip import chip_profile
 
-    return chip_profile(a.chip, max_neurons_per_core=a.max_neurons_per_core, max_input_axons=a.max_input_axons,
-                        max_output_axons=a.max_output_axons, synaptic_memory_bytes=a.synaptic_memory,
-                        max_cores=a.max_cores)
+    return chip_profile(
+        a.chip,
+        max_neurons_per_core=a.max_neurons_per_core,
+        max_input_axons=a.max_input_axons,
+        max_output_axons=a.max_output_axons,
+        synaptic_memory_bytes=a.synaptic_memory,
+        max_cores=a.max_cores,
+    )
 
 
 def cmd_compile(a) -> int:
@@ -91,8 +96,10 @@ def cmd_export(a) -> int:
 
     g = load_model_graph(a.model)
     write_nir(g, a.output)
-    print(f"wrote {a.output}: NIR graph of {sum(p.size for p in g.populations.values())} LIF neurons "
-          f"(dt {g.discretization.dt:g} s in metadata; the host readout is not part of NIR)")
+    print(
+        f"wrote {a.output}: NIR graph of {sum(p.size for p in g.populations.values())} LIF neurons "
+        f"(dt {g.discretization.dt:g} s in metadata; the host readout is not part of NIR)"
+    )
     return 0
 
 
@@ -109,11 +116,11 @@ def cmd_inspect(a) -> int:
 
 
 def cmd_sim(a) -> int:
+    import numpy as np
+
     from backends.registry import load_executor
     from nirc.artifact import load_artifact
     from nirc.atomic import atomic_write
-
-    import numpy as np
 
     art = load_artifact(a.artifact)
     try:
@@ -160,46 +167,71 @@ def cmd_reproduce(a) -> int:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="nirc",
-        description="Train, compile and run liquid-state-machine inverse-dynamics controllers on neuromorphic "
-                    "targets, in a closed MuJoCo loop on a 7-DOF arm.",
-        epilog="pipeline: nirc data → nirc train → nirc compile → nirc run. `nirc run --plant icub` alone runs the "
-               "shipped default model on the fixed-point target.")
+        description="Train, compile and run liquid-state-machine inverse-dynamics controllers on "
+        "neuromorphic targets, in a closed MuJoCo loop on a 7-DOF arm.",
+        epilog="pipeline: nirc data → nirc train → nirc compile → nirc run. `nirc run --plant icub` "
+        "alone runs the shipped default model on the fixed-point target.",
+    )
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
-    s = sub.add_parser("data", help="collect a dataset from a simulated arm (MuJoCo)",
-                       description="Drive the MuJoCo arm along seeded minimum-jerk reaching trajectories with a "
-                                   "PD + nominal-RNEA controller and log q, q̇, q̈ and applied torque at 100 Hz.")
+    s = sub.add_parser(
+        "data",
+        help="collect a dataset from a simulated arm (MuJoCo)",
+        description="Drive the MuJoCo arm along seeded minimum-jerk reaching trajectories with a "
+        "PD + nominal-RNEA controller and log q, q̇, q̈ and applied torque at 100 Hz.",
+    )
     s.add_argument("--plant", required=True, choices=PLANTS)
-    s.add_argument("--samples", type=_positive_int, default=None, help="samples at 100 Hz (default: iCub 7958, "
-                   "Baxter 19992, the paper's sizes)")
+    s.add_argument(
+        "--samples",
+        type=_positive_int,
+        default=None,
+        help="samples at 100 Hz (default: iCub 7958, Baxter 19992, the paper's sizes)",
+    )
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--profile", default="default", help="plant profile: default (unmodeled damping, friction, "
-                   "armature, torque-sensor noise) or nominal (the rigid-body model exactly)")
+    s.add_argument(
+        "--profile",
+        default="default",
+        help="plant profile: default (unmodeled damping, friction, "
+        "armature, torque-sensor noise) or nominal (the rigid-body model exactly)",
+    )
     s.add_argument("-o", "--output", required=True, help="output .npz")
     s.set_defaults(func=cmd_data)
 
-    s = sub.add_parser("train", help="train the LSM controller on a dataset",
-                       description="Delta-encode the dataset, run the fixed random liquid, train the MLP readout "
-                                   "(with the previous torque) with Adam; optionally search the liquid by PSO.")
+    s = sub.add_parser(
+        "train",
+        help="train the LSM controller on a dataset",
+        description="Delta-encode the dataset, run the fixed random liquid, train the MLP readout "
+        "(with the previous torque) with Adam; optionally search the liquid by PSO.",
+    )
     s.add_argument("data", help="dataset (.npz from `nirc data`, or a .mat recording)")
     s.add_argument("-o", "--output", required=True, help="output model.pt")
     s.add_argument("--encoding", choices=("delta", "direct", "rate"), default="delta")
     s.add_argument("--neurons", type=_positive_int, default=None, help="liquid size (paper range 100–512)")
     s.add_argument("--steps", type=_positive_int, default=None, help="chip timesteps per control sample (T)")
-    s.add_argument("--no-prev-torque", action="store_true", help="ablation: readout without the previous torque")
+    s.add_argument(
+        "--no-prev-torque", action="store_true", help="ablation: readout without the previous torque"
+    )
     s.add_argument("--epochs", type=_positive_int, default=None)
     s.add_argument("--search", choices=("pso",), default=None, help="search the liquid structure by PSO")
     s.add_argument("--particles", type=_positive_int, default=8)
     s.add_argument("--iterations", type=_positive_int, default=8)
-    s.add_argument("--workers", type=_positive_int, default=None, help="PSO worker processes (default: cores)")
+    s.add_argument(
+        "--workers", type=_positive_int, default=None, help="PSO worker processes (default: cores)"
+    )
     s.add_argument("--seed", type=int, default=0)
     s.set_defaults(func=cmd_train)
 
-    s = sub.add_parser("eval", help="torque nMSE of a model or artifact on a dataset's test split, with baselines")
+    s = sub.add_parser(
+        "eval", help="torque nMSE of a model or artifact on a dataset's test split, with baselines"
+    )
     s.add_argument("model", help="model.pt or compiled .nirc artifact")
     s.add_argument("data", help="dataset .npz or .mat")
-    s.add_argument("--target", choices=TARGETS, default=None, help="compile a model.pt for this target first "
-                   "(default numpy; an artifact runs on its own target)")
+    s.add_argument(
+        "--target",
+        choices=TARGETS,
+        default=None,
+        help="compile a model.pt for this target first (default numpy; an artifact runs on its own target)",
+    )
     s.add_argument("--json", default=None, help="write the figures to this JSON file")
     s.set_defaults(func=cmd_eval)
 
@@ -211,11 +243,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--max-neurons-per-core", type=_positive_int, default=None)
     s.add_argument("--max-input-axons", type=_positive_int, default=None)
     s.add_argument("--max-output-axons", type=_positive_int, default=None)
-    s.add_argument("--synaptic-memory", type=_positive_int, default=None, help="bytes of synaptic memory per core")
+    s.add_argument(
+        "--synaptic-memory", type=_positive_int, default=None, help="bytes of synaptic memory per core"
+    )
     s.add_argument("--max-cores", type=_positive_int, default=None)
-    s.add_argument("--dt", type=_positive_float, default=None, help="time step (s) for a .nir file that carries none")
-    s.add_argument("--convention", choices=("nir", "snntorch"), default="nir",
-                   help="equations of the exporting framework (.nir input only)")
+    s.add_argument(
+        "--dt", type=_positive_float, default=None, help="time step (s) for a .nir file that carries none"
+    )
+    s.add_argument(
+        "--convention",
+        choices=("nir", "snntorch"),
+        default="nir",
+        help="equations of the exporting framework (.nir input only)",
+    )
     s.set_defaults(func=cmd_compile)
 
     s = sub.add_parser("export", help="export a model.pt's spiking part as a standard NIR graph")
@@ -223,7 +263,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-o", "--output", required=True)
     s.set_defaults(func=cmd_export)
 
-    s = sub.add_parser("inspect", help="show an artifact: populations, connections, cores, quantization, energy")
+    s = sub.add_parser(
+        "inspect", help="show an artifact: populations, connections, cores, quantization, energy"
+    )
     s.add_argument("artifact")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_inspect)
@@ -232,21 +274,32 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("artifact")
     s.add_argument("--input", required=True, help=".npy raster [steps, inputs] of 0/1")
     s.add_argument("-o", "--output", required=True, help="trace .npz (spikes; u, v on fixed point)")
-    s.add_argument("--dtype", choices=("float64", "float32"), default="float64",
-                   help="torch target precision for the trace (default float64, the reference)")
+    s.add_argument(
+        "--dtype",
+        choices=("float64", "float32"),
+        default="float64",
+        help="torch target precision for the trace (default float64, the reference)",
+    )
     s.set_defaults(func=cmd_sim)
 
-    s = sub.add_parser("run", help="closed loop: a compiled controller drives the MuJoCo arm",
-                       description="Run the controller in the MuJoCo closed loop (control at 100 Hz, physics and PD "
-                                   "servo at 1 kHz) and report tracking, torque accuracy, spikes, energy, latency.")
+    s = sub.add_parser(
+        "run",
+        help="closed loop: a compiled controller drives the MuJoCo arm",
+        description="Run the controller in the MuJoCo closed loop (control at 100 Hz, physics and PD "
+        "servo at 1 kHz) and report tracking, torque accuracy, spikes, energy, latency.",
+    )
     s.add_argument("model", nargs="?", default=None, help="model.pt or .nirc (default: the shipped model)")
     s.add_argument("--plant", required=True, choices=PLANTS)
     s.add_argument("--target", choices=TARGETS, default="fixedpoint")
     s.add_argument("--seconds", type=float, default=10.0)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--profile", default="default")
-    s.add_argument("--prev-torque", choices=("applied", "feedforward"), default="applied",
-                   help="what the network sees as the previous torque")
+    s.add_argument(
+        "--prev-torque",
+        choices=("applied", "feedforward"),
+        default="applied",
+        help="what the network sees as the previous torque",
+    )
     s.add_argument("--compare", action="store_true", help="run every target and the PD-only / RNEA baselines")
     s.add_argument("--report", default=None, help="write report.json")
     s.add_argument("--plot", default=None, help="write a PNG of torques, joint trajectories, spikes, energy")
@@ -257,7 +310,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quick", action="store_true", help="fewer steps (a smoke run)")
     s.set_defaults(func=cmd_bench)
 
-    s = sub.add_parser("reproduce", help="reproduce the paper's experiments as a markdown report with figures")
+    s = sub.add_parser(
+        "reproduce", help="reproduce the paper's experiments as a markdown report with figures"
+    )
     s.add_argument("--plant", choices=PLANTS, default=None, help="only this plant (default: both)")
     s.add_argument("--quick", action="store_true", help="a reduced version in a few minutes")
     s.add_argument("-o", "--output", default="reproduce", help="output folder")

@@ -25,7 +25,9 @@ from nirc.passes.partition import Partition, Place
 from nirc.passes.validate import Validate, ValidateResources
 
 
-def load_source(path: str, dt: float | None = None, convention: str = "nir") -> tuple[Graph, np.ndarray | None]:
+def load_source(
+    path: str, dt: float | None = None, convention: str = "nir"
+) -> tuple[Graph, np.ndarray | None]:
     """Read a ``model.pt`` or ``.nir`` file into IR; returns (graph, calibration raster or None)."""
     if not os.path.isfile(path):
         raise NircError(f"{path}: no such file")
@@ -39,12 +41,19 @@ def load_source(path: str, dt: float | None = None, convention: str = "nir") -> 
     if dt is not None:
         raise NircError("--dt applies to .nir files only; a model.pt records its own time step")
     model = load_model(path)
-    raster = model.get("calibration", {}).get("raster") if isinstance(model.get("calibration"), dict) else None
+    raster = (
+        model.get("calibration", {}).get("raster") if isinstance(model.get("calibration"), dict) else None
+    )
     return model_to_graph(model, source=path), raster
 
 
-def compile_graph(g: Graph, target: str, chip: ChipProfile | None = None, calibration_raster=None,
-                  fixedpoint_options: dict | None = None) -> Artifact:
+def compile_graph(
+    g: Graph,
+    target: str,
+    chip: ChipProfile | None = None,
+    calibration_raster=None,
+    fixedpoint_options: dict | None = None,
+) -> Artifact:
     if target not in TARGETS:
         raise NircError(f"unknown target {target!r}; valid targets: {', '.join(TARGETS)}")
     ctx = CompileContext(target=target, chip=chip or chip_profile())
@@ -65,7 +74,8 @@ def compile_graph(g: Graph, target: str, chip: ChipProfile | None = None, calibr
     return art
 
 
-def compile_file(path: str, target: str, chip: ChipProfile | None = None, dt: float | None = None,
-                 convention: str = "nir") -> Artifact:
+def compile_file(
+    path: str, target: str, chip: ChipProfile | None = None, dt: float | None = None, convention: str = "nir"
+) -> Artifact:
     g, raster = load_source(path, dt=dt, convention=convention)
     return compile_graph(g, target, chip, raster)

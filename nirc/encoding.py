@@ -37,8 +37,15 @@ def delta_counts(dx: np.ndarray, theta: np.ndarray, steps: int) -> np.ndarray:
 class Encoder:
     """Stateful host encoder. ``encode(x)`` maps normalized samples [N, d] to a raster [N·T, 2d]."""
 
-    def __init__(self, kind: str, dims: int, steps: int, theta: np.ndarray | float = 0.1, rate_gain: float = 0.5,
-                 seed: int = 0):
+    def __init__(
+        self,
+        kind: str,
+        dims: int,
+        steps: int,
+        theta: np.ndarray | float = 0.1,
+        rate_gain: float = 0.5,
+        seed: int = 0,
+    ):
         if kind not in ENCODINGS:
             raise NircError(f"unknown encoding {kind!r}; valid: {', '.join(ENCODINGS)}")
         if steps < 1:

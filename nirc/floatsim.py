@@ -56,14 +56,23 @@ class FloatNetwork:
         return FloatState(
             i={k: v.copy() for k, v in z.items()},
             v={k: v.copy() for k, v in z.items()},
-            refr={p.name: (np.zeros(p.size, dtype=np.int64) if p.params.refractory > 0 else None)
-                  for p in self.populations},
-            last_spikes={**{n: np.zeros(s) for n, s in self.inputs.items()},
-                         **{p.name: np.zeros(p.size) for p in self.populations}},
+            refr={
+                p.name: (np.zeros(p.size, dtype=np.int64) if p.params.refractory > 0 else None)
+                for p in self.populations
+            },
+            last_spikes={
+                **{n: np.zeros(s) for n, s in self.inputs.items()},
+                **{p.name: np.zeros(p.size) for p in self.populations},
+            },
         )
 
-    def run(self, rasters: dict[str, np.ndarray], state: FloatState, record_state: bool = False,
-            count_active: bool = False) -> dict[str, np.ndarray]:
+    def run(
+        self,
+        rasters: dict[str, np.ndarray],
+        state: FloatState,
+        record_state: bool = False,
+        count_active: bool = False,
+    ) -> dict[str, np.ndarray]:
         """Advance ``state`` over ``steps`` rows of every input raster; returns spikes per population
         (bool [steps, n]) and, with ``record_state``, ``i/<P>`` and ``v/<P>`` traces.
 
@@ -87,7 +96,10 @@ class FloatNetwork:
                 t = state.t + np.arange(steps)
                 drive[c.dst] += (t >= 1)[:, None] * c.bias[None]
         recurrent = [c for c in self.connections if c.src not in self.inputs]
-        received = {p.name: np.zeros((steps, p.size), dtype=bool) for p in self.populations} if count_active else {}
+        mats = {c.name: _matrix(c.weight) for c in recurrent}
+        received = (
+            {p.name: np.zeros((steps, p.size), dtype=bool) for p in self.populations} if count_active else {}
+        )
         if count_active:
             for c in self.connections:
                 if c.src in self.inputs:
@@ -97,7 +109,7 @@ class FloatNetwork:
                 if c.bias is not None:
                     t = state.t + np.arange(steps)
                     received[c.dst] |= (t >= 1)[:, None] & (c.bias != 0)[None]
-            masks = {c.name: (c.weight != 0).astype(np.float64) for c in recurrent}
+            masks = {c.name: _matrix((c.weight != 0).astype(np.float64)) for c in recurrent}
         prev_spikes = {p.name: state.last_spikes[p.name] for p in self.populations}
         for t in range(steps):
             new_spikes = {}
@@ -105,7 +117,7 @@ class FloatNetwork:
                 a = drive[p.name][t]
                 for c in recurrent:
                     if c.dst == p.name:
-                        a = a + c.weight @ prev_spikes[c.src]
+                        a = a + mats[c.name] @ prev_spikes[c.src]
                         if count_active:
                             received[p.name][t] |= (masks[c.name] @ prev_spikes[c.src]) > 0
                 i, v, s, r = cuba_lif_step(state.i[p.name], state.v[p.name], state.refr[p.name], a, p.params)
@@ -124,3 +136,16 @@ class FloatNetwork:
             state.last_spikes.update(prev_spikes)
         state.t += steps
         return out
+
+
+SPARSE_MIN_NEURONS = 2048  # below this a dense product is faster (and the default liquid stays dense)
+SPARSE_MAX_DENSITY = 0.1
+
+
+def _matrix(w: np.ndarray):
+    """Dense for small or dense weights, CSR for large sparse liquids (10,000 neurons)."""
+    if w.shape[0] < SPARSE_MIN_NEURONS or np.count_nonzero(w) > SPARSE_MAX_DENSITY * w.size:
+        return w
+    import scipy.sparse as sp
+
+    return sp.csr_matrix(w)

@@ -17,8 +17,12 @@ INPUT = "input"
 def readout_layers(state: dict) -> list[tuple[np.ndarray, np.ndarray]]:
     layers, k = [], 0
     while f"readout.{k}.weight" in state:
-        layers.append((np.asarray(state[f"readout.{k}.weight"], dtype=np.float64),
-                       np.asarray(state[f"readout.{k}.bias"], dtype=np.float64)))
+        layers.append(
+            (
+                np.asarray(state[f"readout.{k}.weight"], dtype=np.float64),
+                np.asarray(state[f"readout.{k}.bias"], dtype=np.float64),
+            )
+        )
         k += 1
     return layers
 
@@ -37,22 +41,33 @@ def model_to_graph(model: dict, source: str = "") -> Graph:
     pop = Population(LIQUID, n, **per, refractory=int(lq.get("refractory", 0)))
     kind = "current" if cfg["encoding"] == "direct" else "spikes"
     host = HostProgram(
-        encoding=cfg["encoding"], dof=int(cfg["dof"]), theta=np.asarray(model["encoder"]["theta"], dtype=np.float64),
-        x_mean=np.asarray(norm["x_mean"], dtype=np.float64), x_std=np.asarray(norm["x_std"], dtype=np.float64),
-        tau_mean=np.asarray(norm["tau_mean"], dtype=np.float64), tau_std=np.asarray(norm["tau_std"], dtype=np.float64),
+        encoding=cfg["encoding"],
+        dof=int(cfg["dof"]),
+        theta=np.asarray(model["encoder"]["theta"], dtype=np.float64),
+        x_mean=np.asarray(norm["x_mean"], dtype=np.float64),
+        x_std=np.asarray(norm["x_std"], dtype=np.float64),
+        tau_mean=np.asarray(norm["tau_mean"], dtype=np.float64),
+        tau_std=np.asarray(norm["tau_std"], dtype=np.float64),
         feat_mean=np.asarray(norm["feat_mean"], dtype=np.float64),
         feat_std=np.asarray(norm["feat_std"], dtype=np.float64),
         delta_std=np.asarray(norm.get("delta_std", np.ones(int(cfg["dof"]))), dtype=np.float64),
-        layers=readout_layers(st), prev_torque=bool(cfg["prev_torque"]), residual=bool(cfg["residual"]),
-        rate_gain=float(cfg.get("rate_gain", 0.5)), encoder_seed=int(cfg.get("seed", 0)),
-        window_population=LIQUID, plant=str(cfg.get("plant", "")), joints=list(cfg.get("joints", [])),
+        layers=readout_layers(st),
+        prev_torque=bool(cfg["prev_torque"]),
+        residual=bool(cfg["residual"]),
+        rate_gain=float(cfg.get("rate_gain", 0.5)),
+        encoder_seed=int(cfg.get("seed", 0)),
+        window_population=LIQUID,
+        plant=str(cfg.get("plant", "")),
+        joints=list(cfg.get("joints", [])),
     )
     return Graph(
         inputs={INPUT: InputNode(INPUT, channels, kind)},
         populations={LIQUID: pop},
         connections={
             "input_to_liquid": Connection("input_to_liquid", INPUT, LIQUID, w_in),
-            "liquid_to_liquid": Connection("liquid_to_liquid", LIQUID, LIQUID, np.asarray(st["liquid.w_rec"])),
+            "liquid_to_liquid": Connection(
+                "liquid_to_liquid", LIQUID, LIQUID, np.asarray(st["liquid.w_rec"])
+            ),
         },
         outputs={"counts": OutputNode("counts", LIQUID)},
         discretization=disc,

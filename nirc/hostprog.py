@@ -31,32 +31,56 @@ class HostSide:
     def encode(self, x_raw: np.ndarray) -> np.ndarray:
         x = np.atleast_2d(np.asarray(x_raw, dtype=np.float64))
         if x.shape[1] != len(self.x_mean):
-            raise NircError(f"the model expects {len(self.x_mean)} state values per sample (q, q̇, q̈ for "
-                            f"{self.dof} joints), got {x.shape[1]}")
+            raise NircError(
+                f"the model expects {len(self.x_mean)} state values per sample (q, q̇, q̈ for "
+                f"{self.dof} joints), got {x.shape[1]}"
+            )
         return self.encoder.encode((x - self.x_mean) / self.x_std)
 
 
 def host_side(art: Artifact) -> HostSide:
     h = art.manifest.get("host")
     if not h:
-        raise NircError(f"{art.path}: artifact has no host program (compiled from a bare .nir graph?); "
-                        "it can run rasters (`nirc sim`) but not control samples")
-    layers = [(art.array(f"host/readout/{k}/weight"), art.array(f"host/readout/{k}/bias"))
-              for k in range(int(h["readout_layers"]))]
-    spec = ReadoutSpec(layers, art.array("host/feat_mean"), art.array("host/feat_std"), art.array("host/tau_mean"),
-                       art.array("host/tau_std"), bool(h["prev_torque"]), bool(h["residual"]),
-                       art.array("host/delta_std"))
+        raise NircError(
+            f"{art.path}: artifact has no host program (compiled from a bare .nir graph?); "
+            "it can run rasters (`nirc sim`) but not control samples"
+        )
+    layers = [
+        (art.array(f"host/readout/{k}/weight"), art.array(f"host/readout/{k}/bias"))
+        for k in range(int(h["readout_layers"]))
+    ]
+    spec = ReadoutSpec(
+        layers,
+        art.array("host/feat_mean"),
+        art.array("host/feat_std"),
+        art.array("host/tau_mean"),
+        art.array("host/tau_std"),
+        bool(h["prev_torque"]),
+        bool(h["residual"]),
+        art.array("host/delta_std"),
+    )
     theta = art.array("host/theta")
     steps = int(art.manifest["steps_per_sample"])
     enc = Encoder(h["encoding"], len(theta), steps, theta, float(h["rate_gain"]), int(h["encoder_seed"]))
-    return HostSide(enc, spec, art.array("host/x_mean"), art.array("host/x_std"), int(h["dof"]), steps,
-                    h["window_population"], mlp_macs(layers))
+    return HostSide(
+        enc,
+        spec,
+        art.array("host/x_mean"),
+        art.array("host/x_std"),
+        int(h["dof"]),
+        steps,
+        h["window_population"],
+        mlp_macs(layers),
+    )
 
 
 def fanout(art: Artifact, src: str) -> np.ndarray:
     """Synaptic operations per spike of each neuron/channel of ``src`` (nonzero outgoing weights)."""
-    size = art.manifest["inputs"][src]["size"] if src in art.manifest["inputs"] else \
-        art.manifest["populations"][src]["size"]
+    size = (
+        art.manifest["inputs"][src]["size"]
+        if src in art.manifest["inputs"]
+        else art.manifest["populations"][src]["size"]
+    )
     f = np.zeros(size, dtype=np.int64)
     for c in art.connection_names():
         if art.string(f"connections/{c}/src") == src:

@@ -26,14 +26,19 @@ def estimated_energy_per_step(art: Artifact) -> dict[str, float] | None:
     for c in art.connection_names():
         src = art.string(f"connections/{c}/src")
         fan[src] = fan.get(src, 0) + np.count_nonzero(art.array(f"connections/{c}/weight")) / max(
-            1, art.array(f"connections/{c}/weight").shape[1])
+            1, art.array(f"connections/{c}/weight").shape[1]
+        )
     synops = sum(spikes * fan.get(p, 0) / max(1, len(cal["populations"])) for p in cal["populations"])
     hops = rep.get("place", {}).get("hops_per_step", 0.0) * T
     host = art.manifest.get("host") or {}
     macs = sum(art.array(f"host/readout/{k}/weight").size for k in range(int(host.get("readout_layers", 0))))
-    parts = {"synops": synops * e["synop"], "neuron_updates": neurons * T * e["update_inactive"],
-             "spikes": spikes * e["spike"], "mesh_hops": hops * 0.5 * (e["hop_ew"] + e["hop_ns"]),
-             "host_macs": macs * e["host_mac"]}
+    parts = {
+        "synops": synops * e["synop"],
+        "neuron_updates": neurons * T * e["update_inactive"],
+        "spikes": spikes * e["spike"],
+        "mesh_hops": hops * 0.5 * (e["hop_ew"] + e["hop_ns"]),
+        "host_macs": macs * e["host_mac"],
+    }
     parts["total"] = sum(parts.values())
     return parts
 
@@ -52,20 +57,30 @@ def inspect_dict(art: Artifact) -> dict[str, Any]:
                 syn = 0
                 for cn in art.connection_names():
                     if art.string(f"connections/{cn}/dst") == name:
-                        syn += int(np.count_nonzero(art.array(f"connections/{cn}/weight")[art.arrays[key] == c]))
+                        syn += int(
+                            np.count_nonzero(art.array(f"connections/{cn}/weight")[art.arrays[key] == c])
+                        )
                 row = {"core": c, "population": name, "neurons": k, "mesh_xy": pos, "synapses": syn}
                 if chip:
                     row["neuron_utilization"] = k / chip["max_neurons_per_core"]
-                    row["synaptic_memory_utilization"] = syn * chip["bits_per_synapse"] / 8 / chip[
-                        "synaptic_memory_bytes"]
+                    row["synaptic_memory_utilization"] = (
+                        syn * chip["bits_per_synapse"] / 8 / chip["synaptic_memory_bytes"]
+                    )
                 core_rows.append(row)
     return {
-        "file": art.path, "target": m["target"], "format": m["format"], "version": m["version"],
-        "dt": m["dt"], "steps_per_sample": m["steps_per_sample"], "semantics": m["semantics"],
+        "file": art.path,
+        "target": m["target"],
+        "format": m["format"],
+        "version": m["version"],
+        "dt": m["dt"],
+        "steps_per_sample": m["steps_per_sample"],
+        "semantics": m["semantics"],
         "inputs": m["inputs"],
         "populations": m["populations"],
-        "connections": {c: {**v, "nonzero": int(np.count_nonzero(art.array(f"connections/{c}/weight")))}
-                        for c, v in m["connections"].items()},
+        "connections": {
+            c: {**v, "nonzero": int(np.count_nonzero(art.array(f"connections/{c}/weight")))}
+            for c, v in m["connections"].items()
+        },
         "cores": {"count": cores.get("count"), "mesh": cores.get("mesh"), "map": core_rows},
         "quantization": m.get("reports", {}).get("quantize"),
         "estimated_energy_per_step_j": estimated_energy_per_step(art),
@@ -83,36 +98,58 @@ def short_summary(art: Artifact) -> str:
 
 def inspect_text(art: Artifact) -> str:
     d = inspect_dict(art)
-    L = [f"{d['file']}: nirc artifact v{d['version']}, target {d['target']}",
-         f"  time: dt {d['dt']:g} s, {d['steps_per_sample']} steps per control sample; "
-         f"delay {d['semantics'].get('delay')}, reset {d['semantics'].get('reset')}"]
+    L = [
+        f"{d['file']}: nirc artifact v{d['version']}, target {d['target']}",
+        f"  time: dt {d['dt']:g} s, {d['steps_per_sample']} steps per control sample; "
+        f"delay {d['semantics'].get('delay')}, reset {d['semantics'].get('reset')}",
+    ]
     for n, i in d["inputs"].items():
         L.append(f"  input {n}: {i['size']} channels ({i['kind']})")
     for n, p in d["populations"].items():
         extra = f", scale {p['scale']:.4g}" if p.get("scale") else ""
         L.append(f"  population {n}: {p['size']} CUBA-LIF neurons, refractory {p['refractory']}{extra}")
     for n, c in d["connections"].items():
-        L.append(f"  connection {n}: {c['src']} -> {c['dst']} {tuple(c['shape'])}, {c['nonzero']} synapses"
-                 + (" + bias" if c.get("bias") else ""))
+        L.append(
+            f"  connection {n}: {c['src']} -> {c['dst']} {tuple(c['shape'])}, {c['nonzero']} synapses"
+            + (" + bias" if c.get("bias") else "")
+        )
     cores = d["cores"]
     L.append(f"  cores: {cores['count']} on a {cores['mesh']} mesh")
     for r in cores["map"]:
-        util = (f"  neurons {100 * r['neuron_utilization']:.0f}%  syn-mem {100 * r['synaptic_memory_utilization']:.0f}%"
-                if "neuron_utilization" in r else "")
-        L.append(f"    core {r['core']:3d} at {tuple(r['mesh_xy'])}: {r['population']} x{r['neurons']}, "
-                 f"{r['synapses']} synapses{util}")
+        util = (
+            f"  neurons {100 * r['neuron_utilization']:.0f}%"
+            f"  syn-mem {100 * r['synaptic_memory_utilization']:.0f}%"
+            if "neuron_utilization" in r
+            else ""
+        )
+        L.append(
+            f"    core {r['core']:3d} at {tuple(r['mesh_xy'])}: {r['population']} x{r['neurons']}, "
+            f"{r['synapses']} synapses{util}"
+        )
     q = d["quantization"]
     if q:
         L.append("  quantization (per tensor):")
         for name, t in q.get("tensors", {}).items():
-            L.append("    " + name + ": " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
-                                                     for k, v in t.items() if not isinstance(v, list | dict)))
+            L.append(
+                "    "
+                + name
+                + ": "
+                + ", ".join(
+                    f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
+                    for k, v in t.items()
+                    if not isinstance(v, list | dict)
+                )
+            )
         for w in q.get("warnings", []):
             L.append(f"    warning: {w}")
     e = d["estimated_energy_per_step_j"]
     if e:
-        L.append(f"  estimated energy per control step (calibration activity): {e['total'] * 1e9:.2f} nJ "
-                 + "(" + ", ".join(f"{k} {v * 1e9:.2f}" for k, v in e.items() if k != "total") + " nJ)")
+        L.append(
+            f"  estimated energy per control step (calibration activity): {e['total'] * 1e9:.2f} nJ "
+            + "("
+            + ", ".join(f"{k} {v * 1e9:.2f}" for k, v in e.items() if k != "total")
+            + " nJ)"
+        )
     for w in d["warnings"]:
         L.append(f"  warning: {w}")
     return "\n".join(L)

@@ -97,7 +97,9 @@ class Population:
         for p in LIF_FLOAT_PARAMS:
             setattr(self, p, _vec(p, f"population {self.name}", getattr(self, p), self.size))
         if int(self.refractory) != self.refractory or self.refractory < 0:
-            raise NircError(f"population {self.name}: refractory must be an integer ≥ 0, got {self.refractory}")
+            raise NircError(
+                f"population {self.name}: refractory must be an integer ≥ 0, got {self.refractory}"
+            )
         self.refractory = int(self.refractory)
 
 
@@ -122,15 +124,19 @@ class Connection:
     def __post_init__(self):
         self.weight = np.asarray(self.weight, dtype=np.float64)
         if self.weight.ndim != 2:
-            raise NircError(f"connection {self.name}: weight must be 2-D [dst, src], got shape {self.weight.shape}")
+            raise NircError(
+                f"connection {self.name}: weight must be 2-D [dst, src], got shape {self.weight.shape}"
+            )
         if not np.all(np.isfinite(self.weight)):
             bad = int(np.size(self.weight) - np.isfinite(self.weight).sum())
             raise NircError(f"connection {self.name}: weight has {bad} non-finite value(s)")
         if self.bias is not None:
             self.bias = np.asarray(self.bias, dtype=np.float64).reshape(-1)
             if self.bias.shape != (self.weight.shape[0],):
-                raise NircError(f"connection {self.name}: bias has shape {self.bias.shape}, "
-                                f"expected ({self.weight.shape[0]},)")
+                raise NircError(
+                    f"connection {self.name}: bias has shape {self.bias.shape}, "
+                    f"expected ({self.weight.shape[0]},)"
+                )
             if not np.all(np.isfinite(self.bias)):
                 raise NircError(f"connection {self.name}: bias contains non-finite values")
             if not np.any(self.bias):
@@ -218,10 +224,15 @@ class Graph:
             lines.append(f"population {n}: {p.size} LIF, refractory {p.refractory}{q}{cores}")
         for c in self.connections.values():
             nnz = int(np.count_nonzero(c.weight))
-            lines.append(f"connection {c.name}: {c.src} -> {c.dst} {c.weight.shape} nnz={nnz}"
-                         + (" +bias" if c.bias is not None else "") + (f" exp={c.exp}" if c.exp is not None else ""))
+            lines.append(
+                f"connection {c.name}: {c.src} -> {c.dst} {c.weight.shape} nnz={nnz}"
+                + (" +bias" if c.bias is not None else "")
+                + (f" exp={c.exp}" if c.exp is not None else "")
+            )
         lines += [f"output {n} <- {o.src}" for n, o in self.outputs.items()]
         if self.host is not None:
-            lines.append(f"host: {self.host.encoding} encoder, readout {[w.shape for w, _ in self.host.layers]}")
+            lines.append(
+                f"host: {self.host.encoding} encoder, readout {[w.shape for w, _ in self.host.layers]}"
+            )
         lines.append(f"reports: {sorted(self.reports)}")
         return "\n".join(lines)

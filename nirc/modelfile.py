@@ -51,7 +51,9 @@ def load_model(path: str | os.PathLike) -> dict[str, Any]:
     try:
         raw = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # torch raises many types for corrupt or unsafe files
-        raise NircError(f"{path}: not a readable nirc model file ({type(e).__name__}: {str(e)[:200]})") from None
+        raise NircError(
+            f"{path}: not a readable nirc model file ({type(e).__name__}: {str(e)[:200]})"
+        ) from None
     model = _to_numpy(raw)
     validate_model(model, path)
     return model
@@ -87,8 +89,10 @@ def validate_model(model: Any, path: str) -> None:
     if fmt != MODEL_FORMAT:
         raise NircError(f"{path}: format {fmt!r} is not {MODEL_FORMAT!r}")
     if not isinstance(ver, int) or ver > MODEL_VERSION or ver < 1:
-        raise NircError(f"{path}: model format version {ver!r} is not supported (this nirc reads up to "
-                        f"{MODEL_VERSION}); upgrade nirc")
+        raise NircError(
+            f"{path}: model format version {ver!r} is not supported (this nirc reads up to "
+            f"{MODEL_VERSION}); upgrade nirc"
+        )
     for key in ("config", "state", "norm", "encoder"):
         if not isinstance(model.get(key), dict):
             raise NircError(f"{path}: missing or malformed section {key!r}")

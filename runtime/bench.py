@@ -15,7 +15,10 @@ TARGETS = ("fixedpoint", "numpy", "torch", "onnx")
 def closed_loop_bench(quick: bool = False, plants: tuple[str, ...] = ("icub", "baxter")) -> dict:
     seconds = 2.0 if quick else 10.0
     out: dict = {"seconds": seconds, "runs": []}
-    print(f"closed loop ({seconds:g} s of reaching, shipped models): target, p50 / p99 latency, real-time factor")
+    print(
+        f"closed loop ({seconds:g} s of reaching, shipped models): "
+        "target, p50 / p99 latency, real-time factor"
+    )
     for plant_name in plants:
         ref = make_reference(make_plant(plant_name), seconds, seed=0)
         model = str(default_model_path(plant_name))
@@ -26,11 +29,18 @@ def closed_loop_bench(quick: bool = False, plants: tuple[str, ...] = ("icub", "b
                 continue
             res = run_model(ref, artifact_for(model, t), "applied", progress=False)
             lat = np.asarray(res.latency_s)
-            row = {"plant": plant_name, "target": t, "latency_p50_s": float(np.percentile(lat, 50)),
-                   "latency_p99_s": float(np.percentile(lat, 99)),
-                   "realtime_factor": seconds / res.wall_s if res.wall_s > 0 else float("inf"),
-                   "stable": res.stable}
+            row = {
+                "plant": plant_name,
+                "target": t,
+                "latency_p50_s": float(np.percentile(lat, 50)),
+                "latency_p99_s": float(np.percentile(lat, 99)),
+                "realtime_factor": seconds / res.wall_s if res.wall_s > 0 else float("inf"),
+                "stable": res.stable,
+            }
             out["runs"].append(row)
-            print(f"  {plant_name:7s} {t:11s} {row['latency_p50_s'] * 1e3:6.3f} / {row['latency_p99_s'] * 1e3:6.3f} ms"
-                  f"   x{row['realtime_factor']:.0f}  (target p99 ≤ 1 ms, ≥ 10x)")
+            print(
+                f"  {plant_name:7s} {t:11s} {row['latency_p50_s'] * 1e3:6.3f} / "
+                f"{row['latency_p99_s'] * 1e3:6.3f} ms"
+                f"   x{row['realtime_factor']:.0f}  (target p99 ≤ 1 ms, ≥ 10x)"
+            )
     return out

@@ -31,8 +31,9 @@ def tiny_model(icub_small, tmp_path_factory):
     from nirc.modelfile import save_model
 
     _, ds = icub_small
-    model = train_lsm(ds, TrainConfig(epochs=8, hidden=[32], liquid=LiquidConfig(neurons=48, seed=3)),
-                      progress=False)
+    model = train_lsm(
+        ds, TrainConfig(epochs=8, hidden=[32], liquid=LiquidConfig(neurons=48, seed=3)), progress=False
+    )
     model["calibration"] = {"raster": calibration_raster(model, ds)}
     path = tmp_path_factory.mktemp("model") / "tiny.pt"
     save_model(path, model)

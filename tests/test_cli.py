@@ -19,12 +19,18 @@ def run(args, capsys):
 
 
 def test_help_is_fast_and_lists_commands():
-    r = subprocess.run([sys.executable, "-X", "importtime", "-m", "nirc.cli", "--help"], capture_output=True,
-                       text=True, timeout=60)
+    r = subprocess.run(
+        [sys.executable, "-X", "importtime", "-m", "nirc.cli", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 0
     for cmd in ("data", "train", "eval", "compile", "export", "inspect", "sim", "run", "bench", "reproduce"):
         assert cmd in r.stdout
-    heavy = [m for m in ("torch", "mujoco", "pinocchio", "onnx") if f"| {m}\n" in r.stderr or f" {m}\n" in r.stderr]
+    heavy = [
+        m for m in ("torch", "mujoco", "pinocchio", "onnx") if f"| {m}\n" in r.stderr or f" {m}\n" in r.stderr
+    ]
     assert not heavy, f"--help imported {heavy}"
 
 
@@ -32,7 +38,9 @@ def test_compile_inspect_sim_eval_flow(tiny_model, icub_small, tmp_path, capsys)
     model, _ = tiny_model
     data, _ = icub_small
     art = tmp_path / "m.numpy.nirc"
-    code, out, err = run(["compile", model, "--target", "numpy", "-o", art, "--max-neurons-per-core", "16"], capsys)
+    code, out, err = run(
+        ["compile", model, "--target", "numpy", "-o", art, "--max-neurons-per-core", "16"], capsys
+    )
     assert code == 0, err
     assert art.exists() and "3 core(s)" in out
     code, out, _ = run(["inspect", art], capsys)
@@ -54,12 +62,15 @@ def test_compile_inspect_sim_eval_flow(tiny_model, icub_small, tmp_path, capsys)
     assert "beat" in out
 
 
-@pytest.mark.parametrize("args, needle", [
-    (["compile", "missing.pt", "--target", "numpy"], "missing.pt: no such file"),
-    (["inspect", "missing.nirc"], "no such artifact"),
-    (["eval", "missing.pt", "missing.npz"], "missing.npz"),
-    (["train", "missing.npz", "-o", "m.pt"], "missing.npz"),
-])
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["compile", "missing.pt", "--target", "numpy"], "missing.pt: no such file"),
+        (["inspect", "missing.nirc"], "no such artifact"),
+        (["eval", "missing.pt", "missing.npz"], "missing.npz"),
+        (["train", "missing.npz", "-o", "m.pt"], "missing.npz"),
+    ],
+)
 def test_missing_files_exit_2_with_one_line(args, needle, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     code, _, err = run(args, capsys)

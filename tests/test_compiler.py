@@ -26,8 +26,10 @@ def small_graph(n=30, n_in=6, seed=0, **pop) -> Graph:
     return Graph(
         inputs={"input": InputNode("input", n_in)},
         populations={"liquid": Population("liquid", n, **params)},
-        connections={"input_to_liquid": Connection("input_to_liquid", "input", "liquid", w_in),
-                     "liquid_to_liquid": Connection("liquid_to_liquid", "liquid", "liquid", w_rec)},
+        connections={
+            "input_to_liquid": Connection("input_to_liquid", "input", "liquid", w_in),
+            "liquid_to_liquid": Connection("liquid_to_liquid", "liquid", "liquid", w_rec),
+        },
         outputs={"out": OutputNode("out", "liquid")},
         discretization=Discretization(dt=1e-3, steps_per_sample=10),
     )
@@ -103,13 +105,17 @@ needs_fixedpoint = pytest.mark.skipif(not _fixedpoint_ready(), reason="quantize 
 @needs_fixedpoint
 def test_rule_core_input_axons():
     with pytest.raises(DesignRuleError, match=r"input axons \(\d+\) exceed the per-core limit \(3\)"):
-        compile_graph(small_graph(), "fixedpoint", chip=chip_profile(max_input_axons=3, max_neurons_per_core=1))
+        compile_graph(
+            small_graph(), "fixedpoint", chip=chip_profile(max_input_axons=3, max_neurons_per_core=1)
+        )
 
 
 @needs_fixedpoint
 def test_rule_core_synaptic_memory():
     with pytest.raises(DesignRuleError, match=r"synaptic memory .* exceeds the per-core limit"):
-        compile_graph(small_graph(), "fixedpoint", chip=chip_profile(synaptic_memory_bytes=1, max_neurons_per_core=1))
+        compile_graph(
+            small_graph(), "fixedpoint", chip=chip_profile(synaptic_memory_bytes=1, max_neurons_per_core=1)
+        )
 
 
 @needs_fixedpoint
@@ -134,7 +140,9 @@ def test_partition_splits_and_keeps_spikes_identical():
     many = compile_graph(small_graph(), "numpy", chip=chip_profile(max_neurons_per_core=8))
     assert one.manifest["cores"]["count"] == 1
     assert many.manifest["cores"]["count"] >= 4
-    assert all(k <= 8 for k in many.manifest["reports"]["partition"]["populations"]["liquid"]["neurons_per_core"])
+    assert all(
+        k <= 8 for k in many.manifest["reports"]["partition"]["populations"]["liquid"]["neurons_per_core"]
+    )
     e1, e2 = load(one), load(many)
     s1, s2 = e1.run_raster(raster)["spikes/liquid"], e2.run_raster(raster)["spikes/liquid"]
     assert np.array_equal(s1, s2) and s1.sum() > 0
@@ -247,10 +255,15 @@ def test_random_bytes_never_crash_the_loader(tmp_path, data):
 
 
 @settings(max_examples=15, deadline=None)
-@given(st.integers(2, 25), st.integers(1, 8), st.integers(0, 10_000), st.floats(0.05, 1.0), st.floats(0.0, 1.0))
+@given(
+    st.integers(2, 25), st.integers(1, 8), st.integers(0, 10_000), st.floats(0.05, 1.0), st.floats(0.0, 1.0)
+)
 def test_random_graphs_compile_and_reload(n, n_in, seed, di, dv):
-    art = compile_graph(small_graph(n=n, n_in=n_in, seed=seed, delta_i=di, delta_v=dv), "numpy",
-                        chip=chip_profile(max_neurons_per_core=7))
+    art = compile_graph(
+        small_graph(n=n, n_in=n_in, seed=seed, delta_i=di, delta_v=dv),
+        "numpy",
+        chip=chip_profile(max_neurons_per_core=7),
+    )
     buf = io.BytesIO()
     art2 = Artifact(art.manifest, art.arrays)
     from nirc.artifact import validate_artifact
@@ -263,8 +276,8 @@ def test_random_graphs_compile_and_reload(n, n_in, seed, di, dv):
 def test_model_file_compiles_and_matches_training_features(tiny_model, icub_small):
     """The compiled numpy artifact reproduces the features the readout was trained on."""
     from backends.numpy import load
-    from models.lsm import liquid_counts, liquid_network, normalization
     from models.liquid import Liquid, LiquidConfig
+    from models.lsm import liquid_counts, liquid_network, normalization
     from nirc.encoding import Encoder
 
     path, model = tiny_model

@@ -58,15 +58,29 @@ def test_refractory_holds_voltage_for_r_steps():
 
 
 def test_numpy_and_torch_agree_exactly(rng):
-    p = LIFParams(delta_i=rng.uniform(0.1, 0.9, 20), delta_v=rng.uniform(0.05, 0.5, 20), v_th=1.0, bias=0.01,
-                  refractory=1)
+    p = LIFParams(
+        delta_i=rng.uniform(0.1, 0.9, 20),
+        delta_v=rng.uniform(0.05, 0.5, 20),
+        v_th=1.0,
+        bias=0.01,
+        refractory=1,
+    )
     a = rng.normal(0.2, 0.5, (50, 20))
-    pt = LIFParams(*(torch.as_tensor(x) if isinstance(x, np.ndarray) else x for x in
-                     (p.delta_i, p.delta_v, p.v_th, p.bias)), refractory=1)
+    pt = LIFParams(
+        *(
+            torch.as_tensor(x) if isinstance(x, np.ndarray) else x
+            for x in (p.delta_i, p.delta_v, p.v_th, p.bias)
+        ),
+        refractory=1,
+    )
     ref = run_neuron(a, p)
     tor = run_neuron(torch.as_tensor(a), pt, xp=torch)
     for (i1, v1, s1), (i2, v2, s2) in zip(ref, tor, strict=True):
-        assert np.array_equal(s1, s2.numpy()) and np.array_equal(v1, v2.numpy()) and np.array_equal(i1, i2.numpy())
+        assert (
+            np.array_equal(s1, s2.numpy())
+            and np.array_equal(v1, v2.numpy())
+            and np.array_equal(i1, i2.numpy())
+        )
 
 
 @given(st.integers(0, 12), st.integers(1, 12))

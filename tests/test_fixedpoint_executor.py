@@ -31,8 +31,15 @@ from nirc.passes.validate import Validate, ValidateResources
 def compile_fixedpoint(g, chip=None, int8=True) -> tuple[Artifact, object]:
     """The fixed-point pipeline, assembled here so that the pass list is explicit."""
     ctx = CompileContext(target="fixedpoint", chip=chip or chip_profile())
-    passes = [Validate(), Normalize(), Calibrate(), Quantize(readout_quantizer=quantize_readout, int8_readout=int8),
-              Partition(), ValidateResources(), Place()]
+    passes = [
+        Validate(),
+        Normalize(),
+        Calibrate(),
+        Quantize(readout_quantizer=quantize_readout, int8_readout=int8),
+        Partition(),
+        ValidateResources(),
+        Place(),
+    ]
     g = run_passes(g, passes, ctx)
     return lower(g, ctx), g
 
@@ -64,8 +71,10 @@ def test_run_raster_is_the_reference_integer_network(rich):
     out = ex.run_raster(raster)
     # the same network straight from the IR's quantized parameters, stepped by the pure reference
     pops = [IntPopulation(p.name, p.size, **p.quant, refractory=p.refractory) for p in g.populations.values()]
-    conns = [IntConnection(c.name, c.src, c.dst, c.mantissa, c.exp, c.bias_mantissa)
-             for c in g.connections.values()]
+    conns = [
+        IntConnection(c.name, c.src, c.dst, c.mantissa, c.exp, c.bias_mantissa)
+        for c in g.connections.values()
+    ]
     net = IntNetwork({"input": g.inputs["input"].size}, pops, conns)
     state = {p: PopState.zeros(net.populations[p].size) for p in net.populations}
     for t in range(len(raster)):
@@ -82,7 +91,7 @@ def test_partition_changes_only_hops(rich):
     art_one, _ = rich
     art_many, _ = compile_fixedpoint(rich_graph(), chip=chip_profile(max_neurons_per_core=8))
     assert art_many.manifest["cores"]["count"] > art_one.manifest["cores"]["count"]
-    raster = (np.random.default_rng(1).random((60, art_one.manifest["inputs"]["input"]["size"])) < 0.2)
+    raster = np.random.default_rng(1).random((60, art_one.manifest["inputs"]["input"]["size"])) < 0.2
     one, many = load(art_one), load(art_many)
     a, b = one.run_raster(raster), many.run_raster(raster)
     for k in a:
@@ -148,7 +157,7 @@ def test_errors(model_art, rich):
 
 def test_rasters_carry_state_and_reset(rich):
     art, _ = rich
-    raster = (np.random.default_rng(2).random((30, art.manifest["inputs"]["input"]["size"])) < 0.3)
+    raster = np.random.default_rng(2).random((30, art.manifest["inputs"]["input"]["size"])) < 0.3
     ex = load(art)
     whole = ex.run_raster(raster)
     ex.reset()

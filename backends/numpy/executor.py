@@ -19,12 +19,29 @@ def float_network(art: Artifact) -> FloatNetwork:
     pops = []
     for name, p in m["populations"].items():
         b = f"populations/{name}"
-        pops.append(FloatPopulation(name, int(p["size"]), LIFParams(
-            art.array(f"{b}/delta_i"), art.array(f"{b}/delta_v"), art.array(f"{b}/v_th"), art.array(f"{b}/bias"),
-            int(p["refractory"]))))
-    conns = [FloatConnection(c, art.string(f"connections/{c}/src"), art.string(f"connections/{c}/dst"),
-                             art.array(f"connections/{c}/weight"), art.arrays.get(f"connections/{c}/bias"))
-             for c in m["connections"]]
+        pops.append(
+            FloatPopulation(
+                name,
+                int(p["size"]),
+                LIFParams(
+                    art.array(f"{b}/delta_i"),
+                    art.array(f"{b}/delta_v"),
+                    art.array(f"{b}/v_th"),
+                    art.array(f"{b}/bias"),
+                    int(p["refractory"]),
+                ),
+            )
+        )
+    conns = [
+        FloatConnection(
+            c,
+            art.string(f"connections/{c}/src"),
+            art.string(f"connections/{c}/dst"),
+            art.array(f"connections/{c}/weight"),
+            art.arrays.get(f"connections/{c}/bias"),
+        )
+        for c in m["connections"]
+    ]
     return FloatNetwork({n: int(i["size"]) for n, i in m["inputs"].items()}, pops, conns)
 
 
@@ -33,8 +50,9 @@ class NumpyExecutor:
 
     def __init__(self, art: Artifact, allow_targets: tuple[str, ...] = FLOAT_TARGETS):
         if art.target not in allow_targets:
-            raise NircError(f"{art.path}: artifact is for target {art.target!r}, not numpy; "
-                            f"compile with --target numpy")
+            raise NircError(
+                f"{art.path}: artifact is for target {art.target!r}, not numpy; compile with --target numpy"
+            )
         self.art = art
         self.net = float_network(art)
         self.inputs = dict(self.net.inputs)
@@ -73,7 +91,9 @@ class NumpyExecutor:
 
     def run_raster(self, raster: np.ndarray) -> dict[str, np.ndarray]:
         if len(self.inputs) != 1:
-            raise NircError(f"{self.art.path}: the graph has {len(self.inputs)} inputs; pass one raster per input")
+            raise NircError(
+                f"{self.art.path}: the graph has {len(self.inputs)} inputs; pass one raster per input"
+            )
         name, width = next(iter(self.inputs.items()))
         r = check_raster(raster, width, self.art.manifest["inputs"][name]["kind"], self.art.path)
         rasters = {name: r.astype(np.float64)}
@@ -100,7 +120,9 @@ class NumpyExecutor:
         self.counters.host_macs += h.macs_per_sample
         return h.readout(counts, np.asarray(prev_tau)[None])[0]
 
-    def run_dataset(self, x: np.ndarray, prev_tau: np.ndarray, episode: np.ndarray | None = None) -> np.ndarray:
+    def run_dataset(
+        self, x: np.ndarray, prev_tau: np.ndarray, episode: np.ndarray | None = None
+    ) -> np.ndarray:
         h = self._need_host()
         episode = np.zeros(len(x), dtype=np.int64) if episode is None else np.asarray(episode)
         counts = np.zeros((len(x), self.net.populations[0].size))

@@ -431,7 +431,14 @@ class TorchExecutor:
         return h.readout(counts, prev_tau)
 
 
-def load(art: Artifact, **options) -> TorchExecutor:
+def load(art: Artifact, threads: int | None = 1, **options) -> TorchExecutor:
     """Executor for a float artifact. Options: ``dtype`` ("float32" default, "float64"), ``device``
-    (default cuda when available), ``count_events`` (default True), ``max_bytes`` (memory cap)."""
+    (default cuda when available), ``count_events`` (default True), ``max_bytes`` (memory cap),
+    ``threads``: CPU intra-op threads (default 1: the per-step tensors are small, and torch's
+    thread pool on a busy 2-core machine stalls individual ops by up to 50x; None keeps torch's
+    own setting)."""
+    import torch
+
+    if threads is not None:
+        torch.set_num_threads(int(threads))
     return TorchExecutor(art, **options)

@@ -17,7 +17,9 @@ import traceback
 
 import numpy as np
 
-LAVA_REFERENCE_STEPS_PER_S = 350.0  # DESIGN §5/issue 5: Lava's bit-accurate Python sim, 90–200 neurons, upper end
+LAVA_REFERENCE_STEPS_PER_S = (
+    350.0  # DESIGN §5/issue 5: Lava's bit-accurate Python sim, 90–200 neurons, upper end
+)
 INPUT_RATE = 0.1
 
 
@@ -42,21 +44,29 @@ def synthetic_liquid_graph(neurons: int, channels: int = 42, seed: int = 0, targ
     for s in range(0, neurons, chunk):
         post = np.arange(s, min(neurons, s + chunk))
         d = np.linalg.norm(pos[post][:, None, :] - pos[None, :, :], axis=-1)
-        prob = np.clip(cmat[inhib[None, :].astype(int), inhib[post][:, None].astype(int)] * np.exp(-d / cfg.lam), 0, 1)
+        prob = np.clip(
+            cmat[inhib[None, :].astype(int), inhib[post][:, None].astype(int)] * np.exp(-d / cfg.lam), 0, 1
+        )
         r, k = np.nonzero(rng.random(prob.shape) < prob)
         w = wmat[inhib[k].astype(int), inhib[post[r]].astype(int)] * rng.uniform(0.5, 1.5, len(r))
         rows.append(post[r])
         cols.append(k)
         vals.append(np.where(inhib[k], -w, w))
-    w_rec = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                          shape=(neurons, neurons)).toarray()
-    w_in = ((rng.random((neurons, channels)) < cfg.p_input) & ~inhib[:, None]) * cfg.w_in * rng.uniform(
-        0.5, 1.5, (neurons, channels))
+    w_rec = sp.csr_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(neurons, neurons)
+    ).toarray()
+    w_in = (
+        ((rng.random((neurons, channels)) < cfg.p_input) & ~inhib[:, None])
+        * cfg.w_in
+        * rng.uniform(0.5, 1.5, (neurons, channels))
+    )
     return Graph(
         inputs={"input": InputNode("input", channels)},
         populations={"liquid": Population("liquid", neurons, cfg.delta_i, cfg.delta_v, cfg.v_th, cfg.bias)},
-        connections={"input_to_liquid": Connection("input_to_liquid", "input", "liquid", w_in),
-                     "liquid_to_liquid": Connection("liquid_to_liquid", "liquid", "liquid", w_rec)},
+        connections={
+            "input_to_liquid": Connection("input_to_liquid", "input", "liquid", w_in),
+            "liquid_to_liquid": Connection("liquid_to_liquid", "liquid", "liquid", w_rec),
+        },
         outputs={"counts": OutputNode("counts", "liquid")},
         discretization=Discretization(dt=1e-3, steps_per_sample=10),
     )
@@ -89,8 +99,16 @@ def _case(target: str, neurons: int, steps: int, batch: int, out) -> None:
             ex.run_raster(raster)
             wall = time.perf_counter() - t0
         rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        out.put({"steps_per_s": steps * batch / wall, "stream_steps_per_s": steps / wall, "wall_s": wall,
-                 "compile_s": compile_s, "peak_rss_mb": rss, "spikes": int(ex.counters.spikes)})
+        out.put(
+            {
+                "steps_per_s": steps * batch / wall,
+                "stream_steps_per_s": steps / wall,
+                "wall_s": wall,
+                "compile_s": compile_s,
+                "peak_rss_mb": rss,
+                "spikes": int(ex.counters.spikes),
+            }
+        )
     except Exception as e:  # a missing or broken backend is reported, not fatal to the table
         out.put({"error": f"{type(e).__name__}: {e}", "trace": traceback.format_exc(limit=3)})
 
@@ -112,8 +130,8 @@ def run_case(target: str, neurons: int, steps: int, batch: int = 1, timeout: flo
 
 def feature_throughput(samples: int = 2000) -> dict:
     """Liquid feature extraction (training path): samples per second on the default liquid."""
-    from models.lsm import TrainConfig, liquid_counts, liquid_network
     from models.liquid import build_liquid
+    from models.lsm import TrainConfig, liquid_counts, liquid_network
     from nirc.encoding import Encoder
 
     cfg = TrainConfig()
@@ -125,8 +143,12 @@ def feature_throughput(samples: int = 2000) -> dict:
     t0 = time.perf_counter()
     liquid_counts(net, enc, x, np.zeros(samples, dtype=int), cfg.steps)
     wall = time.perf_counter() - t0
-    return {"samples": samples, "neurons": cfg.liquid.neurons, "steps_per_sample": cfg.steps,
-            "samples_per_s": samples / wall}
+    return {
+        "samples": samples,
+        "neurons": cfg.liquid.neurons,
+        "steps_per_sample": cfg.steps,
+        "samples_per_s": samples / wall,
+    }
 
 
 def run_bench_command(a) -> None:
@@ -138,26 +160,39 @@ def run_bench_command(a) -> None:
     cases += [(t, 10_000, steps_big, 1) for t in ("numpy", "torch", "fixedpoint")]
     if not quick:
         cases += [("torch", 10_000, steps_big // 5, 16)]
-    print(f"{'target':12s} {'neurons':>8s} {'batch':>6s} {'steps/s':>12s} {'per stream':>11s} {'peak MB':>8s}")
+    print(
+        f"{'target':12s} {'neurons':>8s} {'batch':>6s} {'steps/s':>12s} {'per stream':>11s} {'peak MB':>8s}"
+    )
     for t, n, s, b in cases:
         r = run_case(t, n, s, b)
         results["backends"].append(r)
         if "error" in r or "skipped" in r:
             print(f"{t:12s} {n:8d} {b:6d}   {r.get('error') or r.get('skipped')}")
         else:
-            print(f"{t:12s} {n:8d} {b:6d} {r['steps_per_s']:12.0f} {r['stream_steps_per_s']:11.0f} "
-                  f"{r['peak_rss_mb']:8.0f}")
+            print(
+                f"{t:12s} {n:8d} {b:6d} {r['steps_per_s']:12.0f} {r['stream_steps_per_s']:11.0f} "
+                f"{r['peak_rss_mb']:8.0f}"
+            )
         sys.stdout.flush()
-    fp = [r for r in results["backends"] if r["target"] == "fixedpoint" and r["neurons"] == 128 and "steps_per_s" in r]
+    fp = [
+        r
+        for r in results["backends"]
+        if r["target"] == "fixedpoint" and r["neurons"] == 128 and "steps_per_s" in r
+    ]
     if fp:
         ratio = fp[0]["steps_per_s"] / LAVA_REFERENCE_STEPS_PER_S
         results["fixedpoint_vs_lava_reference"] = ratio
-        print(f"fixed point, 128 neurons: {fp[0]['steps_per_s']:.0f} steps/s = {ratio:.0f}x the Lava reference "
-              f"({LAVA_REFERENCE_STEPS_PER_S:.0f} steps/s, quoted by the design, not measured here; target ≥ 100x)")
+        print(
+            f"fixed point, 128 neurons: {fp[0]['steps_per_s']:.0f} steps/s = {ratio:.0f}x the Lava reference "
+            f"({LAVA_REFERENCE_STEPS_PER_S:.0f} steps/s, quoted by the design, not measured here; "
+            "target ≥ 100x)"
+        )
     ft = feature_throughput(500 if quick else 2000)
     results["feature_extraction"] = ft
-    print(f"liquid feature extraction: {ft['samples_per_s']:.0f} samples/s ({ft['neurons']} neurons, "
-          f"T={ft['steps_per_sample']})")
+    print(
+        f"liquid feature extraction: {ft['samples_per_s']:.0f} samples/s ({ft['neurons']} neurons, "
+        f"T={ft['steps_per_sample']})"
+    )
     try:
         from runtime.bench import closed_loop_bench
 

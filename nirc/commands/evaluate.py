@@ -19,8 +19,10 @@ def artifact_for(path: str, target: str | None) -> Artifact:
     if path.endswith(".nirc"):
         art = load_artifact(path)
         if target is not None and target != art.target:
-            raise NircError(f"{path}: artifact is compiled for {art.target!r}, not {target!r}; "
-                            f"recompile with --target {target}")
+            raise NircError(
+                f"{path}: artifact is compiled for {art.target!r}, not {target!r}; "
+                f"recompile with --target {target}"
+            )
         return art
     from nirc.compiler import compile_file
 
@@ -58,16 +60,25 @@ def evaluate(art: Artifact, ds: Dataset, executor_options: dict | None = None) -
     res = score(ds, pred[idx], idx)
     base = baseline_table(ds, nominal_rnea_for(ds))
     c = ex.counters
-    return {"target": art.target, "dataset": ds.meta.get("source", ""), "plant": ds.meta.get("plant", ""),
-            **res, "baselines": base,
-            "beats_best_trivial": res["nmse_mean"] < base["best_trivial"]["nmse_mean"],
-            "test_samples": int(len(idx)), "counters": c.as_dict(),
-            "spikes_per_sample": c.spikes / max(1, c.samples)}
+    return {
+        "target": art.target,
+        "dataset": ds.meta.get("source", ""),
+        "plant": ds.meta.get("plant", ""),
+        **res,
+        "baselines": base,
+        "beats_best_trivial": res["nmse_mean"] < base["best_trivial"]["nmse_mean"],
+        "test_samples": int(len(idx)),
+        "counters": c.as_dict(),
+        "spikes_per_sample": c.spikes / max(1, c.samples),
+    }
 
 
 def format_table(r: dict) -> str:
-    names = [("model (" + r["target"] + ")", r)] + [(k, v) for k, v in r["baselines"].items()
-                                                    if isinstance(v, dict) and "nmse_mean" in v and k != "best_trivial"]
+    names = [("model (" + r["target"] + ")", r)] + [
+        (k, v)
+        for k, v in r["baselines"].items()
+        if isinstance(v, dict) and "nmse_mean" in v and k != "best_trivial"
+    ]
     dof = len(r["nmse"])
     head = f"{'':24s}" + "".join(f"  j{j:<6d}" for j in range(dof)) + "      mean"
     lines = [head]
@@ -75,8 +86,10 @@ def format_table(r: dict) -> str:
         lines.append(f"{n:24s}" + "".join(f"  {x:7.4f}" for x in v["nmse"]) + f"  {v['nmse_mean']:8.5f}")
     best = r["baselines"]["best_trivial"]
     verdict = "beats" if r["beats_best_trivial"] else "does NOT beat"
-    lines.append(f"the model {verdict} the best trivial baseline ({best['name']}, {best['nmse_mean']:.5f}): "
-                 f"ratio {r['nmse_mean'] / best['nmse_mean']:.3f}")
+    lines.append(
+        f"the model {verdict} the best trivial baseline ({best['name']}, {best['nmse_mean']:.5f}): "
+        f"ratio {r['nmse_mean'] / best['nmse_mean']:.3f}"
+    )
     return "\n".join(lines)
 
 

@@ -450,7 +450,7 @@ def accuracy_markdown(entry: dict) -> list[str]:
         does = "**beats**" if v["lsm_beats_best_trivial"] else "does **not** beat"
         lines.append(f"- LSM vs the best trivial baseline: the LSM (prev torque) reaches mean nMSE "
                      f"{_f(v['lsm_nmse'])}, the best trivial baseline ({t}) {tn}: the LSM {does} it "
-                     f"(ratio {v['lsm_ratio_to_best_trivial']:.3f}).")
+                     f"(ratio {v['lsm_ratio_to_best_trivial']:.4f}).")
     else:
         lines.append(f"- The LSM could not be scored here (see its row); best trivial baseline: {t} {tn}.")
     best = f"- Best model overall: **{v['best_overall']}** (mean nMSE {_f(v['best_overall_nmse'])})"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass, fields
-from functools import lru_cache
+from functools import cache
 from importlib import resources
 
 from nirc.errors import NircError
@@ -35,12 +35,14 @@ class Counters:
         return {k: int(v) for k, v in asdict(self).items()}
 
 
-@lru_cache(maxsize=None)
+@cache
 def load_profile(name: str = "loihi1") -> dict:
     try:
         text = resources.files("nirc.energy").joinpath(f"{name}.json").read_text()
     except FileNotFoundError:
-        known = sorted(p.name[:-5] for p in resources.files("nirc.energy").iterdir() if p.name.endswith(".json"))
+        known = sorted(
+            p.name[:-5] for p in resources.files("nirc.energy").iterdir() if p.name.endswith(".json")
+        )
         raise NircError(f"unknown energy profile {name!r}; known profiles: {', '.join(known)}") from None
     return json.loads(text)
 

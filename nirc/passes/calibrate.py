@@ -18,8 +18,10 @@ from nirc.passes.base import CompileContext
 def float_network(g: Graph) -> FloatNetwork:
     return FloatNetwork(
         inputs={n: i.size for n, i in g.inputs.items()},
-        populations=[FloatPopulation(p.name, p.size, LIFParams(p.delta_i, p.delta_v, p.v_th, p.bias, p.refractory))
-                     for p in g.populations.values()],
+        populations=[
+            FloatPopulation(p.name, p.size, LIFParams(p.delta_i, p.delta_v, p.v_th, p.bias, p.refractory))
+            for p in g.populations.values()
+        ],
         connections=[FloatConnection(c.name, c.src, c.dst, c.weight, c.bias) for c in g.connections.values()],
     )
 
@@ -29,8 +31,10 @@ def calibration_rasters(g: Graph, ctx: CompileContext, steps: int = 2000, rate: 
     if given is not None and len(g.inputs) == 1:
         return {next(iter(g.inputs)): np.asarray(given, dtype=np.float64)}
     steps = int(min(steps, max(200, 2e8 // max(1, sum(p.size for p in g.populations.values()) ** 2))))
-    ctx.warnings.append(f"calibration: no recorded input; using {steps} steps of seeded random spikes "
-                        f"at rate {rate} per channel")
+    ctx.warnings.append(
+        f"calibration: no recorded input; using {steps} steps of seeded random spikes "
+        f"at rate {rate} per channel"
+    )
     rng = np.random.default_rng(1234)
     return {n: (rng.random((steps, i.size)) < rate).astype(np.float64) for n, i in g.inputs.items()}
 
@@ -49,11 +53,18 @@ class Calibrate:
         for p in g.populations.values():
             s, i, v = out[f"spikes/{p.name}"], out[f"i/{p.name}"], out[f"v/{p.name}"]
             counts = s.sum(0)
-            ctx.calibration[p.name] = {"spike_counts": counts, "max_abs_i": float(np.abs(i).max(initial=0)),
-                                       "max_abs_v": float(np.abs(v).max(initial=0)), "spikes": s}
-            rep["populations"][p.name] = {"spikes": int(counts.sum()), "rate_per_step": float(s.mean()),
-                                          "max_abs_i": float(np.abs(i).max(initial=0)),
-                                          "max_abs_v": float(np.abs(v).max(initial=0))}
+            ctx.calibration[p.name] = {
+                "spike_counts": counts,
+                "max_abs_i": float(np.abs(i).max(initial=0)),
+                "max_abs_v": float(np.abs(v).max(initial=0)),
+                "spikes": s,
+            }
+            rep["populations"][p.name] = {
+                "spikes": int(counts.sum()),
+                "rate_per_step": float(s.mean()),
+                "max_abs_i": float(np.abs(i).max(initial=0)),
+                "max_abs_v": float(np.abs(v).max(initial=0)),
+            }
             if counts.sum() == 0:
                 ctx.warnings.append(f"calibration: population {p.name} produced no spikes in {steps} steps")
         for n, r in rasters.items():

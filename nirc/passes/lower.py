@@ -56,8 +56,13 @@ def lower(g: Graph, ctx: CompileContext) -> Artifact:
     for p in g.populations.values():
         base = f"populations/{p.name}"
         if fixed:
-            for q, dt in (("du", np.int16), ("dv", np.int16), ("vth", np.int32), ("bias_mant", np.int16),
-                          ("bias_exp", np.int8)):
+            for q, dt in (
+                ("du", np.int16),
+                ("dv", np.int16),
+                ("vth", np.int32),
+                ("bias_mant", np.int16),
+                ("bias_exp", np.int8),
+            ):
                 arrays[f"{base}/{q}"] = _scalar_or_vec(np.asarray(p.quant[q]).astype(dt))
         else:
             for q in ("delta_i", "delta_v", "v_th", "bias"):
@@ -74,22 +79,43 @@ def lower(g: Graph, ctx: CompileContext) -> Artifact:
         if fixed and h.quant_readout is not None:
             for key, val in h.quant_readout["arrays"].items():
                 arrays[f"host/readout_int8/{key}"] = val
-        host_manifest = {"encoding": h.encoding, "dof": h.dof, "prev_torque": h.prev_torque, "residual": h.residual,
-                         "rate_gain": h.rate_gain, "encoder_seed": h.encoder_seed,
-                         "reset_per_sample": h.reset_per_sample, "window_population": h.window_population,
-                         "readout_layers": len(h.layers), "plant": h.plant, "joints": list(h.joints),
-                         "readout_int8": (jsonable(h.quant_readout["meta"]) if fixed and h.quant_readout else None)}
+        host_manifest = {
+            "encoding": h.encoding,
+            "dof": h.dof,
+            "prev_torque": h.prev_torque,
+            "residual": h.residual,
+            "rate_gain": h.rate_gain,
+            "encoder_seed": h.encoder_seed,
+            "reset_per_sample": h.reset_per_sample,
+            "window_population": h.window_population,
+            "readout_layers": len(h.layers),
+            "plant": h.plant,
+            "joints": list(h.joints),
+            "readout_int8": (jsonable(h.quant_readout["meta"]) if fixed and h.quant_readout else None),
+        }
     d = g.discretization
     manifest = {
-        "format": ARTIFACT_FORMAT, "version": ARTIFACT_VERSION, "target": ctx.target, "nirc_version": __version__,
-        "dt": d.dt, "steps_per_sample": d.steps_per_sample, "control_dt": d.dt * d.steps_per_sample,
-        "semantics": {**d.as_dict(), "connection_bias": "constant input, arrives from step 1",
-                      "arithmetic": "Loihi-1 CUBA integer (DESIGN §3)" if fixed else "IEEE float (DESIGN §2)"},
+        "format": ARTIFACT_FORMAT,
+        "version": ARTIFACT_VERSION,
+        "target": ctx.target,
+        "nirc_version": __version__,
+        "dt": d.dt,
+        "steps_per_sample": d.steps_per_sample,
+        "control_dt": d.dt * d.steps_per_sample,
+        "semantics": {
+            **d.as_dict(),
+            "connection_bias": "constant input, arrives from step 1",
+            "arithmetic": "Loihi-1 CUBA integer (DESIGN §3)" if fixed else "IEEE float (DESIGN §2)",
+        },
         "inputs": {n: {"size": i.size, "kind": i.kind} for n, i in g.inputs.items()},
-        "populations": {n: {"size": p.size, "refractory": p.refractory,
-                            **({"scale": p.scale} if fixed else {})} for n, p in g.populations.items()},
-        "connections": {c.name: {"src": c.src, "dst": c.dst, "shape": list(c.weight.shape),
-                                 "bias": c.bias is not None} for c in conns},
+        "populations": {
+            n: {"size": p.size, "refractory": p.refractory, **({"scale": p.scale} if fixed else {})}
+            for n, p in g.populations.items()
+        },
+        "connections": {
+            c.name: {"src": c.src, "dst": c.dst, "shape": list(c.weight.shape), "bias": c.bias is not None}
+            for c in conns
+        },
         "outputs": {n: o.src for n, o in g.outputs.items()},
         "host": host_manifest,
         "cores": jsonable(g.cores),

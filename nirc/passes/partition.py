@@ -20,7 +20,6 @@ import numpy as np
 from nirc.ir import Graph
 from nirc.passes.base import CompileContext
 
-
 KL_MAX_NODES = 2048  # above this, split by grid order (see split_until_fits)
 
 
@@ -33,7 +32,9 @@ def _traffic_graph(idx: np.ndarray, w_rec: np.ndarray | None, rate: np.ndarray) 
     traffic = sub * rate[idx][None, :]
     sym = traffic + traffic.T
     r, c = np.nonzero(np.triu(sym, 1) > 0)
-    g.add_weighted_edges_from((int(idx[a]), int(idx[b]), float(sym[a, b]) + 1e-3) for a, b in zip(r, c, strict=True))
+    g.add_weighted_edges_from(
+        (int(idx[a]), int(idx[b]), float(sym[a, b]) + 1e-3) for a, b in zip(r, c, strict=True)
+    )
     return g
 
 
@@ -45,8 +46,9 @@ def _fits(idx: np.ndarray, incoming: list[np.ndarray], chip) -> bool:
     return syn <= chip.max_synapses_per_core and axons <= chip.max_input_axons
 
 
-def split_until_fits(idx: np.ndarray, w_rec, rate, incoming, chip, seed: int = 0, parts: int | None = None
-                     ) -> list[np.ndarray]:
+def split_until_fits(
+    idx: np.ndarray, w_rec, rate, incoming, chip, seed: int = 0, parts: int | None = None
+) -> list[np.ndarray]:
     """Split ``idx`` into ``parts`` (default ⌈size / max neurons per core⌉) traffic-aware pieces by
     recursive Kernighan–Lin bisection with size-preserving swaps; a piece that still breaks a
     core limit (synapses, input axons) is split further."""
@@ -60,16 +62,18 @@ def split_until_fits(idx: np.ndarray, w_rec, rate, incoming, chip, seed: int = 0
     if len(idx) > KL_MAX_NODES:
         # Kernighan–Lin is quadratic; neurons are numbered in grid order and connect by distance,
         # so contiguous index ranges are already spatially compact pieces.
-        return (split_until_fits(idx[:size_a], w_rec, rate, incoming, chip, seed, k_a)
-                + split_until_fits(idx[size_a:], w_rec, rate, incoming, chip, seed, parts - k_a))
+        return split_until_fits(idx[:size_a], w_rec, rate, incoming, chip, seed, k_a) + split_until_fits(
+            idx[size_a:], w_rec, rate, incoming, chip, seed, parts - k_a
+        )
     g = _traffic_graph(idx, w_rec, rate)
     init = (set(idx[:size_a].tolist()), set(idx[size_a:].tolist()))  # index order ≈ grid order: local
     a, b = nx.community.kernighan_lin_bisection(g, partition=init, weight="weight", seed=seed)
     a, b = np.array(sorted(a)), np.array(sorted(b))
     if len(a) != size_a:  # networkx does not promise to return the halves in the order given
         a, b = b, a
-    return (split_until_fits(a, w_rec, rate, incoming, chip, seed, k_a)
-            + split_until_fits(b, w_rec, rate, incoming, chip, seed, parts - k_a))
+    return split_until_fits(a, w_rec, rate, incoming, chip, seed, k_a) + split_until_fits(
+        b, w_rec, rate, incoming, chip, seed, parts - k_a
+    )
 
 
 class Partition:
@@ -85,16 +89,38 @@ class Partition:
             rec = [c.weight for c in g.incoming(p.name) if c.src == p.name]
             w_rec = sum(rec) if rec else None
             rate = ctx.calibration.get(p.name, {}).get("spike_counts", np.zeros(p.size)).astype(np.float64)
-            parts = split_until_fits(np.arange(p.size), w_rec, rate, incoming, ctx.chip)
-            core = np.empty(p.size, dtype=np.int64)
-            for k, part in enumerate(parts):
-                core[part] = next_core + k
-            p.core = core
+            want = None
+            for _ in range(6):  # more, smaller cores until every core's output axons fit
+                parts = split_until_fits(np.arange(p.size), w_rec, rate, incoming, ctx.chip, parts=want)
+                core = np.empty(p.size, dtype=np.int64)
+                for k, part in enumerate(parts):
+                    core[part] = k
+                worst = max_output_axons(
+                    core, [c.weight for c in g.connections.values() if c.src == p.name and c.dst == p.name]
+                )
+                if worst <= ctx.chip.max_output_axons or len(parts) >= p.size:
+                    break
+                want = min(p.size, int(np.ceil(len(parts) * worst / ctx.chip.max_output_axons)) + 1)
+            p.core = core + next_core
             rep["populations"][p.name] = {"cores": len(parts), "neurons_per_core": [len(x) for x in parts]}
             next_core += len(parts)
         rep["cores"] = next_core
         g.reports[self.name] = rep
         return g
+
+
+def max_output_axons(core: np.ndarray, weights: list[np.ndarray]) -> int:
+    """Largest per-core count of (neuron, distinct destination core) routes — as validate_resources
+    counts output axons, own core included — for connections within the population."""
+    if not weights:
+        return 0
+    nz = sum((w != 0).astype(np.int8) for w in weights) > 0  # [post, pre]
+    cores = int(core.max()) + 1
+    onehot = np.zeros((core.size, cores), dtype=np.int32)
+    onehot[np.arange(core.size), core] = 1
+    reach = (nz.T.astype(np.int32) @ onehot) > 0  # [pre, dst core]
+    per_core = np.bincount(core, weights=reach.sum(1), minlength=cores)
+    return int(per_core.max(initial=0))
 
 
 def mesh_positions(count: int) -> np.ndarray:
@@ -133,8 +159,11 @@ class Place:
     def run(self, g: Graph, ctx: CompileContext) -> Graph:
         count = int(g.reports["partition"]["cores"])
         pos = mesh_positions(count)
-        g.cores = {"count": count, "positions": pos.tolist(), "mesh": [int(pos[:, 0].max()) + 1 if count else 0,
-                                                                       int(pos[:, 1].max()) + 1 if count else 0]}
+        g.cores = {
+            "count": count,
+            "positions": pos.tolist(),
+            "mesh": [int(pos[:, 0].max()) + 1 if count else 0, int(pos[:, 1].max()) + 1 if count else 0],
+        }
         ew = ns = 0
         for p in g.populations.values():
             counts = ctx.calibration.get(p.name, {}).get("spike_counts")
@@ -142,6 +171,10 @@ class Place:
                 e, n = spike_hops(g, p.name, counts, pos)
                 ew, ns = ew + e, ns + n
         steps = g.reports.get("calibrate", {}).get("steps", 1) or 1
-        g.reports[self.name] = {"mesh": g.cores["mesh"], "calibration_hops_ew": ew, "calibration_hops_ns": ns,
-                                "hops_per_step": (ew + ns) / steps}
+        g.reports[self.name] = {
+            "mesh": g.cores["mesh"],
+            "calibration_hops_ew": ew,
+            "calibration_hops_ns": ns,
+            "hops_per_step": (ew + ns) / steps,
+        }
         return g

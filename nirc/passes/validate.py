@@ -42,8 +42,10 @@ def check_decays(g: Graph, ctx: CompileContext) -> list[str]:
             lo, hi = (1 / 4096, 1.0) if q == "delta_i" and ctx.target == "fixedpoint" else (0.0, 1.0)
             bad = (a < lo) | (a > hi) if lo > 0 else (a < 0) | (a > hi)
             if np.any(bad):
-                out.append(f"{p.name}: {q} = {a[bad][0]:.6g} is outside [{lo:.6g}, {hi}] "
-                           f"({int(bad.sum())} neuron(s)); the discrete update needs 0 ≤ δ ≤ 1")
+                out.append(
+                    f"{p.name}: {q} = {a[bad][0]:.6g} is outside [{lo:.6g}, {hi}] "
+                    f"({int(bad.sum())} neuron(s)); the discrete update needs 0 ≤ δ ≤ 1"
+                )
     return out
 
 
@@ -58,8 +60,12 @@ def check_thresholds(g: Graph, ctx: CompileContext) -> list[str]:
 def check_fixedpoint_inputs(g: Graph, ctx: CompileContext) -> list[str]:
     if ctx.target != "fixedpoint":
         return []
-    return [f"{i.name}: input kind {i.kind!r} injects currents, but fixed-point cores take spikes only; "
-            "use --encoding delta or rate, or a float target" for i in g.inputs.values() if i.kind != "spikes"]
+    return [
+        f"{i.name}: input kind {i.kind!r} injects currents, but fixed-point cores take spikes only; "
+        "use --encoding delta or rate, or a float target"
+        for i in g.inputs.values()
+        if i.kind != "spikes"
+    ]
 
 
 def check_reachable(g: Graph, ctx: CompileContext) -> list[str]:
@@ -67,8 +73,11 @@ def check_reachable(g: Graph, ctx: CompileContext) -> list[str]:
     reach: set[str] = set()
     for i in g.inputs:
         reach |= nx.descendants(nxg, i)
-    return [f"{p}: population receives no input (not reachable from any input)"
-            for p in g.populations if p not in reach]
+    return [
+        f"{p}: population receives no input (not reachable from any input)"
+        for p in g.populations
+        if p not in reach
+    ]
 
 
 def check_host(g: Graph, ctx: CompileContext) -> list[str]:
@@ -81,10 +90,14 @@ def check_host(g: Graph, ctx: CompileContext) -> list[str]:
         return [f"host: window population {h.window_population!r} does not exist"]
     n_in = win.size + (h.dof if h.prev_torque else 0)
     if h.layers and h.layers[0][0].shape[1] != n_in:
-        out.append(f"host readout: first layer takes {h.layers[0][0].shape[1]} inputs, expected {n_in} "
-                   f"({win.size} counts + {h.dof if h.prev_torque else 0} previous torques)")
+        out.append(
+            f"host readout: first layer takes {h.layers[0][0].shape[1]} inputs, expected {n_in} "
+            f"({win.size} counts + {h.dof if h.prev_torque else 0} previous torques)"
+        )
     if h.layers and h.layers[-1][0].shape[0] != h.dof:
-        out.append(f"host readout: last layer gives {h.layers[-1][0].shape[0]} outputs, expected {h.dof} joints")
+        out.append(
+            f"host readout: last layer gives {h.layers[-1][0].shape[0]} outputs, expected {h.dof} joints"
+        )
     ch = sum(i.size for i in g.inputs.values())
     if ch != 2 * 3 * h.dof:
         out.append(f"host encoder: {ch} input channels, expected 2 x 3 x {h.dof} = {6 * h.dof}")
@@ -131,32 +144,48 @@ def check_core_limits(g: Graph, ctx: CompileContext) -> list[str]:
                 pre = np.flatnonzero(p.core == c)
                 nz = conn.weight[:, pre] != 0
                 out_axons[int(c)] = out_axons.get(int(c), 0) + sum(
-                    len(np.unique(dst_core[nz[:, j]])) for j in range(len(pre)))
+                    len(np.unique(dst_core[nz[:, j]])) for j in range(len(pre))
+                )
     for c, info in sorted(cores.items()):
         names = "/".join(sorted(info["names"]))
         tag = f"{names} (core {c})"
         if info["neurons"] > chip.max_neurons_per_core:
-            out.append(f"{tag}: neurons ({info['neurons']}) exceed the per-core limit "
-                       f"({chip.max_neurons_per_core}); raise --max-neurons-per-core or let the partitioner split")
+            out.append(
+                f"{tag}: neurons ({info['neurons']}) exceed the per-core limit "
+                f"({chip.max_neurons_per_core}); raise --max-neurons-per-core or let the partitioner split"
+            )
         if len(info["sources"]) > chip.max_input_axons:
-            out.append(f"{tag}: input axons ({len(info['sources'])}) exceed the per-core limit "
-                       f"({chip.max_input_axons}); split the population or raise --max-input-axons")
+            out.append(
+                f"{tag}: input axons ({len(info['sources'])}) exceed the per-core limit "
+                f"({chip.max_input_axons}); split the population or raise --max-input-axons"
+            )
         if info["synapses"] > chip.max_synapses_per_core:
             kib = info["synapses"] * chip.bits_per_synapse / 8 / 1024
-            out.append(f"{tag}: synaptic memory ({kib:.1f} KiB, {info['synapses']} synapses) exceeds the "
-                       f"per-core limit ({chip.synaptic_memory_bytes / 1024:.0f} KiB); split the population or "
-                       "raise --synaptic-memory")
+            out.append(
+                f"{tag}: synaptic memory ({kib:.1f} KiB, {info['synapses']} synapses) exceeds the "
+                f"per-core limit ({chip.synaptic_memory_bytes / 1024:.0f} KiB); split the population or "
+                "raise --synaptic-memory"
+            )
         if out_axons.get(c, 0) > chip.max_output_axons:
-            out.append(f"{tag}: output axons ({out_axons[c]}) exceed the per-core limit "
-                       f"({chip.max_output_axons}); raise --max-output-axons")
+            out.append(
+                f"{tag}: output axons ({out_axons[c]}) exceed the per-core limit "
+                f"({chip.max_output_axons}); raise --max-output-axons"
+            )
     if len(cores) > chip.max_cores:
-        out.append(f"chip: cores used ({len(cores)}) exceed the per-chip limit ({chip.max_cores}); "
-                   "raise --max-cores")
+        out.append(
+            f"chip: cores used ({len(cores)}) exceed the per-chip limit ({chip.max_cores}); raise --max-cores"
+        )
     return out
 
 
-PRE_CHECKS: list[Check] = [check_connection_shapes, check_decays, check_thresholds, check_fixedpoint_inputs,
-                           check_reachable, check_host]
+PRE_CHECKS: list[Check] = [
+    check_connection_shapes,
+    check_decays,
+    check_thresholds,
+    check_fixedpoint_inputs,
+    check_reachable,
+    check_host,
+]
 POST_PARTITION_CHECKS: list[Check] = [check_core_limits]
 
 
