@@ -2,8 +2,24 @@
 
 Connection probability from i to j is ``C_type · exp(−D_ij/λ)`` (paper eqs. j, k), clipped to 1,
 with ``type`` ∈ {ee, ei, ie, ii} (pre→post, e = excitatory, i = inhibitory); self-connections
-are allowed as in the paper. Input channels connect only to excitatory neurons, each with
-probability ``P_input``. Weights are drawn once from the seed and never trained.
+are allowed as in the paper. Recurrent weight signs follow the presynaptic type. Input channels
+connect only to excitatory neurons, each with probability ``P_input``. Weights are drawn once
+from the seed and never trained.
+
+Input weight signs (``signed_input``, on by default): the encoders emit two channels per input
+dimension, ``[d+, d−]`` (positive and negative change for delta encoding). As in the paper's
+Fig. 2a, where a positive change fires an excitatory and a negative change an inhibitory input
+neuron, the synapses of the ``+`` channels are excitatory (w > 0) and those of the ``−`` channels
+inhibitory (w < 0): a liquid neuron that receives both channels of a dimension integrates the
+signed change instead of its magnitude. (With all-positive input weights both channels excite,
+and the spike counts keep little more than how much moved; ``models/lsm.py`` gives the figures.)
+
+Optional heterogeneity: ``delta_i_range`` / ``delta_v_range`` draw per-neuron decays
+log-uniformly from the range (seeded, after the connectivity, so a homogeneous and a
+heterogeneous liquid of one seed share their synapses). The per-neuron arrays travel in the
+model state as ``liquid.delta_i`` / ``liquid.delta_v``; the compiler's frontend reads them from
+there. On the fixed-point target ``δ_i = (du+1)/4096`` and ``δ_v = dv/4096``, so ranges must lie
+in [1/4096, 1].
 """
 
 from __future__ import annotations
@@ -25,25 +41,32 @@ PSO_BOUNDS = {
     "c_ii": (0.1, 0.7),
 }
 
+MIN_DECAY = 1.0 / 4096  # the smallest decay the fixed-point cores represent (du = 0)
+
 
 @dataclass
 class LiquidConfig:
-    neurons: int = 128
-    p_input: float = 0.5
+    neurons: int = 256
+    p_input: float = 0.25
     c_ee: float = 0.6
     c_ei: float = 0.8
     c_ie: float = 0.8
     c_ii: float = 0.3
     lam: float = 2.0  # λ, in grid units
     inhibitory_fraction: float = 0.2
-    # weight magnitudes (in units of the threshold); sign from the presynaptic type
-    w_in: float = 0.08
-    w_ee: float = 0.15
-    w_ei: float = 0.3
-    w_ie: float = 0.3
-    w_ii: float = 0.15
+    # weight magnitudes (in units of the threshold); recurrent signs from the presynaptic type.
+    # Input-driven regime: one input spike moves v by ~w_in (τ_syn ≈ 3 steps), the recurrence
+    # perturbs rather than dominates (see train_lsm's docstring for the measurements).
+    w_in: float = 1.0
+    w_ee: float = 0.075
+    w_ei: float = 0.15
+    w_ie: float = 0.15
+    w_ii: float = 0.075
+    signed_input: bool = True  # '+' channels excitatory, '−' channels inhibitory (paper Fig. 2a)
     delta_i: float = 0.3  # per-step current decay (τ_syn ≈ 3 steps)
     delta_v: float = 0.1  # per-step voltage decay (τ_mem ≈ 10 steps)
+    delta_i_range: tuple[float, float] | None = None  # per-neuron δ_i, log-uniform (overrides delta_i)
+    delta_v_range: tuple[float, float] | None = None  # per-neuron δ_v, log-uniform (overrides delta_v)
     v_th: float = 1.0
     bias: float = 0.0
     refractory: int = 0
@@ -55,27 +78,54 @@ class LiquidConfig:
             val = getattr(self, key)
             if strict_paper_bounds and not (lo <= val <= hi):
                 raise NircError(f"liquid: {key} = {val} is outside the paper's range [{lo}, {hi}]")
-        if self.neurons < 1:
-            raise NircError(f"liquid: neurons must be ≥ 1, got {self.neurons}")
+        if int(self.neurons) != self.neurons or self.neurons < 1:
+            raise NircError(f"liquid: neurons must be an integer ≥ 1, got {self.neurons}")
+        if not 0 <= self.p_input <= 1:
+            raise NircError(f"liquid: p_input must be in [0, 1], got {self.p_input}")
+        for k in ("c_ee", "c_ei", "c_ie", "c_ii", "w_in", "w_ee", "w_ei", "w_ie", "w_ii"):
+            v = getattr(self, k)
+            if not (np.isfinite(v) and v >= 0):
+                raise NircError(f"liquid: {k} must be finite and ≥ 0, got {v}")
+        if not self.lam > 0:
+            raise NircError(f"liquid: lam (λ) must be > 0, got {self.lam}")
         if not 0 <= self.inhibitory_fraction < 1:
             raise NircError(f"liquid: inhibitory_fraction must be in [0, 1), got {self.inhibitory_fraction}")
         for k in ("delta_i", "delta_v"):
             v = getattr(self, k)
             if not 0 < v <= 1:
                 raise NircError(f"liquid: {k} must be in (0, 1], got {v}")
+        for k in ("delta_i_range", "delta_v_range"):
+            r = getattr(self, k)
+            if r is None:
+                continue
+            if len(r) != 2 or not (MIN_DECAY <= r[0] <= r[1] <= 1):
+                raise NircError(f"liquid: {k} must be (lo, hi) with 1/4096 ≤ lo ≤ hi ≤ 1, got {r}")
         if self.v_th <= 0:
             raise NircError(f"liquid: v_th must be > 0, got {self.v_th}")
+        if int(self.refractory) != self.refractory or self.refractory < 0:
+            raise NircError(f"liquid: refractory must be an integer ≥ 0, got {self.refractory}")
 
     def as_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        for k in ("delta_i_range", "delta_v_range"):
+            if d[k] is not None:
+                d[k] = [float(v) for v in d[k]]
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> LiquidConfig:
         known = set(cls.__dataclass_fields__)
-        return cls(**{k: v for k, v in d.items() if k in known})
+        kw = {k: v for k, v in d.items() if k in known}
+        for k in ("delta_i_range", "delta_v_range"):
+            if kw.get(k) is not None:
+                kw[k] = tuple(float(v) for v in kw[k])
+        return cls(**kw)
 
-    def lif_params(self) -> LIFParams:
-        return LIFParams(self.delta_i, self.delta_v, self.v_th, self.bias, self.refractory)
+    def lif_params(self, liquid: Liquid | None = None) -> LIFParams:
+        """The liquid's neuron parameters; per-neuron decays from ``liquid`` where it has them."""
+        di = self.delta_i if liquid is None or liquid.delta_i is None else liquid.delta_i
+        dv = self.delta_v if liquid is None or liquid.delta_v is None else liquid.delta_v
+        return LIFParams(di, dv, self.v_th, self.bias, self.refractory)
 
 
 def grid_positions(n: int) -> np.ndarray:
@@ -96,10 +146,21 @@ class Liquid:
     w_rec: np.ndarray  # [n, n], [post, pre]
     positions: np.ndarray  # [n, 3]
     inhibitory: np.ndarray  # [n] bool
+    delta_i: np.ndarray | None = None  # [n] per-neuron current decay (heterogeneous liquids only)
+    delta_v: np.ndarray | None = None  # [n] per-neuron voltage decay (heterogeneous liquids only)
+
+
+def input_signs(channels: int, signed: bool) -> np.ndarray:
+    """+1 for the '+' channels (even), −1 for the '−' channels (odd) when ``signed``; all +1 otherwise."""
+    s = np.ones(channels)
+    if signed:
+        s[1::2] = -1.0
+    return s
 
 
 def build_liquid(cfg: LiquidConfig, channels: int) -> Liquid:
     """Draw the fixed liquid from ``cfg.seed`` (same seed → same liquid)."""
+    cfg.validate(strict_paper_bounds=False)
     rng = np.random.default_rng(cfg.seed)
     n = int(cfg.neurons)
     pos = grid_positions(n)
@@ -117,4 +178,18 @@ def build_liquid(cfg: LiquidConfig, channels: int) -> Liquid:
     w_rec = connected * mag * jitter * np.where(pre_i, -1.0, 1.0)
     in_mask = (rng.random((n, channels)) < cfg.p_input) & ~inhib[:, None]
     w_in = in_mask * cfg.w_in * rng.uniform(0.5, 1.5, size=(n, channels))
-    return Liquid(w_in=w_in, w_rec=w_rec, positions=pos, inhibitory=inhib)
+    w_in = w_in * input_signs(channels, cfg.signed_input)
+    liq = Liquid(w_in=w_in, w_rec=w_rec, positions=pos, inhibitory=inhib)
+    # per-neuron decays last, so that they leave the synapses of the seed unchanged
+    if cfg.delta_i_range is not None:
+        liq.delta_i = _log_uniform(rng, cfg.delta_i_range, n)
+    if cfg.delta_v_range is not None:
+        liq.delta_v = _log_uniform(rng, cfg.delta_v_range, n)
+    return liq
+
+
+def _log_uniform(rng: np.random.Generator, r: tuple[float, float], n: int) -> np.ndarray:
+    lo, hi = float(r[0]), float(r[1])
+    if lo == hi:
+        return np.full(n, lo)
+    return np.exp(rng.uniform(np.log(lo), np.log(hi), size=n))

@@ -1,8 +1,32 @@
 """The paper's controller: encoder → liquid → spike counts → MLP readout with the previous torque.
 
 ``train_lsm`` fits it on a dataset and returns the plain-data model of ``nirc.modelfile``.
-The liquid is simulated by the numpy reference backend (the same code that runs compiled
-artifacts), so the features the readout is trained on are exactly the deployed ones.
+The liquid is simulated by the float reference (``nirc.floatsim``, the same code that runs
+compiled artifacts on the numpy target), so the features the readout is trained on are exactly
+the deployed ones.
+
+What the defaults are and why (measured through `nirc eval` on simulated iCub, default profile,
+data seeds 0/7/3, and on the real Baxter recording; ratios to the best trivial baseline):
+
+* the logged torque is τ[k] = τ_true[k] + n[k] with white measurement noise n, so persistence
+  errs by 2σ² + var(Δτ_true). Nothing in the state predicts n[k−1], and the absolute torque is not
+  learnable from a few dozen reaching segments (an MLP on the exact absolute state: test nMSE
+  ≈ 0.9), so the readout can at best predict Δτ_true. Most of Δτ_true (50–90% of its variance) is
+  the change of gravity torque G(q)·Δq, whose coefficient depends on the absolute configuration
+  that delta spikes do not carry: even ridge or an MLP on the exact Δx reaches only 0.81–0.83 /
+  1.0–1.15 / 0.90 (seeds 0/7/3, 1% noise) and 0.99–1.01 at 5% noise; on seed 7 the test segments
+  reverse the sign of what the training segments teach for two joints;
+* signed input synapses (``LiquidConfig.signed_input``: '+' channels excite, '−' channels inhibit,
+  as in the paper's Fig. 2a) and an input-driven regime (w_in = 1, recurrent weights half the
+  former ones, 256 neurons, P_input 0.25): with all-positive input weights of 0.08 the counts
+  carried almost nothing of Δτ (old defaults: 1.07 / 1.06 / 1.45); with the new liquid the same
+  readout reaches 0.91 / 1.00 / 0.98;
+* the residual readout starts at persistence (``zero_init_output``: last layer zero, and the
+  untrained state competes in early stopping) and learns slowly (lr 3e-4), and the validation
+  tail is 25% of the training split (with 15%, seed 0's tail often showed no gain at all and
+  early stopping kept persistence):
+  0.91 / 0.98 / 0.96, real Baxter 0.96 (persistence 0.0096). Over training seeds 0–7 on data
+  seed 7 the ratio spreads 0.975–1.008: the margin there is within the spread.
 """
 
 from __future__ import annotations
@@ -12,11 +36,11 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from nirc.floatsim import FloatConnection, FloatNetwork, FloatPopulation
 from models.liquid import Liquid, LiquidConfig, build_liquid
 from models.readout import fit_mlp
 from nirc.encoding import ENCODINGS, Encoder
 from nirc.errors import NircError
+from nirc.floatsim import FloatConnection, FloatNetwork, FloatPopulation
 from nirc.readout import ReadoutSpec
 
 
@@ -29,11 +53,21 @@ class TrainConfig:
     prev_torque: bool = True
     residual: bool = True  # output = previous torque + MLP (needs prev_torque)
     epochs: int = 300
-    lr: float = 2e-3
-    val_fraction: float = 0.15  # validation tail of the training split (early stopping, PSO)
+    lr: float | None = None  # readout learning rate; None: 3e-4 for the residual readout, 2e-3 otherwise
+    weight_decay: float = 1e-5
+    patience: int = 30  # early stopping: epochs without a better validation loss
+    zero_init_output: bool = True  # the readout starts at persistence (residual) / the mean (direct)
+    val_fraction: float = 0.25  # validation tail of the training split (early stopping, PSO)
     theta_quantile: float = 0.95  # |Δx| quantile that yields T spikes (delta encoder θ)
     rate_gain: float = 0.5
     seed: int = 0
+
+    def readout_lr(self) -> float:
+        """The learning rate used: the residual readout starts at persistence and needs only small
+        corrections (a fast rate overfits within an epoch); the direct one learns the whole torque."""
+        if self.lr is not None:
+            return float(self.lr)
+        return 3e-4 if self.residual else 2e-3
 
     def validate(self) -> None:
         if self.encoding not in ENCODINGS:
@@ -44,14 +78,29 @@ class TrainConfig:
             raise NircError("a residual readout needs the previous-torque input (use --no-residual)")
         if not 0 < self.val_fraction < 0.5:
             raise NircError(f"val_fraction must be in (0, 0.5), got {self.val_fraction}")
+        if int(self.epochs) != self.epochs or self.epochs < 1:
+            raise NircError(f"--epochs must be an integer ≥ 1, got {self.epochs}")
+        if self.lr is not None and not (np.isfinite(self.lr) and self.lr > 0):
+            raise NircError(f"readout learning rate must be > 0, got {self.lr}")
+        if not (np.isfinite(self.weight_decay) and self.weight_decay >= 0):
+            raise NircError(f"readout weight decay must be ≥ 0, got {self.weight_decay}")
+        if int(self.patience) != self.patience or self.patience < 0:
+            raise NircError(f"early-stopping patience must be an integer ≥ 0, got {self.patience}")
+        if any(int(h) != h or h < 1 for h in self.hidden):
+            raise NircError(f"readout hidden sizes must be integers ≥ 1, got {list(self.hidden)}")
+        if not 0 < self.theta_quantile <= 1:
+            raise NircError(f"theta_quantile must be in (0, 1], got {self.theta_quantile}")
+        if not (np.isfinite(self.rate_gain) and self.rate_gain > 0):
+            raise NircError(f"rate_gain must be > 0, got {self.rate_gain}")
         self.liquid.validate(strict_paper_bounds=False)
 
 
-def _sample_mask(ds) -> tuple[np.ndarray, np.ndarray]:
-    """Train and validation sample indices: k < train_end with a previous sample in the same episode."""
+def _sample_mask(ds, val_fraction: float = 0.15) -> tuple[np.ndarray, np.ndarray]:
+    """Train and validation sample indices: k < train_end with a previous sample in the same episode;
+    the last ``val_fraction`` of them (in time) validate."""
     k = np.arange(1, ds.train_end)
     k = k[ds.episode[k] == ds.episode[k - 1]]
-    n_val = max(1, int(round(len(k) * 0.15)))
+    n_val = max(1, int(round(len(k) * val_fraction)))
     return k[:-n_val], k[-n_val:]
 
 
@@ -72,9 +121,10 @@ def default_theta(x_norm: np.ndarray, episode: np.ndarray, train_end: int, steps
 
 
 def liquid_network(liq: Liquid, cfg: LiquidConfig, channels: int) -> FloatNetwork:
+    """The float network of the liquid; per-neuron decays from ``liq`` where it has them."""
     return FloatNetwork(
         inputs={"input": channels},
-        populations=[FloatPopulation("liquid", liq.w_rec.shape[0], cfg.lif_params())],
+        populations=[FloatPopulation("liquid", liq.w_rec.shape[0], cfg.lif_params(liq))],
         connections=[FloatConnection("input_to_liquid", "input", "liquid", liq.w_in),
                      FloatConnection("liquid_to_liquid", "liquid", "liquid", liq.w_rec)],
     )
@@ -118,7 +168,7 @@ def train_lsm(ds, cfg: TrainConfig, progress: bool = True, history: dict | None 
     net = liquid_network(liq, cfg.liquid, encoder.channels)
     counts = liquid_counts(net, encoder, x_norm, ds.episode, cfg.steps)
     t_feat = time.perf_counter() - t0
-    tr, va = _sample_mask(ds)
+    tr, va = _sample_mask(ds, cfg.val_fraction)
     feat_mean = counts[tr].mean(0)
     feat_std = np.where(counts[tr].std(0) > 1e-9, counts[tr].std(0), 1.0)
     prev = ds.prev_tau
@@ -129,8 +179,9 @@ def train_lsm(ds, cfg: TrainConfig, progress: bool = True, history: dict | None 
     else:
         y = (ds.tau - norm["tau_mean"]) / norm["tau_std"]
     bar = tqdm(total=cfg.epochs, desc="readout", unit="epoch", disable=not progress, leave=False)
-    fit = fit_mlp(z[tr], y[tr], z[va], y[va], hidden=cfg.hidden, epochs=cfg.epochs, lr=cfg.lr,
-                  seed=cfg.seed, progress=bar)
+    fit = fit_mlp(z[tr], y[tr], z[va], y[va], hidden=list(cfg.hidden), epochs=int(cfg.epochs),
+                  lr=cfg.readout_lr(), weight_decay=cfg.weight_decay, patience=int(cfg.patience),
+                  seed=cfg.seed, progress=bar, zero_last=cfg.zero_init_output)
     bar.close()
     spec = ReadoutSpec(fit.layers, feat_mean, feat_std, norm["tau_mean"], norm["tau_std"],
                        cfg.prev_torque, cfg.residual, norm["delta_std"])
@@ -139,6 +190,9 @@ def train_lsm(ds, cfg: TrainConfig, progress: bool = True, history: dict | None 
     val_nmse = (((pred_va - ds.tau[va]) ** 2).mean(0) / var)
     state = {"liquid.w_in": liq.w_in, "liquid.w_rec": liq.w_rec, "liquid.positions": liq.positions,
              "liquid.inhibitory": liq.inhibitory}
+    for q in ("delta_i", "delta_v"):  # per-neuron parameters of a heterogeneous liquid
+        if getattr(liq, q) is not None:
+            state[f"liquid.{q}"] = np.asarray(getattr(liq, q), dtype=np.float64)
     for k, (w, b) in enumerate(fit.layers):
         state[f"readout.{k}.weight"], state[f"readout.{k}.bias"] = w, b
     hist = dict(history or {})
@@ -147,6 +201,7 @@ def train_lsm(ds, cfg: TrainConfig, progress: bool = True, history: dict | None 
                  "mean_spikes_per_sample": float(counts.sum(1).mean()),
                  "feature_seconds": t_feat, "train_seconds": time.perf_counter() - t0})
     cfg_d = asdict(cfg)
+    cfg_d["lr"] = cfg.readout_lr()
     cfg_d["readout"] = {"hidden": list(cfg.hidden), "prev_torque": cfg.prev_torque, "residual": cfg.residual}
     cfg_d.update({"plant": ds.meta.get("plant", ""), "joints": list(ds.meta.get("joints", [])),
                   "dof": ds.dof, "dt": float(ds.dt), "liquid": cfg.liquid.as_dict()})

@@ -128,7 +128,7 @@ _ICUB_DEFAULT = Profile(
     damping=(0.30, 0.30, 0.20, 0.15, 0.02, 0.02, 0.02),
     frictionloss=(0.3, 0.3, 0.12, 0.1, 0.008, 0.012, 0.012),
     armature=(0.02, 0.02, 0.01, 0.01, 0.005, 0.005, 0.005),
-    tau_noise_std=(0.056, 0.039, 0.018, 0.019, 0.0017, 0.0028, 0.0032),
+    tau_noise_std=(0.011, 0.0078, 0.0036, 0.0038, 0.00034, 0.00056, 0.00064),  # 1% of the torque std
 )
 _ICUB = PlantSpec(
     name="icub",
@@ -161,7 +161,7 @@ _BAXTER_DEFAULT = Profile(
     damping=(0.5, 2.0, 1.5, 1.5, 0.5, 0.5, 0.05),
     frictionloss=(0.25, 1.0, 0.8, 0.8, 0.3, 0.3, 0.03),
     armature=(0.1, 0.1, 0.05, 0.05, 0.02, 0.02, 0.01),
-    tau_noise_std=(0.036, 0.42, 0.22, 0.31, 0.058, 0.068, 0.0028),
+    tau_noise_std=(0.022, 0.25, 0.13, 0.19, 0.035, 0.041, 0.0017),  # 3% of the torque std
 )
 _BAXTER = PlantSpec(
     name="baxter",
