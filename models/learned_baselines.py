@@ -100,8 +100,10 @@ def split_train_val(ds: Dataset, val_fraction: float = 0.15) -> tuple[np.ndarray
     k = k[ds.episode[k] == ds.episode[k - 1]]
     n_val = max(1, int(round(len(k) * val_fraction)))
     if len(k) - n_val < 10:
-        raise NircError(f"dataset {ds.meta.get('source', ds.plant)}: only {len(k)} usable training samples; "
-                        "a learned baseline needs at least 10 beside the validation tail")
+        raise NircError(
+            f"dataset {ds.meta.get('source', ds.plant)}: only {len(k)} usable training samples; "
+            "a learned baseline needs at least 10 beside the validation tail"
+        )
     return k[:-n_val], k[-n_val:]
 
 
@@ -120,9 +122,19 @@ def _prepare(ds: Dataset, prev_torque: bool, residual: bool | None, val_fraction
     xn = (x - x_mean) / x_std
     u = np.concatenate([xn, (prev - tau_mean) / tau_std], axis=1) if prev_torque else xn
     y = (ds.tau - prev) / delta_std if residual else (ds.tau - tau_mean) / tau_std
-    return _Prepared(u=u, y=y, prev=prev, tr=tr, va=va, idx=metrics.test_indices(ds), tau_mean=tau_mean,
-                     tau_std=tau_std, delta_std=delta_std, residual=residual,
-                     train_var=np.maximum(ds.tau[: ds.train_end].var(0), 1e-18))
+    return _Prepared(
+        u=u,
+        y=y,
+        prev=prev,
+        tr=tr,
+        va=va,
+        idx=metrics.test_indices(ds),
+        tau_mean=tau_mean,
+        tau_std=tau_std,
+        delta_std=delta_std,
+        residual=residual,
+        train_var=np.maximum(ds.tau[: ds.train_end].var(0), 1e-18),
+    )
 
 
 def _suffix(prev_torque: bool) -> str:
@@ -130,9 +142,18 @@ def _suffix(prev_torque: bool) -> str:
 
 
 # ---------------------------------------------------------------- MLP
-def mlp_baseline(ds: Dataset, prev_torque: bool = True, *, residual: bool | None = None,
-                 hidden: Sequence[int] = (128, 64), epochs: int = 300, lr: float = 2e-3, patience: int = 30,
-                 val_fraction: float = 0.15, seed: int = 0) -> LearnedResult:
+def mlp_baseline(
+    ds: Dataset,
+    prev_torque: bool = True,
+    *,
+    residual: bool | None = None,
+    hidden: Sequence[int] = (128, 64),
+    epochs: int = 300,
+    lr: float = 2e-3,
+    patience: int = 30,
+    val_fraction: float = 0.15,
+    seed: int = 0,
+) -> LearnedResult:
     """The LSM readout's MLP on [normalized x, normalized previous torque] (or x alone) → torque.
 
     Same trainer (``fit_mlp``: Adam on MSE, early stopping on the validation tail), same hidden sizes
@@ -140,15 +161,36 @@ def mlp_baseline(ds: Dataset, prev_torque: bool = True, *, residual: bool | None
     """
     t0 = time.perf_counter()
     p = _prepare(ds, prev_torque, residual, val_fraction)
-    fit = fit_mlp(p.u[p.tr], p.y[p.tr], p.u[p.va], p.y[p.va], hidden=list(hidden), epochs=epochs, lr=lr,
-                  patience=patience, seed=seed)
+    fit = fit_mlp(
+        p.u[p.tr],
+        p.y[p.tr],
+        p.u[p.va],
+        p.y[p.va],
+        hidden=list(hidden),
+        epochs=epochs,
+        lr=lr,
+        patience=patience,
+        seed=seed,
+    )
     seconds = time.perf_counter() - t0
     pred = p.decode(mlp_forward(fit.layers, p.u[p.idx]), p.idx)
     val = p.val_nmse(ds, mlp_forward(fit.layers, p.u[p.va]))
-    return LearnedResult(f"MLP ({_suffix(prev_torque)})", pred, p.idx, seconds, val,
-                         {"model": "mlp", "prev_torque": prev_torque, "residual": p.residual,
-                          "hidden": list(hidden), "epochs_run": len(fit.val_loss),
-                          "best_epoch": fit.best_epoch, "seed": seed})
+    return LearnedResult(
+        f"MLP ({_suffix(prev_torque)})",
+        pred,
+        p.idx,
+        seconds,
+        val,
+        {
+            "model": "mlp",
+            "prev_torque": prev_torque,
+            "residual": p.residual,
+            "hidden": list(hidden),
+            "epochs_run": len(fit.val_loss),
+            "best_epoch": fit.best_epoch,
+            "seed": seed,
+        },
+    )
 
 
 # ---------------------------------------------------------------- PC-ESN
@@ -168,8 +210,9 @@ def _principal_components(u_train: np.ndarray, keep_variance: float = 0.999) -> 
     return mean, evecs[:, : min(m, len(evals))]
 
 
-def _run_reservoir(u: np.ndarray, episode: np.ndarray, w_in: np.ndarray, w: np.ndarray, b: np.ndarray,
-                   leak: float) -> np.ndarray:
+def _run_reservoir(
+    u: np.ndarray, episode: np.ndarray, w_in: np.ndarray, w: np.ndarray, b: np.ndarray, leak: float
+) -> np.ndarray:
     """Leaky tanh reservoir states [N, n]; the state restarts at zero at every episode start."""
     n = w.shape[0]
     drive = u @ w_in.T + b  # the input part of every step at once; only the recurrence is sequential
@@ -197,11 +240,21 @@ def _ridge_solutions(f: np.ndarray, y: np.ndarray, lams: Sequence[float]) -> lis
     return out
 
 
-def esn_baseline(ds: Dataset, prev_torque: bool = True, *, residual: bool | None = None,
-                 reservoir: int = 100, spectral_radius: float = 0.9, input_scale: float = 0.5,
-                 leaks: Sequence[float] = (0.1, 0.3, 1.0),
-                 ridges: Sequence[float] = (1e-3, 1e-1, 10.0, 1e2, 1e3, 1e4), keep_variance: float = 0.999,
-                 washout: int = 20, val_fraction: float = 0.15, seed: int = 0) -> LearnedResult:
+def esn_baseline(
+    ds: Dataset,
+    prev_torque: bool = True,
+    *,
+    residual: bool | None = None,
+    reservoir: int = 100,
+    spectral_radius: float = 0.9,
+    input_scale: float = 0.5,
+    leaks: Sequence[float] = (0.1, 0.3, 1.0),
+    ridges: Sequence[float] = (1e-3, 1e-1, 10.0, 1e2, 1e3, 1e4),
+    keep_variance: float = 0.999,
+    washout: int = 20,
+    val_fraction: float = 0.15,
+    seed: int = 0,
+) -> LearnedResult:
     """PC-ESN: input principal components → leaky tanh reservoir → ridge readout on [state, input, 1].
 
     The leak rate and the ridge strength are chosen on the validation tail (best validation nMSE),
@@ -236,11 +289,26 @@ def esn_baseline(ds: Dataset, prev_torque: bool = True, *, residual: bool | None
     val, leak, lam, wo, feats = best
     seconds = time.perf_counter() - t0
     pred = p.decode(feats[p.idx] @ wo, p.idx)
-    return LearnedResult(f"PC-ESN ({_suffix(prev_torque)})", pred, p.idx, seconds, val,
-                         {"model": "pc-esn", "prev_torque": prev_torque, "residual": p.residual,
-                          "reservoir": reservoir, "spectral_radius": spectral_radius,
-                          "input_scale": input_scale, "leak": leak, "ridge": lam,
-                          "pca_components": int(proj.shape[1]), "washout": washout, "seed": seed})
+    return LearnedResult(
+        f"PC-ESN ({_suffix(prev_torque)})",
+        pred,
+        p.idx,
+        seconds,
+        val,
+        {
+            "model": "pc-esn",
+            "prev_torque": prev_torque,
+            "residual": p.residual,
+            "reservoir": reservoir,
+            "spectral_radius": spectral_radius,
+            "input_scale": input_scale,
+            "leak": leak,
+            "ridge": lam,
+            "pca_components": int(proj.shape[1]),
+            "washout": washout,
+            "seed": seed,
+        },
+    )
 
 
 # ---------------------------------------------------------------- LSTM
@@ -255,10 +323,22 @@ def _window_rows(ends: np.ndarray, window: int, episode_start: np.ndarray) -> np
     return np.maximum(rows, episode_start[ends][:, None])
 
 
-def lstm_baseline(ds: Dataset, prev_torque: bool = True, *, residual: bool | None = None, hidden: int = 64,
-                  window: int = 32, burn_in: int = 8, stride: int = 1, epochs: int = 8, lr: float = 3e-3,
-                  batch: int = 32, patience: int = 3, val_fraction: float = 0.15, seed: int = 0
-                  ) -> LearnedResult:
+def lstm_baseline(
+    ds: Dataset,
+    prev_torque: bool = True,
+    *,
+    residual: bool | None = None,
+    hidden: int = 64,
+    window: int = 32,
+    burn_in: int = 8,
+    stride: int = 1,
+    epochs: int = 8,
+    lr: float = 3e-3,
+    batch: int = 32,
+    patience: int = 3,
+    val_fraction: float = 0.15,
+    seed: int = 0,
+) -> LearnedResult:
     """One-layer LSTM on windows of [normalized x, (normalized previous torque)] → torque.
 
     Truncated BPTT: training windows of ``window`` samples end every ``stride`` training samples,
@@ -270,8 +350,9 @@ def lstm_baseline(ds: Dataset, prev_torque: bool = True, *, residual: bool | Non
     from torch import nn
 
     if window < 2 or not 0 <= burn_in < window:
-        raise NircError(f"LSTM window {window} / burn-in {burn_in}: need window >= 2 and "
-                        "0 <= burn-in < window")
+        raise NircError(
+            f"LSTM window {window} / burn-in {burn_in}: need window >= 2 and 0 <= burn-in < window"
+        )
     t0 = time.perf_counter()
     p = _prepare(ds, prev_torque, residual, val_fraction)
     starts = ds.episode_starts()
@@ -310,7 +391,7 @@ def lstm_baseline(ds: Dataset, prev_torque: bool = True, *, residual: bool | Non
             net.eval()
             with torch.no_grad():
                 for s in range(0, len(rows_np), 1024):
-                    r = torch.from_numpy(rows_np[s:s + 1024])
+                    r = torch.from_numpy(rows_np[s : s + 1024])
                     out.append(net(u32[r])[:, -1].double().numpy())
             return np.concatenate(out) if out else np.zeros((0, ds.dof))
 
@@ -320,7 +401,7 @@ def lstm_baseline(ds: Dataset, prev_torque: bool = True, *, residual: bool | Non
             net.train()
             perm = torch.randperm(len(xr), generator=gen)
             for s in range(0, len(perm), batch):
-                b = perm[s:s + batch]
+                b = perm[s : s + batch]
                 r, m = xr[b], mr[b]
                 opt.zero_grad()
                 err = (net(u32[r]) - yr[r]) ** 2
@@ -339,11 +420,26 @@ def lstm_baseline(ds: Dataset, prev_torque: bool = True, *, residual: bool | Non
         net.load_state_dict(best_state)
         seconds = time.perf_counter() - t0
         pred = p.decode(last_step(_window_rows(p.idx, window, ep_start)), p.idx)
-    return LearnedResult(f"LSTM ({_suffix(prev_torque)})", pred, p.idx, seconds, best_val,
-                         {"model": "lstm", "prev_torque": prev_torque, "residual": p.residual,
-                          "hidden": hidden, "window": window, "burn_in": burn_in, "stride": stride,
-                          "epochs_run": len(val_hist), "best_epoch": best_epoch, "val_nmse": val_hist,
-                          "seed": seed})
+    return LearnedResult(
+        f"LSTM ({_suffix(prev_torque)})",
+        pred,
+        p.idx,
+        seconds,
+        best_val,
+        {
+            "model": "lstm",
+            "prev_torque": prev_torque,
+            "residual": p.residual,
+            "hidden": hidden,
+            "window": window,
+            "burn_in": burn_in,
+            "stride": stride,
+            "epochs_run": len(val_hist),
+            "best_epoch": best_epoch,
+            "val_nmse": val_hist,
+            "seed": seed,
+        },
+    )
 
 
 __all__ = ["LearnedResult", "esn_baseline", "lstm_baseline", "mlp_baseline", "split_train_val"]

@@ -168,12 +168,20 @@ def build_liquid(cfg: LiquidConfig, channels: int) -> Liquid:
     inhib[rng.choice(n, size=int(round(cfg.inhibitory_fraction * n)), replace=False)] = True
     d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)  # [post, pre]
     pre_i, post_i = inhib[None, :], inhib[:, None]
-    c = np.where(~pre_i & ~post_i, cfg.c_ee, 0.0) + np.where(~pre_i & post_i, cfg.c_ei, 0.0) \
-        + np.where(pre_i & ~post_i, cfg.c_ie, 0.0) + np.where(pre_i & post_i, cfg.c_ii, 0.0)
+    c = (
+        np.where(~pre_i & ~post_i, cfg.c_ee, 0.0)
+        + np.where(~pre_i & post_i, cfg.c_ei, 0.0)
+        + np.where(pre_i & ~post_i, cfg.c_ie, 0.0)
+        + np.where(pre_i & post_i, cfg.c_ii, 0.0)
+    )
     prob = np.clip(c * np.exp(-d / cfg.lam), 0.0, 1.0)
     connected = rng.random((n, n)) < prob
-    mag = np.where(~pre_i & ~post_i, cfg.w_ee, 0.0) + np.where(~pre_i & post_i, cfg.w_ei, 0.0) \
-        + np.where(pre_i & ~post_i, cfg.w_ie, 0.0) + np.where(pre_i & post_i, cfg.w_ii, 0.0)
+    mag = (
+        np.where(~pre_i & ~post_i, cfg.w_ee, 0.0)
+        + np.where(~pre_i & post_i, cfg.w_ei, 0.0)
+        + np.where(pre_i & ~post_i, cfg.w_ie, 0.0)
+        + np.where(pre_i & post_i, cfg.w_ii, 0.0)
+    )
     jitter = rng.uniform(0.5, 1.5, size=(n, n))
     w_rec = connected * mag * jitter * np.where(pre_i, -1.0, 1.0)
     in_mask = (rng.random((n, channels)) < cfg.p_input) & ~inhib[:, None]

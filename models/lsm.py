@@ -107,12 +107,17 @@ def _sample_mask(ds, val_fraction: float = 0.15) -> tuple[np.ndarray, np.ndarray
 def normalization(ds) -> dict[str, np.ndarray]:
     x = ds.x[: ds.train_end]
     tau = ds.tau[: ds.train_end]
-    return {"x_mean": x.mean(0), "x_std": np.maximum(x.std(0), 1e-9),
-            "tau_mean": tau.mean(0), "tau_std": np.maximum(tau.std(0), 1e-9)}
+    return {
+        "x_mean": x.mean(0),
+        "x_std": np.maximum(x.std(0), 1e-9),
+        "tau_mean": tau.mean(0),
+        "tau_std": np.maximum(tau.std(0), 1e-9),
+    }
 
 
-def default_theta(x_norm: np.ndarray, episode: np.ndarray, train_end: int, steps: int, quantile: float
-                  ) -> np.ndarray:
+def default_theta(
+    x_norm: np.ndarray, episode: np.ndarray, train_end: int, steps: int, quantile: float
+) -> np.ndarray:
     """Per-dimension delta threshold: a change at the ``quantile`` of |Δx| (train split) fires T spikes."""
     dx = np.diff(x_norm[:train_end], axis=0)
     same = episode[1:train_end] == episode[: train_end - 1]
@@ -125,13 +130,16 @@ def liquid_network(liq: Liquid, cfg: LiquidConfig, channels: int) -> FloatNetwor
     return FloatNetwork(
         inputs={"input": channels},
         populations=[FloatPopulation("liquid", liq.w_rec.shape[0], cfg.lif_params(liq))],
-        connections=[FloatConnection("input_to_liquid", "input", "liquid", liq.w_in),
-                     FloatConnection("liquid_to_liquid", "liquid", "liquid", liq.w_rec)],
+        connections=[
+            FloatConnection("input_to_liquid", "input", "liquid", liq.w_in),
+            FloatConnection("liquid_to_liquid", "liquid", "liquid", liq.w_rec),
+        ],
     )
 
 
-def liquid_counts(net: FloatNetwork, encoder: Encoder, x_norm: np.ndarray, episode: np.ndarray,
-                  steps: int) -> np.ndarray:
+def liquid_counts(
+    net: FloatNetwork, encoder: Encoder, x_norm: np.ndarray, episode: np.ndarray, steps: int
+) -> np.ndarray:
     """Spike counts [N, n] per sample; encoder and liquid restart at every episode start."""
     n = net.populations[0].size
     counts = np.zeros((len(x_norm), n))
@@ -179,32 +187,74 @@ def train_lsm(ds, cfg: TrainConfig, progress: bool = True, history: dict | None 
     else:
         y = (ds.tau - norm["tau_mean"]) / norm["tau_std"]
     bar = tqdm(total=cfg.epochs, desc="readout", unit="epoch", disable=not progress, leave=False)
-    fit = fit_mlp(z[tr], y[tr], z[va], y[va], hidden=list(cfg.hidden), epochs=int(cfg.epochs),
-                  lr=cfg.readout_lr(), weight_decay=cfg.weight_decay, patience=int(cfg.patience),
-                  seed=cfg.seed, progress=bar, zero_last=cfg.zero_init_output)
+    fit = fit_mlp(
+        z[tr],
+        y[tr],
+        z[va],
+        y[va],
+        hidden=list(cfg.hidden),
+        epochs=int(cfg.epochs),
+        lr=cfg.readout_lr(),
+        weight_decay=cfg.weight_decay,
+        patience=int(cfg.patience),
+        seed=cfg.seed,
+        progress=bar,
+        zero_last=cfg.zero_init_output,
+    )
     bar.close()
-    spec = ReadoutSpec(fit.layers, feat_mean, feat_std, norm["tau_mean"], norm["tau_std"],
-                       cfg.prev_torque, cfg.residual, norm["delta_std"])
+    spec = ReadoutSpec(
+        fit.layers,
+        feat_mean,
+        feat_std,
+        norm["tau_mean"],
+        norm["tau_std"],
+        cfg.prev_torque,
+        cfg.residual,
+        norm["delta_std"],
+    )
     pred_va = spec(counts[va], prev[va])
     var = ds.tau[: ds.train_end].var(0)
-    val_nmse = (((pred_va - ds.tau[va]) ** 2).mean(0) / var)
-    state = {"liquid.w_in": liq.w_in, "liquid.w_rec": liq.w_rec, "liquid.positions": liq.positions,
-             "liquid.inhibitory": liq.inhibitory}
+    val_nmse = ((pred_va - ds.tau[va]) ** 2).mean(0) / var
+    state = {
+        "liquid.w_in": liq.w_in,
+        "liquid.w_rec": liq.w_rec,
+        "liquid.positions": liq.positions,
+        "liquid.inhibitory": liq.inhibitory,
+    }
     for q in ("delta_i", "delta_v"):  # per-neuron parameters of a heterogeneous liquid
         if getattr(liq, q) is not None:
             state[f"liquid.{q}"] = np.asarray(getattr(liq, q), dtype=np.float64)
     for k, (w, b) in enumerate(fit.layers):
         state[f"readout.{k}.weight"], state[f"readout.{k}.bias"] = w, b
     hist = dict(history or {})
-    hist.update({"train_loss": fit.train_loss, "val_loss": fit.val_loss, "best_epoch": fit.best_epoch,
-                 "val_nmse": val_nmse.tolist(), "val_nmse_mean": float(val_nmse.mean()),
-                 "mean_spikes_per_sample": float(counts.sum(1).mean()),
-                 "feature_seconds": t_feat, "train_seconds": time.perf_counter() - t0})
+    hist.update(
+        {
+            "train_loss": fit.train_loss,
+            "val_loss": fit.val_loss,
+            "best_epoch": fit.best_epoch,
+            "val_nmse": val_nmse.tolist(),
+            "val_nmse_mean": float(val_nmse.mean()),
+            "mean_spikes_per_sample": float(counts.sum(1).mean()),
+            "feature_seconds": t_feat,
+            "train_seconds": time.perf_counter() - t0,
+        }
+    )
     cfg_d = asdict(cfg)
     cfg_d["lr"] = cfg.readout_lr()
     cfg_d["readout"] = {"hidden": list(cfg.hidden), "prev_torque": cfg.prev_torque, "residual": cfg.residual}
-    cfg_d.update({"plant": ds.meta.get("plant", ""), "joints": list(ds.meta.get("joints", [])),
-                  "dof": ds.dof, "dt": float(ds.dt), "liquid": cfg.liquid.as_dict()})
-    return {"config": cfg_d, "state": state,
-            "norm": {**norm, "feat_mean": feat_mean, "feat_std": feat_std},
-            "encoder": {"theta": theta}, "history": hist}
+    cfg_d.update(
+        {
+            "plant": ds.meta.get("plant", ""),
+            "joints": list(ds.meta.get("joints", [])),
+            "dof": ds.dof,
+            "dt": float(ds.dt),
+            "liquid": cfg.liquid.as_dict(),
+        }
+    )
+    return {
+        "config": cfg_d,
+        "state": state,
+        "norm": {**norm, "feat_mean": feat_mean, "feat_std": feat_std},
+        "encoder": {"theta": theta},
+        "history": hist,
+    }

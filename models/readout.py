@@ -30,8 +30,11 @@ def make_mlp(n_in: int, hidden: list[int], n_out: int) -> nn.Sequential:
 
 def mlp_layers(net: nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]]:
     """The (W, b) list of ``nirc.readout.mlp_forward``, float64."""
-    return [(m.weight.detach().double().numpy().copy(), m.bias.detach().double().numpy().copy())
-            for m in net if isinstance(m, nn.Linear)]
+    return [
+        (m.weight.detach().double().numpy().copy(), m.bias.detach().double().numpy().copy())
+        for m in net
+        if isinstance(m, nn.Linear)
+    ]
 
 
 @dataclass
@@ -43,10 +46,22 @@ class FitResult:
     best_val: float
 
 
-def fit_mlp(z_train: np.ndarray, y_train: np.ndarray, z_val: np.ndarray, y_val: np.ndarray, *,
-            hidden: list[int], epochs: int = 300, lr: float = 2e-3, weight_decay: float = 1e-5,
-            batch: int = 256, patience: int = 30, seed: int = 0, progress=None,
-            zero_last: bool = False) -> FitResult:
+def fit_mlp(
+    z_train: np.ndarray,
+    y_train: np.ndarray,
+    z_val: np.ndarray,
+    y_val: np.ndarray,
+    *,
+    hidden: list[int],
+    epochs: int = 300,
+    lr: float = 2e-3,
+    weight_decay: float = 1e-5,
+    batch: int = 256,
+    patience: int = 30,
+    seed: int = 0,
+    progress=None,
+    zero_last: bool = False,
+) -> FitResult:
     """Adam on MSE; keeps the weights of the epoch with the lowest validation loss.
 
     With ``zero_last`` the last layer starts at zero and the untrained network is a candidate
@@ -62,7 +77,7 @@ def fit_mlp(z_train: np.ndarray, y_train: np.ndarray, z_val: np.ndarray, y_val: 
         with torch.no_grad():
             net[-1].weight.zero_()
             net[-1].bias.zero_()
-            v0 = float(((net(zv) - yv) ** 2).mean()) if len(zv) else float((yt ** 2).mean())
+            v0 = float(((net(zv) - yv) ** 2).mean()) if len(zv) else float((yt**2).mean())
         best = (v0, -1, [p.detach().clone() for p in net.parameters()])
     opt = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=weight_decay)
     tl, vl = [], []
@@ -72,7 +87,7 @@ def fit_mlp(z_train: np.ndarray, y_train: np.ndarray, z_val: np.ndarray, y_val: 
         perm = torch.randperm(len(zt), generator=g)
         total = 0.0
         for k in range(0, len(zt), batch):
-            idx = perm[k:k + batch]
+            idx = perm[k : k + batch]
             opt.zero_grad()
             loss = ((net(zt[idx]) - yt[idx]) ** 2).mean()
             loss.backward()

@@ -43,8 +43,14 @@ def calibration_raster(model: dict, ds) -> np.ndarray:
     T = int(cfg["steps"])
     n = min(ds.train_end, CALIBRATION_STEPS // T)
     x = (ds.x[:n] - norm["x_mean"]) / norm["x_std"]
-    enc = Encoder(cfg["encoding"], x.shape[1], T, model["encoder"]["theta"], cfg.get("rate_gain", 0.5),
-                  cfg.get("seed", 0))
+    enc = Encoder(
+        cfg["encoding"],
+        x.shape[1],
+        T,
+        model["encoder"]["theta"],
+        cfg.get("rate_gain", 0.5),
+        cfg.get("seed", 0),
+    )
     r = enc.encode(x)
     return r.astype(np.uint8) if cfg["encoding"] != "direct" else r.astype(np.float32)
 
@@ -54,21 +60,29 @@ def run_train_command(a) -> None:
     cfg = config_from_args(a)
     min_len = 200
     if ds.train_end < min_len or ds.n - ds.train_end < 10:
-        raise NircError(f"{a.data}: dataset too short for training: {ds.train_end} training and "
-                        f"{ds.n - ds.train_end} test samples (need ≥ {min_len} and ≥ 10)")
+        raise NircError(
+            f"{a.data}: dataset too short for training: {ds.train_end} training and "
+            f"{ds.n - ds.train_end} test samples (need ≥ {min_len} and ≥ 10)"
+        )
     history = {}
     if a.search == "pso":
         from models.pso import pso_search
 
-        cfg, pso_hist = pso_search(ds, cfg, particles=a.particles, iterations=a.iterations, workers=a.workers,
-                                   seed=a.seed)
+        cfg, pso_hist = pso_search(
+            ds, cfg, particles=a.particles, iterations=a.iterations, workers=a.workers, seed=a.seed
+        )
         history["pso"] = pso_hist
-        print(f"PSO best validation nMSE {pso_hist['best_cost']:.5f} with {pso_hist['best_liquid']}", file=sys.stderr)
+        print(
+            f"PSO best validation nMSE {pso_hist['best_cost']:.5f} with {pso_hist['best_liquid']}",
+            file=sys.stderr,
+        )
     _ = normalization  # the statistics come from the training split only (see models.lsm)
     model = train_lsm(ds, cfg, progress=True, history=history)
     model["calibration"] = {"raster": calibration_raster(model, ds)}
     save_model(a.output, model)
     h = model["history"]
-    print(f"wrote {a.output}: {cfg.liquid.neurons}-neuron liquid, {cfg.encoding} encoding, T={cfg.steps}; "
-          f"validation nMSE {h['val_nmse_mean']:.5f}; {h['mean_spikes_per_sample']:.0f} spikes/sample; "
-          f"{h['train_seconds']:.1f} s")
+    print(
+        f"wrote {a.output}: {cfg.liquid.neurons}-neuron liquid, {cfg.encoding} encoding, T={cfg.steps}; "
+        f"validation nMSE {h['val_nmse_mean']:.5f}; {h['mean_spikes_per_sample']:.0f} spikes/sample; "
+        f"{h['train_seconds']:.1f} s"
+    )

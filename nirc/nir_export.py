@@ -36,8 +36,10 @@ from nirc import __version__
 from nirc.errors import NircError
 from nirc.ir import Graph, Population
 
-HOST_NOTE = ("nirc: only the spiking part is stored here; nirc's host part (encoder, spike-count window, "
-             "normalization, readout) is outside NIR")
+HOST_NOTE = (
+    "nirc: only the spiking part is stored here; nirc's host part (encoder, spike-count window, "
+    "normalization, readout) is outside NIR"
+)
 METADATA_FORMAT = "nirc-nir"
 METADATA_VERSION = 1
 
@@ -75,21 +77,30 @@ def _exact_quotient(b: np.ndarray, d: np.ndarray) -> np.ndarray:
 def population_to_cubalif(p: Population, dt: float) -> nir.CubaLIF:
     """The NIR ``CubaLIF`` whose forward-Euler integration with ``dt`` is population ``p``'s update."""
     if p.refractory != 0:
-        raise NircError(f"population {p.name}: refractory period {p.refractory} cannot be expressed in NIR's "
-                        "CubaLIF (no refractory field); export needs refractory 0")
+        raise NircError(
+            f"population {p.name}: refractory period {p.refractory} cannot be expressed in NIR's "
+            "CubaLIF (no refractory field); export needs refractory 0"
+        )
     for q in ("delta_i", "delta_v"):
         a = getattr(p, q)
         bad = ~((a > 0) & (a <= 1))
         if np.any(bad):
             j = int(np.argmax(bad))
-            raise NircError(f"population {p.name}: {q} = {a[j]:.6g} at neuron {j} is outside (0, 1]; "
-                            "NIR's CubaLIF needs a finite time constant dt/δ")
+            raise NircError(
+                f"population {p.name}: {q} = {a[j]:.6g} at neuron {j} is outside (0, 1]; "
+                "NIR's CubaLIF needs a finite time constant dt/δ"
+            )
     tau_syn = _exact_inverse(dt, p.delta_i)
     tau_mem = _exact_inverse(dt, p.delta_v)
     v_leak = _exact_quotient(p.bias, dt / tau_mem)  # the reader computes b = (dt/τ_mem)·v_leak
     return nir.CubaLIF(
-        tau_syn=tau_syn, tau_mem=tau_mem, r=tau_mem / dt, v_leak=v_leak,
-        v_threshold=p.v_th.copy(), v_reset=np.zeros(p.size), w_in=tau_syn / dt,
+        tau_syn=tau_syn,
+        tau_mem=tau_mem,
+        r=tau_mem / dt,
+        v_leak=v_leak,
+        v_threshold=p.v_th.copy(),
+        v_reset=np.zeros(p.size),
+        w_in=tau_syn / dt,
         metadata={"nirc_kind": "population", "nirc_name": p.name},
     )
 
@@ -98,8 +109,12 @@ def _unique_names(graph: Graph) -> dict[tuple[str, str], str]:
     """NIR node name for every (kind, IR name): the IR name if free and well-formed, else a variant."""
     taken: set[str] = set()
     out: dict[tuple[str, str], str] = {}
-    items = ([("input", n) for n in graph.inputs] + [("population", n) for n in graph.populations]
-             + [("connection", n) for n in graph.connections] + [("output", n) for n in graph.outputs])
+    items = (
+        [("input", n) for n in graph.inputs]
+        + [("population", n) for n in graph.populations]
+        + [("connection", n) for n in graph.connections]
+        + [("output", n) for n in graph.outputs]
+    )
     for kind, name in items:
         base = re.sub(r"[^A-Za-z0-9_]", "_", name) or kind
         cand, k = base, 2
@@ -121,8 +136,9 @@ def graph_to_nir(graph: Graph) -> nir.NIRGraph:
     nodes: dict[str, nir.NIRNode] = {}
     edges: list[tuple[str, str]] = []
     for n, node in graph.inputs.items():
-        nodes[names[("input", n)]] = nir.Input(input_type=np.array([node.size]),
-                                               metadata={"nirc_kind": node.kind, "nirc_name": n})
+        nodes[names[("input", n)]] = nir.Input(
+            input_type=np.array([node.size]), metadata={"nirc_kind": node.kind, "nirc_name": n}
+        )
     for n, p in graph.populations.items():
         nodes[names[("population", n)]] = population_to_cubalif(p, dt)
 
@@ -131,15 +147,19 @@ def graph_to_nir(graph: Graph) -> nir.NIRGraph:
             return names[("input", name)], graph.inputs[name].size
         if name in graph.populations:
             return names[("population", name)], graph.populations[name].size
-        raise NircError(f"connection {conn}: {role} {name!r} is not "
-                        + ("an input or population" if role == "source" else "a population"))
+        raise NircError(
+            f"connection {conn}: {role} {name!r} is not "
+            + ("an input or population" if role == "source" else "a population")
+        )
 
     for n, c in graph.connections.items():
         src, n_src = endpoint(c.src, n, "source")
         dst, n_dst = endpoint(c.dst, n, "target")
         if c.weight.shape != (n_dst, n_src):
-            raise NircError(f"connection {n}: weight shape {c.weight.shape} does not match "
-                            f"{c.dst} x {c.src} = {(n_dst, n_src)}")
+            raise NircError(
+                f"connection {n}: weight shape {c.weight.shape} does not match "
+                f"{c.dst} x {c.src} = {(n_dst, n_src)}"
+            )
         meta = {"nirc_kind": "connection", "nirc_name": n}
         cname = names[("connection", n)]
         if c.bias is not None:
@@ -159,8 +179,10 @@ def graph_to_nir(graph: Graph) -> nir.NIRGraph:
         if src not in graph.populations:
             raise NircError(f"output {n}: source {src!r} is not a population")
         oname = names[("output", n)]
-        nodes[oname] = nir.Output(output_type=np.array([graph.populations[src].size]),
-                                  metadata={"nirc_kind": "output", "nirc_name": n})
+        nodes[oname] = nir.Output(
+            output_type=np.array([graph.populations[src].size]),
+            metadata={"nirc_kind": "output", "nirc_name": n},
+        )
         edges.append((names[("population", src)], oname))
     disc = graph.discretization
     metadata = {

@@ -51,8 +51,10 @@ def _resolve(flat: FlatGraph, where: str, prefix: str, name: str, role: str) -> 
         ports = ins if role == "dst" else outs
         kind = "Input" if role == "dst" else "Output"
         if len(ports) != 1:
-            raise NircError(f"{where}: an edge names subgraph {full!r}, which has {len(ports)} {kind} nodes; "
-                            f"the edge must name one of them as '{full}.<node>'")
+            raise NircError(
+                f"{where}: an edge names subgraph {full!r}, which has {len(ports)} {kind} nodes; "
+                f"the edge must name one of them as '{full}.<node>'"
+            )
         return ports[0]
     if full in flat.nodes:
         return full
@@ -76,8 +78,9 @@ def _flatten_into(flat: FlatGraph, g: nir.NIRGraph, prefix: str, where: str) -> 
     for e in g.edges:
         if len(e) != 2:
             raise NircError(f"{where}: edge {e!r} is not a (source, target) pair")
-        flat.edges.append(Edge(_resolve(flat, where, prefix, e[0], "src"),
-                               _resolve(flat, where, prefix, e[1], "dst")))
+        flat.edges.append(
+            Edge(_resolve(flat, where, prefix, e[0], "src"), _resolve(flat, where, prefix, e[1], "dst"))
+        )
 
 
 def flatten(g: nir.NIRGraph, where: str) -> FlatGraph:

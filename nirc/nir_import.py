@@ -124,8 +124,10 @@ def resolve_dt(where: str, meta: dict[str, Any], dt: float | None, convention: s
     file_dt = _positive(where, "metadata dt", meta["dt"]) if "dt" in meta else None
     arg_dt = _positive(where, "--dt", dt) if dt is not None else None
     if file_dt is not None and arg_dt is not None and not np.isclose(file_dt, arg_dt, rtol=1e-9, atol=0):
-        raise NircError(f"{where}: the file records dt = {file_dt:g} s but --dt {arg_dt:g} was given; "
-                        "drop --dt or fix the file")
+        raise NircError(
+            f"{where}: the file records dt = {file_dt:g} s but --dt {arg_dt:g} was given; "
+            "drop --dt or fix the file"
+        )
     if file_dt is not None:
         return file_dt
     if arg_dt is not None:
@@ -144,8 +146,10 @@ def _kind(where: str, name: str, node: nir.NIRNode) -> str:
         return "conn"
     if isinstance(node, (nir.CubaLIF, nir.LIF)):
         return "pop"
-    raise NircError(f"{where}: node {name!r} is a {type(node).__name__}, which nirc cannot read; "
-                    f"supported node types: {', '.join(SUPPORTED_NODES)}")
+    raise NircError(
+        f"{where}: node {name!r} is a {type(node).__name__}, which nirc cannot read; "
+        f"supported node types: {', '.join(SUPPORTED_NODES)}"
+    )
 
 
 def _label(name: str, node: nir.NIRNode) -> str:
@@ -175,8 +179,10 @@ def _conn_arrays(where: str, name: str, node: nir.NIRNode) -> tuple[np.ndarray, 
     return w, b
 
 
-POP_FIELDS = {"CubaLIF": ("tau_syn", "tau_mem", "r", "v_leak", "v_threshold", "v_reset", "w_in"),
-              "LIF": ("tau", "r", "v_leak", "v_threshold", "v_reset")}
+POP_FIELDS = {
+    "CubaLIF": ("tau_syn", "tau_mem", "r", "v_leak", "v_threshold", "v_reset", "w_in"),
+    "LIF": ("tau", "r", "v_leak", "v_threshold", "v_reset"),
+}
 
 
 def _pop_arrays(where: str, name: str, node: nir.NIRNode) -> dict[str, np.ndarray]:
@@ -208,10 +214,15 @@ def _delta(where: str, label: str, field: str, dt: float, tau: np.ndarray) -> np
     bad = ~((d > 0) & (d <= 1) & np.isfinite(d))
     if np.any(bad):
         j = int(np.argmax(bad))
-        why = ("dt is too large for forward Euler; pass a smaller --dt" if tau[j] > 0
-               else "a time constant must be positive")
-        raise NircError(f"{where}: {label}: dt/{field} = {d[j]:.6g} at neuron {j} is outside (0, 1] "
-                        f"({field} = {tau[j]:.6g} s, dt = {dt:g} s): {why}")
+        why = (
+            "dt is too large for forward Euler; pass a smaller --dt"
+            if tau[j] > 0
+            else "a time constant must be positive"
+        )
+        raise NircError(
+            f"{where}: {label}: dt/{field} = {d[j]:.6g} at neuron {j} is outside (0, 1] "
+            f"({field} = {tau[j]:.6g} s, dt = {dt:g} s): {why}"
+        )
     return d
 
 
@@ -219,15 +230,18 @@ def _snap_unit(k: np.ndarray) -> np.ndarray:
     return np.where(np.abs(k - 1.0) <= UNIT_GAIN_RTOL, 1.0, k)
 
 
-def convert_population(where: str, name: str, node: nir.NIRNode, n: int, dt: float, convention: str,
-                       self_recurrent: bool) -> tuple[dict[str, Any], np.ndarray]:
+def convert_population(
+    where: str, name: str, node: nir.NIRNode, n: int, dt: float, convention: str, self_recurrent: bool
+) -> tuple[dict[str, Any], np.ndarray]:
     """Population parameters and the per-neuron input gain k of one CubaLIF/LIF node (module docstring)."""
     label = _label(name, node)
     a = _broadcast(where, label, _pop_arrays(where, name, node), n)
     if np.any(a["v_reset"] != 0):
         j = int(np.argmax(a["v_reset"] != 0))
-        raise NircError(f"{where}: {label}: v_reset = {a['v_reset'][j]:g} at neuron {j}; nirc resets the "
-                        "voltage to 0 only (re-export with v_reset = 0)")
+        raise NircError(
+            f"{where}: {label}: v_reset = {a['v_reset'][j]:g} at neuron {j}; nirc resets the "
+            "voltage to 0 only (re-export with v_reset = 0)"
+        )
     if isinstance(node, nir.CubaLIF):
         d_i = _delta(where, label, "tau_syn", dt, a["tau_syn"])
         d_v = _delta(where, label, "tau_mem", dt, a["tau_mem"])
@@ -245,10 +259,13 @@ def convert_population(where: str, name: str, node: nir.NIRNode, n: int, dt: flo
     if not np.all(np.isfinite(k)):
         raise NircError(f"{where}: {label}: the input gain is not finite")
     if refractory and np.any(a["v_threshold"] < 0):
-        raise NircError(f"{where}: {label}: v_threshold < 0; snnTorch's delayed zero reset equals nirc's "
-                        "reset plus one refractory step only for thresholds ≥ 0")
-    params = dict(delta_i=d_i, delta_v=d_v, v_th=a["v_threshold"], bias=d_v * a["v_leak"],
-                  refractory=refractory)
+        raise NircError(
+            f"{where}: {label}: v_threshold < 0; snnTorch's delayed zero reset equals nirc's "
+            "reset plus one refractory step only for thresholds ≥ 0"
+        )
+    params = dict(
+        delta_i=d_i, delta_v=d_v, v_th=a["v_threshold"], bias=d_v * a["v_leak"], refractory=refractory
+    )
     return params, k
 
 
@@ -288,18 +305,23 @@ def _sizes(where: str, flat: FlatGraph, kinds: dict[str, str], conns: dict[str, 
     return size
 
 
-def _check_edge_sizes(where: str, flat: FlatGraph, kinds: dict[str, str], conns: dict[str, tuple],
-                      size: dict[str, int]) -> None:
+def _check_edge_sizes(
+    where: str, flat: FlatGraph, kinds: dict[str, str], conns: dict[str, tuple], size: dict[str, int]
+) -> None:
     for e in flat.edges:
         out = conns[e.src][0].shape[0] if kinds[e.src] == "conn" else size[e.src]
         inp = conns[e.dst][0].shape[1] if kinds[e.dst] == "conn" else size[e.dst]
         if out != inp and -1 not in (out, inp):
-            raise NircError(f"{where}: shape mismatch: {_label(e.src, flat.nodes[e.src])} gives {out} values "
-                            f"but {_label(e.dst, flat.nodes[e.dst])} takes {inp}")
+            raise NircError(
+                f"{where}: shape mismatch: {_label(e.src, flat.nodes[e.src])} gives {out} values "
+                f"but {_label(e.dst, flat.nodes[e.dst])} takes {inp}"
+            )
         for ident, s in e.via:
             if s not in (out, -1):
-                raise NircError(f"{where}: shape mismatch: subgraph port {ident!r} has size {s} but "
-                                f"{_label(e.src, flat.nodes[e.src])} gives {out} values")
+                raise NircError(
+                    f"{where}: shape mismatch: subgraph port {ident!r} has size {s} but "
+                    f"{_label(e.src, flat.nodes[e.src])} gives {out} values"
+                )
 
 
 def _check_structure(where: str, flat: FlatGraph, kinds: dict[str, str]) -> None:
@@ -311,28 +333,39 @@ def _check_structure(where: str, flat: FlatGraph, kinds: dict[str, str]) -> None
         if kb == "input":
             raise NircError(f"{where}: input {e.dst!r} has an incoming edge (from {e.src!r})")
         if ka == "conn" and kb == "conn":
-            raise NircError(f"{where}: {_label(e.src, a)} feeds {_label(e.dst, b)} with no neuron between; "
-                            "nirc connections run from an input or population to a population: merge the "
-                            "two into one Affine (weight W2·W1, bias W2·b1 + b2) or put a LIF/CubaLIF layer "
-                            "between")
+            raise NircError(
+                f"{where}: {_label(e.src, a)} feeds {_label(e.dst, b)} with no neuron between; "
+                "nirc connections run from an input or population to a population: merge the "
+                "two into one Affine (weight W2·W1, bias W2·b1 + b2) or put a LIF/CubaLIF layer "
+                "between"
+            )
         if kb == "output" and ka != "pop":
             what = "a non-spiking value" if ka == "conn" else "the graph input"
-            raise NircError(f"{where}: output {e.dst!r} reads {_label(e.src, a)} ({what}); nirc's NIR import "
-                            "covers the spiking part only: end the graph at a LIF/CubaLIF population (a "
-                            "readout belongs to nirc's host program)")
+            raise NircError(
+                f"{where}: output {e.dst!r} reads {_label(e.src, a)} ({what}); nirc's NIR import "
+                "covers the spiking part only: end the graph at a LIF/CubaLIF population (a "
+                "readout belongs to nirc's host program)"
+            )
     for n, k in kinds.items():
         if k == "conn":
             if not any(e.dst == n for e in flat.edges):
                 raise NircError(f"{where}: {_label(n, flat.nodes[n])} has no incoming edge")
             if not any(e.src == n for e in flat.edges):
-                raise NircError(f"{where}: {_label(n, flat.nodes[n])} feeds nothing; nirc's NIR import "
-                                "covers the spiking part only: end the graph at a LIF/CubaLIF population")
+                raise NircError(
+                    f"{where}: {_label(n, flat.nodes[n])} feeds nothing; nirc's NIR import "
+                    "covers the spiking part only: end the graph at a LIF/CubaLIF population"
+                )
         if k == "output" and sum(e.dst == n for e in flat.edges) != 1:
             raise NircError(f"{where}: output {n!r} must be fed by exactly one population")
 
 
-def nir_to_graph(g: nir.NIRGraph, dt: float | None = None, convention: str = "nir",
-                 steps_per_sample: int | None = None, source: str = "<NIR graph>") -> Graph:
+def nir_to_graph(
+    g: nir.NIRGraph,
+    dt: float | None = None,
+    convention: str = "nir",
+    steps_per_sample: int | None = None,
+    source: str = "<NIR graph>",
+) -> Graph:
     """Convert an in-memory NIR graph to IR (see the module docstring for the equations).
 
     Raises :class:`NircError` naming ``source`` and the node for everything nirc cannot
@@ -369,8 +402,9 @@ def nir_to_graph(g: nir.NIRGraph, dt: float | None = None, convention: str = "ni
         if kinds[n] != "pop":
             continue
         fed_by = {e.src for e in flat.edges if e.dst == n}
-        rec = n in fed_by or any(kinds[c] == "conn" and any(f.src == n and f.dst == c for f in flat.edges)
-                                 for c in fed_by)
+        rec = n in fed_by or any(
+            kinds[c] == "conn" and any(f.src == n and f.dst == c for f in flat.edges) for c in fed_by
+        )
         params, gains[n] = convert_population(where, n, node, size[n], step, convention, rec)
         populations[ir[n]] = Population(ir[n], size[n], **params)
 
@@ -401,16 +435,29 @@ def nir_to_graph(g: nir.NIRGraph, dt: float | None = None, convention: str = "ni
         steps_per_sample = int(_positive(where, "metadata steps_per_sample", meta["steps_per_sample"]))
     disc = Discretization(dt=step, steps_per_sample=int(steps_per_sample or 1))
     graph_meta = {
-        "source": where, "source_kind": "nir", "convention": convention,
+        "source": where,
+        "source_kind": "nir",
+        "convention": convention,
         "nir_names": {k: v for k, v in names.original.items() if k != v},
         "nir_metadata": json.loads(json.dumps(_plain(meta), default=str)),
     }
-    return Graph(inputs=inputs, populations=populations, connections=connections, outputs=outputs,
-                 discretization=disc, host=None, meta=graph_meta)
+    return Graph(
+        inputs=inputs,
+        populations=populations,
+        connections=connections,
+        outputs=outputs,
+        discretization=disc,
+        host=None,
+        meta=graph_meta,
+    )
 
 
-def read_nir(path: str | os.PathLike, dt: float | None = None, convention: str = "nir",
-             steps_per_sample: int | None = None) -> Graph:
+def read_nir(
+    path: str | os.PathLike,
+    dt: float | None = None,
+    convention: str = "nir",
+    steps_per_sample: int | None = None,
+) -> Graph:
     """Read a ``.nir`` file into IR: :func:`load_nir`, then :func:`nir_to_graph` (module docstring)."""
     if convention not in CONVENTIONS:
         raise NircError(f"unknown NIR convention {convention!r}; valid: {', '.join(CONVENTIONS)}")

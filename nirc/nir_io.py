@@ -17,5 +17,13 @@ The conversion both ways, per neuron (δ are nirc's per-step decays, k the input
 from nirc.nir_export import graph_to_nir, write_nir
 from nirc.nir_import import CONVENTIONS, SNNTORCH_DT, SUPPORTED_NODES, load_nir, nir_to_graph, read_nir
 
-__all__ = ["CONVENTIONS", "SNNTORCH_DT", "SUPPORTED_NODES", "graph_to_nir", "load_nir", "nir_to_graph",
-           "read_nir", "write_nir"]
+__all__ = [
+    "CONVENTIONS",
+    "SNNTORCH_DT",
+    "SUPPORTED_NODES",
+    "graph_to_nir",
+    "load_nir",
+    "nir_to_graph",
+    "read_nir",
+    "write_nir",
+]

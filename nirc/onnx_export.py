@@ -133,8 +133,10 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
     Raises ``NircError`` for a fixed-point artifact (the ONNX program runs float parameters).
     """
     if art.target not in FLOAT_TARGETS:
-        raise NircError(f"{art.path}: an ONNX program needs a float artifact (numpy, torch or onnx target), "
-                        f"this one is for {art.target!r}")
+        raise NircError(
+            f"{art.path}: an ONNX program needs a float artifact (numpy, torch or onnx target), "
+            f"this one is for {art.target!r}"
+        )
     if steps < 1:
         raise NircError(f"ONNX program: steps must be ≥ 1, got {steps}")
     m = art.manifest
@@ -142,10 +144,13 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
     T = int(steps)
     spec = state_spec(art)
     state = {e.key: f"state/{e.key}" for e in spec}
-    graph_inputs = [helper.make_tensor_value_info(f"input/{n}", TensorProto.DOUBLE, [T, int(i["size"])])
-                    for n, i in m["inputs"].items()]
-    graph_inputs += [helper.make_tensor_value_info(f"state/{e.key}", _DT[e.dtype], list(e.shape))
-                     for e in spec]
+    graph_inputs = [
+        helper.make_tensor_value_info(f"input/{n}", TensorProto.DOUBLE, [T, int(i["size"])])
+        for n, i in m["inputs"].items()
+    ]
+    graph_inputs += [
+        helper.make_tensor_value_info(f"state/{e.key}", _DT[e.dtype], list(e.shape)) for e in spec
+    ]
     host = m.get("host") if readout else None
     if host and needs_prev_tau(art):
         graph_inputs.append(helper.make_tensor_value_info("prev_tau", TensorProto.DOUBLE, [int(host["dof"])]))
@@ -166,8 +171,9 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
         if src in m["inputs"]:
             last = g.op("Unsqueeze", state[f"last/{src}"], ax0)
             if T > 1:
-                head = g.op("Slice", f"input/{src}", g.const([0], "int64", "s0"),
-                            g.const([T - 1], "int64", "s1"), ax0)
+                head = g.op(
+                    "Slice", f"input/{src}", g.const([0], "int64", "s0"), g.const([T - 1], "int64", "s1"), ax0
+                )
                 prev = g.op("Concat", last, head, axis=0)
             else:
                 prev = last
@@ -179,8 +185,11 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
         b = art.arrays.get(f"connections/{c}/bias")
         if b is not None:
             tk = g.op("Add", state["t"], g.const(np.arange(T), "int64", "k"))
-            on = g.op("Unsqueeze", g.op("Cast", g.op("Greater", tk, g.const(0, "int64", "zero")),
-                                        to=TensorProto.DOUBLE), g.const([1], "int64", "axes1"))
+            on = g.op(
+                "Unsqueeze",
+                g.op("Cast", g.op("Greater", tk, g.const(0, "int64", "zero")), to=TensorProto.DOUBLE),
+                g.const([1], "int64", "axes1"),
+            )
             bias = g.const(np.asarray(b, np.float64)[None], hint=f"b_{c}")
             drive[dst] = acc(drive[dst], g.op("Mul", on, bias))
 
@@ -240,8 +249,13 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
     nxt |= {f"refr/{p}": r_cur[p] for p in pops if r_cur[p] is not None}
     for s in _sources(art):
         if s in m["inputs"]:
-            nxt[f"last/{s}"] = g.op("Squeeze", g.op("Slice", f"input/{s}", g.const([T - 1], "int64", "s0"),
-                                                   g.const([T], "int64", "s1"), ax0), ax0)
+            nxt[f"last/{s}"] = g.op(
+                "Squeeze",
+                g.op(
+                    "Slice", f"input/{s}", g.const([T - 1], "int64", "s0"), g.const([T], "int64", "s1"), ax0
+                ),
+                ax0,
+            )
         else:
             nxt[f"last/{s}"] = prev_spk[s]
     if "t" in state:
@@ -252,10 +266,12 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
 
     if host:
         outputs += _readout(art, g, host, spikes, ax0)
-    graph = helper.make_graph(g.nodes, f"nirc_{'sample' if readout else 'step'}_{T}", graph_inputs, outputs,
-                              initializer=g.inits)
-    model = helper.make_model(graph, producer_name="nirc",
-                              opset_imports=[helper.make_opsetid("", ONNX_OPSET)])
+    graph = helper.make_graph(
+        g.nodes, f"nirc_{'sample' if readout else 'step'}_{T}", graph_inputs, outputs, initializer=g.inits
+    )
+    model = helper.make_model(
+        graph, producer_name="nirc", opset_imports=[helper.make_opsetid("", ONNX_OPSET)]
+    )
     model.ir_version = ONNX_IR_VERSION
     onnx.checker.check_model(model, full_check=True)
     return model
@@ -267,10 +283,14 @@ def _readout(art: Artifact, g: _Builder, host: dict, spikes: dict[str, list[str]
     win = host["window_population"]
     n = int(art.manifest["populations"][win]["size"])
     dof = int(host["dof"])
-    counts = g.op("ReduceSum", g.op("Cast", f"spikes/{win}", to=TensorProto.DOUBLE), ax0, keepdims=0,
-                  out="counts")
-    z = g.op("Div", g.op("Sub", counts, g.const(art.array("host/feat_mean"), hint="feat_mean")),
-             g.const(art.array("host/feat_std"), hint="feat_std"))
+    counts = g.op(
+        "ReduceSum", g.op("Cast", f"spikes/{win}", to=TensorProto.DOUBLE), ax0, keepdims=0, out="counts"
+    )
+    z = g.op(
+        "Div",
+        g.op("Sub", counts, g.const(art.array("host/feat_mean"), hint="feat_mean")),
+        g.const(art.array("host/feat_std"), hint="feat_std"),
+    )
     tau_mean = g.const(art.array("host/tau_mean"), hint="tau_mean")
     tau_std = g.const(art.array("host/tau_std"), hint="tau_std")
     if host["prev_torque"]:
@@ -278,8 +298,11 @@ def _readout(art: Artifact, g: _Builder, host: dict, spikes: dict[str, list[str]
     layers = int(host["readout_layers"])
     for k in range(layers):
         w = np.asarray(art.array(f"host/readout/{k}/weight"), np.float64)
-        z = g.op("Add", g.op("MatMul", z, g.const(np.ascontiguousarray(w.T), hint=f"ro{k}_w")),
-                 g.const(art.array(f"host/readout/{k}/bias"), hint=f"ro{k}_b"))
+        z = g.op(
+            "Add",
+            g.op("MatMul", z, g.const(np.ascontiguousarray(w.T), hint=f"ro{k}_w")),
+            g.const(art.array(f"host/readout/{k}/bias"), hint=f"ro{k}_b"),
+        )
         if k < layers - 1:
             z = g.op("Relu", z)
     if host["residual"]:  # the MLP predicts the change of torque, in units of σ_Δ
@@ -287,8 +310,10 @@ def _readout(art: Artifact, g: _Builder, host: dict, spikes: dict[str, list[str]
         g.op("Add", "prev_tau", g.op("Mul", z, delta_std), out="torque")
     else:
         g.op("Add", g.op("Mul", z, tau_std), tau_mean, out="torque")
-    return [helper.make_tensor_value_info("torque", TensorProto.DOUBLE, [dof]),
-            helper.make_tensor_value_info("counts", TensorProto.DOUBLE, [n])]
+    return [
+        helper.make_tensor_value_info("torque", TensorProto.DOUBLE, [dof]),
+        helper.make_tensor_value_info("counts", TensorProto.DOUBLE, [n]),
+    ]
 
 
 def attach_onnx(art: Artifact) -> Artifact:
@@ -300,9 +325,14 @@ def attach_onnx(art: Artifact) -> Artifact:
     art.blobs[SAMPLE_MODEL] = sample.SerializeToString()
     art.blobs[STEP_MODEL] = step.SerializeToString()
     art.manifest["onnx"] = {
-        "opset": ONNX_OPSET, "ir_version": ONNX_IR_VERSION, "dtype": "float64", "steps": T,
-        "sample_model": SAMPLE_MODEL, "step_model": STEP_MODEL,
-        "inputs": [i.name for i in sample.graph.input], "outputs": [o.name for o in sample.graph.output],
+        "opset": ONNX_OPSET,
+        "ir_version": ONNX_IR_VERSION,
+        "dtype": "float64",
+        "steps": T,
+        "sample_model": SAMPLE_MODEL,
+        "step_model": STEP_MODEL,
+        "inputs": [i.name for i in sample.graph.input],
+        "outputs": [o.name for o in sample.graph.output],
         "state": [{"key": e.key, "dtype": e.dtype, "shape": list(e.shape)} for e in state_spec(art)],
         "encoder": "host (stateful, discrete): model.onnx takes the encoded raster of one sample",
     }

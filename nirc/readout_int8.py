@@ -29,8 +29,10 @@ from nirc.errors import NircError
 INT8_MAX = 127
 INT32_MAX = 2**31 - 1
 MULT_BITS = 31  # requantization multipliers are m ∈ [2^30, 2^31)
-SCHEME = ("int8 weights (symmetric, per output channel), int8 activations (symmetric input, "
-          "unsigned-in-int8 after ReLU), int32 accumulators and biases, integer requantization")
+SCHEME = (
+    "int8 weights (symmetric, per output channel), int8 activations (symmetric input, "
+    "unsigned-in-int8 after ReLU), int32 accumulators and biases, integer requantization"
+)
 
 
 @dataclass
@@ -66,8 +68,12 @@ class QuantReadout:
             if k < self.layers - 1:
                 arrays[f"{k}/mult"] = self.mult[k].astype(np.int32)
                 arrays[f"{k}/shift"] = self.shift[k].astype(np.int8)
-        meta = {"layers": self.layers, "scheme": SCHEME, "macs": self.macs,
-                **{k: v for k, v in self.report.items() if isinstance(v, int | float | str)}}
+        meta = {
+            "layers": self.layers,
+            "scheme": SCHEME,
+            "macs": self.macs,
+            **{k: v for k, v in self.report.items() if isinstance(v, int | float | str)},
+        }
         return arrays, meta
 
     def host_program(self) -> dict[str, Any]:
@@ -94,8 +100,10 @@ class QuantReadout:
             if w[k].ndim != 2 or b[k].shape != (w[k].shape[0],) or ws[k].shape != (w[k].shape[0],):
                 raise NircError(f"int8 readout: layer {k} has inconsistent shapes")
             if k and w[k].shape[1] != w[k - 1].shape[0]:
-                raise NircError(f"int8 readout: layer {k} takes {w[k].shape[1]} inputs, "
-                                f"layer {k - 1} gives {w[k - 1].shape[0]}")
+                raise NircError(
+                    f"int8 readout: layer {k} takes {w[k].shape[1]} inputs, "
+                    f"layer {k - 1} gives {w[k - 1].shape[0]}"
+                )
         return cls(w, b, ws, act, mult, shift, dict(meta or {}))
 
 

@@ -66,8 +66,9 @@ class Tolerance:
 
 TORCH64 = Tolerance()
 ONNX_DOUBLE = Tolerance(torque_rtol=1e-6, torque_atol=1e-9)
-TORCH32 = Tolerance(min_spike_agreement=0.99, counts_identical=False, torque_rtol=0.0, torque_atol=0.05,
-                    counters_equal=False)
+TORCH32 = Tolerance(
+    min_spike_agreement=0.99, counts_identical=False, torque_rtol=0.0, torque_atol=0.05, counters_equal=False
+)
 
 
 @dataclass(frozen=True)
@@ -111,7 +112,7 @@ def seeded_inputs(art: Artifact, seed: int = 0, windows: int = 3, samples: int =
     the artifact has a host program, ``samples`` raw control samples of a smooth random walk
     around the training statistics."""
     rng = np.random.default_rng(seed)
-    (name, inp), = art.manifest["inputs"].items()
+    ((name, inp),) = art.manifest["inputs"].items()
     T = int(art.manifest["steps_per_sample"])
     steps = windows * T + T // 2 + 1
     if inp["kind"] == "spikes":
@@ -159,8 +160,9 @@ def run_all(ex, inp: Inputs, steps_per_sample: int, window: str | None) -> dict[
 # The helper
 
 
-def compare(ref: dict[str, Any], got: dict[str, Any], tol: Tolerance, tau_scale: np.ndarray | None,
-            label: str) -> dict[str, float]:
+def compare(
+    ref: dict[str, Any], got: dict[str, Any], tol: Tolerance, tau_scale: np.ndarray | None, label: str
+) -> dict[str, float]:
     """Shapes first (every key, every array), then values; returns the measured differences."""
     assert set(got) == set(ref), f"{label}: outputs {sorted(got)} differ from the reference's {sorted(ref)}"
     for k, r in ref.items():
@@ -170,8 +172,9 @@ def compare(ref: dict[str, Any], got: dict[str, Any], tol: Tolerance, tau_scale:
     spikes = [k for k in ref if k.startswith("raster/spikes/")]
     agree = [np.mean(got[k] == ref[k]) for k in spikes]
     m["spike_agreement"] = float(min(agree)) if agree else 1.0
-    assert m["spike_agreement"] >= tol.min_spike_agreement, \
+    assert m["spike_agreement"] >= tol.min_spike_agreement, (
         f"{label}: spike agreement {m['spike_agreement']:.6f} < {tol.min_spike_agreement}"
+    )
     if "samples/counts" in ref:
         d = np.abs(got["samples/counts"] - ref["samples/counts"])
         m["counts_max_abs"] = float(d.max(initial=0))
@@ -187,8 +190,10 @@ def compare(ref: dict[str, Any], got: dict[str, Any], tol: Tolerance, tau_scale:
         m[f"{key}_max_per_sigma"] = float((d / tau_scale).max(initial=0))
         bound = tol.torque_rtol * np.abs(b) + tol.torque_atol * tau_scale
         worst = np.unravel_index(np.argmax(d - bound), d.shape) if d.size else None
-        assert np.all(d <= bound), (f"{label}: {key} differs by {d[worst]:.3g} at {worst} "
-                                    f"(ref {b[worst]:.6g}, bound {bound[worst]:.3g})")
+        assert np.all(d <= bound), (
+            f"{label}: {key} differs by {d[worst]:.3g} at {worst} "
+            f"(ref {b[worst]:.6g}, bound {bound[worst]:.3g})"
+        )
     for key in [k for k in ref if k.endswith("/counters")]:
         if tol.counters_equal:
             diff = {c: (got[key][c], v) for c, v in ref[key].items() if got[key][c] != v}
@@ -196,9 +201,13 @@ def compare(ref: dict[str, Any], got: dict[str, Any], tol: Tolerance, tau_scale:
     return m
 
 
-def check_backends(make_artifact: Callable[[str], Artifact], seed: int = 0,
-                   cases: Sequence[BackendCase] = FLOAT_CASES, extra: Sequence[BackendCase] = (),
-                   **input_options: Any) -> dict[str, dict[str, float]]:
+def check_backends(
+    make_artifact: Callable[[str], Artifact],
+    seed: int = 0,
+    cases: Sequence[BackendCase] = FLOAT_CASES,
+    extra: Sequence[BackendCase] = (),
+    **input_options: Any,
+) -> dict[str, dict[str, float]]:
     """Run the same seeded inputs through numpy and every case; assert the tolerances; return the
     measured differences per case (``spike_agreement``, ``counts_max_abs``, torque max abs/rel/per σ).
 
@@ -231,8 +240,12 @@ def synthetic_dataset(n: int = 240, dof: int = 7, seed: int = 0):
     qdd = np.gradient(qd, 0.01, axis=0)
     tau = np.cumsum(rng.normal(0, 0.05, (n, dof)), axis=0)
     episode = np.r_[np.zeros(n // 2), np.ones(n - n // 2)].astype(np.int64)
-    meta = {"plant": "synthetic", "joints": [f"j{i}" for i in range(dof)], "units": {},
-            "train_end": 2 * n // 3}
+    meta = {
+        "plant": "synthetic",
+        "joints": [f"j{i}" for i in range(dof)],
+        "units": {},
+        "train_end": 2 * n // 3,
+    }
     return Dataset(q, qd, qdd, tau, episode, 0.01, meta)
 
 
@@ -242,8 +255,14 @@ def trained_model(encoding: str = "delta", neurons: int = 64, steps: int = 8, se
     from models.liquid import LiquidConfig
     from models.lsm import TrainConfig, train_lsm
 
-    cfg = TrainConfig(encoding=encoding, steps=steps, epochs=3, hidden=[32, 16],
-                      liquid=LiquidConfig(neurons=neurons, seed=seed), seed=seed)
+    cfg = TrainConfig(
+        encoding=encoding,
+        steps=steps,
+        epochs=3,
+        hidden=[32, 16],
+        liquid=LiquidConfig(neurons=neurons, seed=seed),
+        seed=seed,
+    )
     return train_lsm(synthetic_dataset(seed=seed), cfg, progress=False)
 
 
@@ -264,16 +283,19 @@ def rich_graph(host: bool = True):
     liq = g.populations["liquid"]
     liq.refractory = 2
     n, m = liq.size, 12
-    g.populations["aux"] = Population("aux", m, delta_i=rng.uniform(0.1, 0.5, m), delta_v=0.2, v_th=0.8,
-                                      bias=0.01, refractory=0)
+    g.populations["aux"] = Population(
+        "aux", m, delta_i=rng.uniform(0.1, 0.5, m), delta_v=0.2, v_th=0.8, bias=0.01, refractory=0
+    )
     w_la = rng.normal(0, 0.3, (m, n)) * (rng.random((m, n)) < 0.3)
     w_al = rng.normal(0, 0.2, (n, m)) * (rng.random((n, m)) < 0.3)
-    g.connections["liquid_to_aux"] = Connection("liquid_to_aux", "liquid", "aux", w_la,
-                                                bias=rng.uniform(0.0, 0.1, m))
+    g.connections["liquid_to_aux"] = Connection(
+        "liquid_to_aux", "liquid", "aux", w_la, bias=rng.uniform(0.0, 0.1, m)
+    )
     g.connections["aux_to_liquid"] = Connection("aux_to_liquid", "aux", "liquid", w_al)
     c = g.connections["input_to_liquid"]
-    g.connections[c.name] = Connection(c.name, c.src, c.dst, c.weight,
-                                       bias=rng.uniform(-0.02, 0.05, n) * (rng.random(n) < 0.5))
+    g.connections[c.name] = Connection(
+        c.name, c.src, c.dst, c.weight, bias=rng.uniform(-0.02, 0.05, n) * (rng.random(n) < 0.5)
+    )
     if not host:
         g.host = None
     return g

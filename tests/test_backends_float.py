@@ -47,8 +47,11 @@ def test_counters_equal_numpy_torch64_onnx():
     art = art_for("rich", "torch")
     inp = seeded_inputs(art, seed=3)
     got = {}
-    for name, pkg, opts in (("numpy", "numpy", {}), ("torch64", "torch", {"dtype": "float64"}),
-                            ("onnx", "onnx", {})):
+    for name, pkg, opts in (
+        ("numpy", "numpy", {}),
+        ("torch64", "torch", {"dtype": "float64"}),
+        ("onnx", "onnx", {}),
+    ):
         ex = load_backend(art, pkg, **opts)
         ex.run_raster(inp.raster)
         ex.run_dataset(inp.x, inp.prev_tau, inp.episode)
@@ -110,8 +113,9 @@ def test_step_batch_equals_single_streams(fixture):
         ref.reset()
         want = np.stack([single.step(inp.x[k], inp.prev_tau[k]) for k in range(6)])
         np.testing.assert_allclose(got[b], want, rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(want, np.stack([ref.step(inp.x[k], inp.prev_tau[k]) for k in range(6)]),
-                                   rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(
+            want, np.stack([ref.step(inp.x[k], inp.prev_tau[k]) for k in range(6)]), rtol=1e-12, atol=1e-12
+        )
     assert batch.counters.as_dict() == single.counters.as_dict()
 
 

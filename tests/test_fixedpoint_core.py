@@ -31,13 +31,18 @@ CASES = [c["name"] for c in json.loads((VECTORS / "index.json").read_text())]
 # helpers
 # ------------------------------------------------------------------------------------------------
 
+
 def vector_network(d) -> IntNetwork:
     n, n_in = d["w_in"].shape
     pop = IntPopulation("liquid", n, d["du"], d["dv"], d["vth"], d["bias_mant"], d["bias_exp"])
-    return IntNetwork({"input": n_in}, [pop], [
-        IntConnection("input_liquid", "input", "liquid", d["w_in"], int(d["e_in"])),
-        IntConnection("liquid_liquid", "liquid", "liquid", d["w_rec"], int(d["e_rec"])),
-    ])
+    return IntNetwork(
+        {"input": n_in},
+        [pop],
+        [
+            IntConnection("input_liquid", "input", "liquid", d["w_in"], int(d["e_in"])),
+            IntConnection("liquid_liquid", "liquid", "liquid", d["w_rec"], int(d["e_rec"])),
+        ],
+    )
 
 
 def run_reference(net: IntNetwork, rasters: dict[str, np.ndarray], steps: int):
@@ -55,8 +60,9 @@ def run_reference(net: IntNetwork, rasters: dict[str, np.ndarray], steps: int):
     return {k: np.array(v) for k, v in trace.items()}, total
 
 
-def one_neuron(du=4095, dv=0, vth=131071, bias_mant=0, bias_exp=0, refractory=0, w=None, e=0, conn_bias=None,
-               n_in=1) -> IntNetwork:
+def one_neuron(
+    du=4095, dv=0, vth=131071, bias_mant=0, bias_exp=0, refractory=0, w=None, e=0, conn_bias=None, n_in=1
+) -> IntNetwork:
     pop = IntPopulation("p", 1, du, dv, vth, bias_mant, bias_exp, refractory)
     w = np.zeros((1, n_in), dtype=int) if w is None else np.asarray(w).reshape(1, n_in)
     return IntNetwork({"in": n_in}, [pop], [IntConnection("c", "in", "p", w, e, conn_bias)])
@@ -70,6 +76,7 @@ def run_fast(net, raster, **kw):
 # ------------------------------------------------------------------------------------------------
 # 1. Lava 0.10 bit-accurate vectors
 # ------------------------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("case", CASES)
 @pytest.mark.parametrize("sparse", [False, True])
@@ -118,6 +125,7 @@ def test_shift_applies_to_the_connection_sum_not_each_synapse():
 # ------------------------------------------------------------------------------------------------
 # 2. closed-form golden traces
 # ------------------------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("w", [255, -255])
 def test_impulse_response_of_the_current_halves_toward_zero(w):
@@ -256,10 +264,13 @@ def test_recurrent_floored_connection_bias():
 # 3. an independent, deliberately simple implementation (plain Python ints, loops)
 # ------------------------------------------------------------------------------------------------
 
+
 def simple_simulation(inputs, pops, conns, rasters, steps):
     """DESIGN §3 written out neuron by neuron and synapse by synapse, with plain Python ints."""
-    state = {p["name"]: {"u": [0] * p["n"], "v": [0] * p["n"], "refr": [0] * p["n"], "a": [0] * p["n"]}
-             for p in pops}
+    state = {
+        p["name"]: {"u": [0] * p["n"], "v": [0] * p["n"], "refr": [0] * p["n"], "a": [0] * p["n"]}
+        for p in pops
+    }
     trace = {p["name"]: {"u": [], "v": [], "spikes": []} for p in pops}
 
     def sign(x):
@@ -318,13 +329,18 @@ def random_network(seed: int, big: bool = False):
     pops = []
     for name in ("a", "b"):
         n = int(rng.integers(2, 40 if big else 9))
-        pops.append({
-            "name": name, "n": n,
-            "du": rng.integers(0, 4096, n).tolist(), "dv": rng.integers(0, 4096, n).tolist(),
-            "vth": rng.integers(0, 3000, n).tolist(),
-            "bias_mant": rng.integers(-300, 301, n).tolist(), "bias_exp": rng.integers(0, 5, n).tolist(),
-            "refractory": int(rng.choice([0, 0, 1, 3])),
-        })
+        pops.append(
+            {
+                "name": name,
+                "n": n,
+                "du": rng.integers(0, 4096, n).tolist(),
+                "dv": rng.integers(0, 4096, n).tolist(),
+                "vth": rng.integers(0, 3000, n).tolist(),
+                "bias_mant": rng.integers(-300, 301, n).tolist(),
+                "bias_exp": rng.integers(0, 5, n).tolist(),
+                "refractory": int(rng.choice([0, 0, 1, 3])),
+            }
+        )
     sizes = {"in": inputs["in"]} | {p["name"]: p["n"] for p in pops}
     conns = []
     pairs = [("in", "a"), ("in", "b"), ("a", "a"), ("a", "b"), ("b", "a"), ("b", "b")]
@@ -345,16 +361,29 @@ def random_network(seed: int, big: bool = False):
         if rng.random() < 0.3:
             bias = (w[:, 0] if shape[1] else np.zeros(shape[0], int)).copy()  # same sign mode as the weights
             bias = np.roll(bias, 1)
-        conns.append({"name": f"c{k}", "src": src, "dst": dst, "w": w.tolist(), "e": int(rng.integers(-8, 8)),
-                      "bias": None if bias is None else bias.tolist()})
+        conns.append(
+            {
+                "name": f"c{k}",
+                "src": src,
+                "dst": dst,
+                "w": w.tolist(),
+                "e": int(rng.integers(-8, 8)),
+                "bias": None if bias is None else bias.tolist(),
+            }
+        )
     steps = 60 if big else 30
     rasters = {"in": (rng.random((steps, inputs["in"])) < rng.uniform(0.1, 0.7)).astype(np.uint8)}
     return inputs, pops, conns, rasters, steps
 
 
 def to_int_network(inputs, pops, conns, sparse_weights=False) -> IntNetwork:
-    ps = [IntPopulation(p["name"], p["n"], p["du"], p["dv"], p["vth"], p["bias_mant"], p["bias_exp"],
-                        p["refractory"]) for p in pops]
+    ps = [
+        IntPopulation(
+            p["name"], p["n"], p["du"], p["dv"], p["vth"], p["bias_mant"], p["bias_exp"], p["refractory"]
+        )
+        for p in pops
+    ]
+
     def weights(c):
         return sp.csr_matrix(np.array(c["w"])) if sparse_weights else np.array(c["w"])
 
@@ -371,8 +400,11 @@ def check_against_simple(seed: int, big: bool = False) -> None:
         out = core.run(rasters)
         for p in pops:
             for k in ("u", "v", "spikes"):
-                np.testing.assert_array_equal(out[f"{k}/{p['name']}"], np.array(want[p["name"]][k]),
-                                              err_msg=f"seed {seed}, {k}/{p['name']}, sparse={sparse}")
+                np.testing.assert_array_equal(
+                    out[f"{k}/{p['name']}"],
+                    np.array(want[p["name"]][k]),
+                    err_msg=f"seed {seed}, {k}/{p['name']}, sparse={sparse}",
+                )
     ref, total = run_reference(net, rasters, steps)
     for p in pops:
         for k in ("u", "v", "spikes"):
@@ -397,8 +429,13 @@ def test_property_random_networks(seed):
 
 
 @settings(max_examples=30, deadline=None)
-@given(u=st.integers(-(2**23) + 1, 2**23), v=st.integers(-(2**23) + 1, 2**23 - 1), du=st.integers(0, 4095),
-       dv=st.integers(0, 4095), a=st.integers(-(2**17), 2**17))
+@given(
+    u=st.integers(-(2**23) + 1, 2**23),
+    v=st.integers(-(2**23) + 1, 2**23 - 1),
+    du=st.integers(0, 4095),
+    dv=st.integers(0, 4095),
+    a=st.integers(-(2**17), 2**17),
+)
 def test_property_single_step(u, v, du, dv, a):
     """One step from an arbitrary state, fast simulator vs the equations with Python ints."""
     pop = IntPopulation("p", 1, du, dv, 2**17 - 1)
@@ -444,6 +481,7 @@ def test_state_property_reports_integers():
 # ------------------------------------------------------------------------------------------------
 # 4. partition invariance and mesh hops
 # ------------------------------------------------------------------------------------------------
+
 
 def test_partition_changes_only_counters():
     d = np.load(VECTORS / "liquid_like_512.npz")
@@ -496,6 +534,7 @@ def test_input_hops_when_inputs_are_placed():
 # 5. counters on tiny hand cases
 # ------------------------------------------------------------------------------------------------
 
+
 def test_counters_hand_case():
     # 2 inputs → 3 neurons; input 0 has fan-out 2, input 1 fan-out 1; no recurrence
     pop = IntPopulation("p", 3, du=4095, dv=4095, vth=2**17 - 1)
@@ -524,13 +563,17 @@ def test_ten_thousand_neuron_liquid_runs():
     rng = np.random.default_rng(0)
     n = 10_000
     nnz = n * 50
-    w = sp.csr_matrix((rng.integers(-60, 61, nnz) * 2, (rng.integers(0, n, nnz), rng.integers(0, n, nnz))),
-                      shape=(n, n))
+    w = sp.csr_matrix(
+        (rng.integers(-60, 61, nnz) * 2, (rng.integers(0, n, nnz), rng.integers(0, n, nnz))), shape=(n, n)
+    )
     w.data = np.clip(w.data, -256, 254)
     w_in = (rng.random((n, 8)) < 0.2) * rng.integers(0, 256, (n, 8))
     pop = IntPopulation("liquid", n, du=400, dv=300, vth=1000, bias_mant=rng.integers(-20, 21, n), bias_exp=2)
-    net = IntNetwork({"in": 8}, [pop], [IntConnection("i", "in", "liquid", w_in, -1),
-                                        IntConnection("r", "liquid", "liquid", w, -1)])
+    net = IntNetwork(
+        {"in": 8},
+        [pop],
+        [IntConnection("i", "in", "liquid", w_in, -1), IntConnection("r", "liquid", "liquid", w, -1)],
+    )
     core = FixedPointCore(net)
     out = core.run((rng.random((20, 8)) < 0.3).astype(np.uint8), record_uv=False)
     assert out["spikes/liquid"].shape == (20, n) and "u/liquid" not in out
@@ -541,27 +584,34 @@ def test_ten_thousand_neuron_liquid_runs():
 # 6. parameter validation
 # ------------------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("kw, text", [
-    ({"du": 4096}, "du (4096) out of the range [0, 4095]"),
-    ({"dv": -1}, "dv (-1) out of the range [0, 4095]"),
-    ({"vth": 2**17}, "vth (131072) out of the range [0, 131071]"),
-    ({"bias_mant": 5000}, "bias_mant (5000) out of the range [-4096, 4095]"),
-    ({"bias_exp": 8}, "bias_exp (8) out of the range [0, 7]"),
-    ({"refractory": -1}, "refractory must be an integer"),
-])
+
+@pytest.mark.parametrize(
+    "kw, text",
+    [
+        ({"du": 4096}, "du (4096) out of the range [0, 4095]"),
+        ({"dv": -1}, "dv (-1) out of the range [0, 4095]"),
+        ({"vth": 2**17}, "vth (131072) out of the range [0, 131071]"),
+        ({"bias_mant": 5000}, "bias_mant (5000) out of the range [-4096, 4095]"),
+        ({"bias_exp": 8}, "bias_exp (8) out of the range [0, 7]"),
+        ({"refractory": -1}, "refractory must be an integer"),
+    ],
+)
 def test_population_range_errors(kw, text):
     args = {"du": 0, "dv": 0, "vth": 0} | kw
     with pytest.raises(NircError, match=r"population liq: " + __import__("re").escape(text)):
         IntPopulation("liq", 3, **args)
 
 
-@pytest.mark.parametrize("w, e, text", [
-    ([[3, -2]], 0, r"mantissas of a mixed-sign connection must be even \(found 3\)"),
-    ([[256, 0]], 0, r"weight mantissa \(256\) out of the range \[0, 255\] for excitatory weights"),
-    ([[-256, 0]], 0, r"weight mantissa \(-256\) out of the range \[-255, 0\] for inhibitory weights"),
-    ([[-258, 2]], 0, r"weight mantissa \(-258\) out of the range \[-256, 254\] for mixed-sign weights"),
-    ([[1, 1]], 8, r"exponent \(8\) out of the range \[-8, 7\]"),
-])
+@pytest.mark.parametrize(
+    "w, e, text",
+    [
+        ([[3, -2]], 0, r"mantissas of a mixed-sign connection must be even \(found 3\)"),
+        ([[256, 0]], 0, r"weight mantissa \(256\) out of the range \[0, 255\] for excitatory weights"),
+        ([[-256, 0]], 0, r"weight mantissa \(-256\) out of the range \[-255, 0\] for inhibitory weights"),
+        ([[-258, 2]], 0, r"weight mantissa \(-258\) out of the range \[-256, 254\] for mixed-sign weights"),
+        ([[1, 1]], 8, r"exponent \(8\) out of the range \[-8, 7\]"),
+    ],
+)
 def test_connection_range_errors(w, e, text):
     with pytest.raises(NircError, match="connection c: " + text):
         IntConnection("c", "in", "p", np.array(w), e)

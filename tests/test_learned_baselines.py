@@ -57,8 +57,15 @@ def smooth_ds() -> Dataset:
         parts.append((q, qd, qdd, tau + 0.02 * rng.standard_normal(tau.shape)))
         eps.append(np.full(n, e))
     q, qd, qdd, tau = (np.concatenate([p[i] for p in parts]) for i in range(4))
-    return Dataset(q, qd, qdd, tau, np.concatenate(eps), dt,
-                   {"plant": "synthetic", "joints": ["a", "b", "c"], "train_end": 1200}).validate()
+    return Dataset(
+        q,
+        qd,
+        qdd,
+        tau,
+        np.concatenate(eps),
+        dt,
+        {"plant": "synthetic", "joints": ["a", "b", "c"], "train_end": 1200},
+    ).validate()
 
 
 def _mean_predictor_nmse(ds: Dataset) -> float:

@@ -29,8 +29,12 @@ def synthetic_ds(n: int = 700, dof: int = 2, seed: int = 0) -> Dataset:
     qd = w * np.cos(w * t[:, None] + ph)
     qdd = -(w**2) * np.sin(w * t[:, None] + ph)
     tau = 0.8 * qd + 0.05 * qdd + 0.3 * q + 0.01 * rng.standard_normal((n, dof))
-    meta = {"plant": "synthetic", "joints": [f"j{i}" for i in range(dof)], "units": {},
-            "train_end": int(n * 0.7)}
+    meta = {
+        "plant": "synthetic",
+        "joints": [f"j{i}" for i in range(dof)],
+        "units": {},
+        "train_end": int(n * 0.7),
+    }
     return Dataset(q=q, qd=qd, qdd=qdd, tau=tau, episode=np.zeros(n, np.int64), dt=0.01, meta=meta)
 
 
@@ -85,8 +89,11 @@ def test_connection_probability_is_c_exp_minus_d_over_lambda():
     for s in range(reps):
         liq = build_liquid(dataclasses.replace(cfg, seed=s), 42)
         inh = liq.inhibitory
-        c = np.select([~inh[None] & ~inh[:, None], ~inh[None] & inh[:, None], inh[None] & ~inh[:, None]],
-                      [cfg.c_ee, cfg.c_ei, cfg.c_ie], cfg.c_ii)  # [post, pre]
+        c = np.select(
+            [~inh[None] & ~inh[:, None], ~inh[None] & inh[:, None], inh[None] & ~inh[:, None]],
+            [cfg.c_ee, cfg.c_ei, cfg.c_ie],
+            cfg.c_ii,
+        )  # [post, pre]
         connected += liq.w_rec != 0
         expected += np.clip(c * np.exp(-d / cfg.lam), 0, 1)
     # per distance shell (pooled over types), observed vs expected link counts
@@ -104,8 +111,12 @@ def test_connection_probability_per_type():
     pos = liq.positions
     d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
     inh = liq.inhibitory
-    for pre_inh, post_inh, c in ((False, False, cfg.c_ee), (False, True, cfg.c_ei), (True, False, cfg.c_ie),
-                                 (True, True, cfg.c_ii)):
+    for pre_inh, post_inh, c in (
+        (False, False, cfg.c_ee),
+        (False, True, cfg.c_ei),
+        (True, False, cfg.c_ie),
+        (True, True, cfg.c_ii),
+    ):
         m = (inh[None, :] == pre_inh) & (inh[:, None] == post_inh)
         p = np.clip(c * np.exp(-d[m] / cfg.lam), 0, 1)
         obs = (liq.w_rec[m] != 0).sum()
@@ -125,11 +136,22 @@ def test_heterogeneous_liquid_keeps_synapses_and_carries_per_neuron_decays():
     assert liquid_network(hom, LiquidConfig(seed=6), 42).populations[0].params.delta_i == 0.3
 
 
-@pytest.mark.parametrize("kw", [dict(neurons=0), dict(p_input=1.5), dict(w_in=-1.0), dict(delta_i=0.0),
-                                dict(delta_v=1.5), dict(v_th=0.0), dict(lam=0.0),
-                                dict(inhibitory_fraction=1.0),
-                                dict(delta_i_range=(0.0, 0.5)), dict(delta_v_range=(0.3, 0.2)),
-                                dict(refractory=-1)])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        dict(neurons=0),
+        dict(p_input=1.5),
+        dict(w_in=-1.0),
+        dict(delta_i=0.0),
+        dict(delta_v=1.5),
+        dict(v_th=0.0),
+        dict(lam=0.0),
+        dict(inhibitory_fraction=1.0),
+        dict(delta_i_range=(0.0, 0.5)),
+        dict(delta_v_range=(0.3, 0.2)),
+        dict(refractory=-1),
+    ],
+)
 def test_bad_liquid_config_is_an_error(kw):
     with pytest.raises(NircError):
         build_liquid(LiquidConfig(**kw), 42)
@@ -160,10 +182,17 @@ def test_default_theta_is_the_quantile_of_changes_over_steps():
 # ------------------------------------------------------------------ training
 def test_bad_train_config_is_an_error():
     ds = synthetic_ds(300)
-    for kw in (dict(encoding="morse"), dict(steps=0), dict(prev_torque=False, residual=True),
-               dict(val_fraction=0.6), dict(epochs=0), dict(lr=0.0), dict(hidden=[0]),
-               dict(theta_quantile=0.0),
-               dict(liquid=LiquidConfig(neurons=64, w_in=-1.0))):
+    for kw in (
+        dict(encoding="morse"),
+        dict(steps=0),
+        dict(prev_torque=False, residual=True),
+        dict(val_fraction=0.6),
+        dict(epochs=0),
+        dict(lr=0.0),
+        dict(hidden=[0]),
+        dict(theta_quantile=0.0),
+        dict(liquid=LiquidConfig(neurons=64, w_in=-1.0)),
+    ):
         with pytest.raises(NircError):
             train_lsm(ds, small_cfg(**kw), progress=False)
 
@@ -184,8 +213,9 @@ def _model_predict(model: dict, ds: Dataset) -> np.ndarray:
     cfg, norm, st = model["config"], model["norm"], model["state"]
     lc = LiquidConfig.from_dict(cfg["liquid"])
     x = (ds.x - norm["x_mean"]) / norm["x_std"]
-    enc = Encoder(cfg["encoding"], x.shape[1], cfg["steps"], model["encoder"]["theta"], cfg["rate_gain"],
-                  cfg["seed"])
+    enc = Encoder(
+        cfg["encoding"], x.shape[1], cfg["steps"], model["encoder"]["theta"], cfg["rate_gain"], cfg["seed"]
+    )
     liq = build_liquid(lc, enc.channels)
     assert np.array_equal(liq.w_in, st["liquid.w_in"]) and np.array_equal(liq.w_rec, st["liquid.w_rec"])
     counts = liquid_counts(liquid_network(liq, lc, enc.channels), enc, x, ds.episode, cfg["steps"])
@@ -194,13 +224,22 @@ def _model_predict(model: dict, ds: Dataset) -> np.ndarray:
     while f"readout.{k}.weight" in st:
         layers.append((st[f"readout.{k}.weight"], st[f"readout.{k}.bias"]))
         k += 1
-    spec = ReadoutSpec(layers, norm["feat_mean"], norm["feat_std"], norm["tau_mean"], norm["tau_std"],
-                       cfg["prev_torque"], cfg["residual"], norm.get("delta_std"))
+    spec = ReadoutSpec(
+        layers,
+        norm["feat_mean"],
+        norm["feat_std"],
+        norm["tau_mean"],
+        norm["tau_std"],
+        cfg["prev_torque"],
+        cfg["residual"],
+        norm.get("delta_std"),
+    )
     return spec(counts, ds.prev_tau)
 
 
-@pytest.mark.parametrize("encoding,prev",
-                         [("delta", True), ("delta", False), ("direct", False), ("rate", True)])
+@pytest.mark.parametrize(
+    "encoding,prev", [("delta", True), ("delta", False), ("direct", False), ("rate", True)]
+)
 def test_train_beats_the_mean_and_eval_scores_what_training_produced(tmp_path, encoding, prev):
     from nirc import metrics
     from nirc.commands.evaluate import evaluate
@@ -209,8 +248,9 @@ def test_train_beats_the_mean_and_eval_scores_what_training_produced(tmp_path, e
     from nirc.modelfile import load_model, save_model
 
     ds = synthetic_ds()
-    model = train_lsm(ds, small_cfg(encoding=encoding, prev_torque=prev, residual=prev, epochs=40),
-                      progress=False)
+    model = train_lsm(
+        ds, small_cfg(encoding=encoding, prev_torque=prev, residual=prev, epochs=40), progress=False
+    )
     idx = metrics.test_indices(ds)
     pred = _model_predict(model, ds)
     mine = metrics.score(ds, pred[idx], idx)["nmse_mean"]
@@ -262,7 +302,7 @@ def test_residual_readout_starts_at_persistence():
 def test_normalization_uses_the_training_split_only():
     ds = synthetic_ds()
     ds2 = dataclasses.replace(ds, tau=ds.tau.copy())
-    ds2.tau[ds.train_end:] += 100.0
+    ds2.tau[ds.train_end :] += 100.0
     a, b = normalization(ds), normalization(ds2)
     for k in a:
         assert np.array_equal(a[k], b[k])

@@ -18,8 +18,17 @@ from nirc.passes.quantize import WEIGHT_RANGES, Quantize, quantize
 
 def make_network(seed: int, n: int = 40, n_in: int = 10, rec_gain: float = 1.0, steps: int = 400):
     rng = np.random.default_rng(seed)
-    pops = {"liq": Population("liq", n, delta_i=rng.uniform(0.05, 0.3, n), delta_v=rng.uniform(0.05, 0.3, n),
-                              v_th=1.0, bias=rng.uniform(-0.02, 0.05, n), refractory=1)}
+    pops = {
+        "liq": Population(
+            "liq",
+            n,
+            delta_i=rng.uniform(0.05, 0.3, n),
+            delta_v=rng.uniform(0.05, 0.3, n),
+            v_th=1.0,
+            bias=rng.uniform(-0.02, 0.05, n),
+            refractory=1,
+        )
+    }
     w_in = (rng.random((n, n_in)) < 0.4) * rng.uniform(0, 0.6, (n, n_in))
     conns = {"in": Connection("in", "input", "liq", w_in, bias=rng.uniform(0, 0.01, n))}
     if rec_gain:
@@ -32,22 +41,35 @@ def make_network(seed: int, n: int = 40, n_in: int = 10, rec_gain: float = 1.0, 
 def float_run(pops, conns, raster):
     net = FloatNetwork(
         {"input": raster.shape[1]},
-        [FloatPopulation(p.name, p.size, LIFParams(p.delta_i, p.delta_v, p.v_th, p.bias, p.refractory))
-         for p in pops.values()],
-        [FloatConnection(c.name, c.src, c.dst, c.weight, c.bias) for c in conns.values()])
+        [
+            FloatPopulation(p.name, p.size, LIFParams(p.delta_i, p.delta_v, p.v_th, p.bias, p.refractory))
+            for p in pops.values()
+        ],
+        [FloatConnection(c.name, c.src, c.dst, c.weight, c.bias) for c in conns.values()],
+    )
     return net.run({"input": raster}, net.initial_state(), record_state=True)
 
 
 def calibration_of(pops, out):
-    return {p: {"max_abs_i": np.abs(out[f"i/{p}"]).max(), "max_abs_v": np.abs(out[f"v/{p}"]).max(),
-                "spike_counts": out[f"spikes/{p}"].sum(0)} for p in pops}
+    return {
+        p: {
+            "max_abs_i": np.abs(out[f"i/{p}"]).max(),
+            "max_abs_v": np.abs(out[f"v/{p}"]).max(),
+            "spike_counts": out[f"spikes/{p}"].sum(0),
+        }
+        for p in pops
+    }
 
 
 def integer_core(q, n_in: int) -> FixedPointCore:
-    ps = [IntPopulation(p.name, len(p.du), p.du, p.dv, p.vth, p.bias_mant, p.bias_exp, p.refractory)
-          for p in q.populations.values()]
-    cs = [IntConnection(c.name, c.src, c.dst, c.mantissa, c.exp, c.bias_mantissa)
-          for c in q.connections.values()]
+    ps = [
+        IntPopulation(p.name, len(p.du), p.du, p.dv, p.vth, p.bias_mant, p.bias_exp, p.refractory)
+        for p in q.populations.values()
+    ]
+    cs = [
+        IntConnection(c.name, c.src, c.dst, c.mantissa, c.exp, c.bias_mantissa)
+        for c in q.connections.values()
+    ]
     return FixedPointCore(IntNetwork({"input": n_in}, ps, cs))
 
 
@@ -57,14 +79,25 @@ def dequantized(pops, conns, q):
     for name, p in pops.items():
         qp = q.populations[name]
         s = qp.scale
-        P[name] = Population(name, p.size, delta_i=(qp.du + 1) / 4096, delta_v=qp.dv / 4096,
-                             v_th=qp.vth * 64 / s, bias=qp.bias_mant * 2.0**qp.bias_exp / s,
-                             refractory=p.refractory)
+        P[name] = Population(
+            name,
+            p.size,
+            delta_i=(qp.du + 1) / 4096,
+            delta_v=qp.dv / 4096,
+            v_th=qp.vth * 64 / s,
+            bias=qp.bias_mant * 2.0**qp.bias_exp / s,
+            refractory=p.refractory,
+        )
     for name, c in conns.items():
         qc = q.connections[name]
         f = 2.0 ** (qc.exp + 6) / q.populations[c.dst].scale
-        C[name] = Connection(name, c.src, c.dst, qc.mantissa * f,
-                             bias=None if qc.bias_mantissa is None else qc.bias_mantissa * f)
+        C[name] = Connection(
+            name,
+            c.src,
+            c.dst,
+            qc.mantissa * f,
+            bias=None if qc.bias_mantissa is None else qc.bias_mantissa * f,
+        )
     return P, C
 
 
@@ -74,20 +107,34 @@ def window_counts(s: np.ndarray, T: int = 10) -> np.ndarray:
 
 # ------------------------------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("seed", range(4))
 @pytest.mark.parametrize("weight_scale", [1e-3, 1.0, 50.0])
 def test_ranges_respected(seed, weight_scale):
     rng = np.random.default_rng(seed)
     n = 30
-    pops = {"a": Population("a", n, delta_i=rng.uniform(1 / 4096, 1, n), delta_v=rng.uniform(0, 1, n),
-                            v_th=rng.uniform(0, 3, n), bias=rng.normal(0, 0.3, n)),
-            "b": Population("b", 5, delta_i=1.0, delta_v=0.5, v_th=0.5, bias=0.0)}
-    conns = {"mixed": Connection("mixed", "input", "a", rng.normal(0, weight_scale, (n, 4)),
-                                 bias=rng.normal(0, 1, n)),
-             "exc": Connection("exc", "a", "a", np.abs(rng.normal(0, weight_scale, (n, n)))),
-             "inh": Connection("inh", "a", "b", -np.abs(rng.normal(0, weight_scale, (5, n))))}
-    cal = {"a": {"max_abs_i": 10 * weight_scale, "max_abs_v": 5.0, "spikes": 3},
-           "b": {"max_abs_i": 2.0, "max_abs_v": 1.0, "spikes": 1}}
+    pops = {
+        "a": Population(
+            "a",
+            n,
+            delta_i=rng.uniform(1 / 4096, 1, n),
+            delta_v=rng.uniform(0, 1, n),
+            v_th=rng.uniform(0, 3, n),
+            bias=rng.normal(0, 0.3, n),
+        ),
+        "b": Population("b", 5, delta_i=1.0, delta_v=0.5, v_th=0.5, bias=0.0),
+    }
+    conns = {
+        "mixed": Connection(
+            "mixed", "input", "a", rng.normal(0, weight_scale, (n, 4)), bias=rng.normal(0, 1, n)
+        ),
+        "exc": Connection("exc", "a", "a", np.abs(rng.normal(0, weight_scale, (n, n)))),
+        "inh": Connection("inh", "a", "b", -np.abs(rng.normal(0, weight_scale, (5, n)))),
+    }
+    cal = {
+        "a": {"max_abs_i": 10 * weight_scale, "max_abs_v": 5.0, "spikes": 3},
+        "b": {"max_abs_i": 2.0, "max_abs_v": 1.0, "spikes": 1},
+    }
     q, rep = quantize(pops, conns, cal)
     for p in q.populations.values():
         assert p.du.min() >= 0 and p.du.max() <= 4095 and p.dv.min() >= 0 and p.dv.max() <= 4095
@@ -203,6 +250,7 @@ def test_float_and_integer_spikes_nearly_identical(seed, rec_gain):
 # errors and warnings
 # ------------------------------------------------------------------------------------------------
 
+
 def one_pop(**kw):
     args = {"delta_i": 0.1, "delta_v": 0.1, "v_th": 1.0, "bias": 0.0} | kw
     return {"liq": Population("liq", 3, **args)}
@@ -212,14 +260,25 @@ CAL = {"liq": {"max_abs_i": 1.0, "max_abs_v": 1.0, "spikes": 10}}
 W = {"c": Connection("c", "input", "liq", np.full((3, 2), 0.5))}
 
 
-@pytest.mark.parametrize("kw, text", [
-    ({"delta_i": 0.0}, "population liq: delta_i (0 at neuron 0 (3 neurons)) outside the representable range "
-                       "[1/4096, 1]"),
-    ({"delta_i": [0.1, 1.5, 0.1]}, "population liq: delta_i (1.5 at neuron 1) outside the representable"),
-    ({"delta_i": 1e-5}, "delta_i (1e-05 at neuron 0 (3 neurons)) outside the representable range [1/4096"),
-    ({"delta_v": -0.1}, "population liq: delta_v (-0.1 at neuron 0 (3 neurons)) outside the range [0, 1]"),
-    ({"v_th": [1.0, -2.0, 1.0]}, "population liq: threshold v_th (-2 at neuron 1) is negative"),
-])
+@pytest.mark.parametrize(
+    "kw, text",
+    [
+        (
+            {"delta_i": 0.0},
+            "population liq: delta_i (0 at neuron 0 (3 neurons)) outside the representable range [1/4096, 1]",
+        ),
+        ({"delta_i": [0.1, 1.5, 0.1]}, "population liq: delta_i (1.5 at neuron 1) outside the representable"),
+        (
+            {"delta_i": 1e-5},
+            "delta_i (1e-05 at neuron 0 (3 neurons)) outside the representable range [1/4096",
+        ),
+        (
+            {"delta_v": -0.1},
+            "population liq: delta_v (-0.1 at neuron 0 (3 neurons)) outside the range [0, 1]",
+        ),
+        ({"v_th": [1.0, -2.0, 1.0]}, "population liq: threshold v_th (-2 at neuron 1) is negative"),
+    ],
+)
 def test_unrepresentable_parameters_are_errors(kw, text):
     with pytest.raises(NircError, match=re.escape(text)):
         quantize(one_pop(**kw), W, CAL)
@@ -267,10 +326,16 @@ def test_scale_limits_are_reported():
 # the compiler pass
 # ------------------------------------------------------------------------------------------------
 
+
 def test_quantize_pass_on_a_graph():
     pops, conns, raster = make_network(1)
-    g = Graph(inputs={"input": InputNode("input", raster.shape[1])}, populations=pops, connections=conns,
-              outputs={}, discretization=Discretization(dt=1e-3, steps_per_sample=10))
+    g = Graph(
+        inputs={"input": InputNode("input", raster.shape[1])},
+        populations=pops,
+        connections=conns,
+        outputs={},
+        discretization=Discretization(dt=1e-3, steps_per_sample=10),
+    )
     out = float_run(pops, conns, raster)
     ctx = CompileContext(target="fixedpoint", calibration=calibration_of(pops, out), done={"calibrated"})
     p = Quantize(headroom=2.0)

@@ -66,8 +66,9 @@ class Net(torch.nn.Module):
         import snntorch as snn
 
         self.fc = torch.nn.Linear(N_IN, N)
-        self.lif = snn.RSynaptic(alpha=ALPHA, beta=BETA, reset_mechanism="zero", all_to_all=True,
-                                 linear_features=N)
+        self.lif = snn.RSynaptic(
+            alpha=ALPHA, beta=BETA, reset_mechanism="zero", all_to_all=True, linear_features=N
+        )
 
     def forward(self, x, spk=None, syn=None, mem=None):
         return self.lif(self.fc(x), spk, syn, mem)
@@ -101,8 +102,12 @@ def export(net: Net, nested: bool = False) -> tuple[nir.NIRGraph, str]:
     export_to_nir, extract = snntorch_exporter()
     if export_to_nir is not None and not nested:
         return export_to_nir(net, torch.zeros(N_IN)), "export_to_nir"
-    nodes = {"input": nir.Input(input_type=np.array([N_IN])), "fc": extract(net.fc), "lif": extract(net.lif),
-             "output": nir.Output(output_type=np.array([N]))}
+    nodes = {
+        "input": nir.Input(input_type=np.array([N_IN])),
+        "fc": extract(net.fc),
+        "lif": extract(net.lif),
+        "output": nir.Output(output_type=np.array([N])),
+    }
     edges = [("input", "fc"), ("fc", "lif"), ("lif", "output")]
     return nir.NIRGraph(nodes=nodes, edges=edges), "nested (_extract_snntorch_module)"
 
@@ -135,10 +140,21 @@ def main(argv: list[str] | None = None) -> int:
         nirtorch_version = getattr(nirtorch, "__version__", "?")
     except ImportError:
         nirtorch_version = None
-    meta = {"seed": a.seed, "n_in": N_IN, "n": N, "steps": STEPS, "alpha": ALPHA, "beta": BETA,
-            "input_rate": INPUT_RATE, "form": form, "snntorch": snntorch.__version__, "nir": nir.version,
-            "nirtorch": nirtorch_version, "torch": torch.__version__,
-            "offset": "nirc spikes at t+1 = snnTorch spikes at t"}
+    meta = {
+        "seed": a.seed,
+        "n_in": N_IN,
+        "n": N,
+        "steps": STEPS,
+        "alpha": ALPHA,
+        "beta": BETA,
+        "input_rate": INPUT_RATE,
+        "form": form,
+        "snntorch": snntorch.__version__,
+        "nir": nir.version,
+        "nirtorch": nirtorch_version,
+        "torch": torch.__version__,
+        "offset": "nirc spikes at t+1 = snnTorch spikes at t",
+    }
     npz = out / f"{NAME}_raster.npz"
     fd, tmp = tempfile.mkstemp(suffix=".npz", dir=out)
     os.close(fd)
@@ -149,8 +165,10 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
-    print(f"wrote {out / (NAME + '.nir')} ({form}) and {npz}: {int(spikes.sum())} snnTorch spikes "
-          f"in {STEPS} steps x {N} neurons")
+    print(
+        f"wrote {out / (NAME + '.nir')} ({form}) and {npz}: {int(spikes.sum())} snnTorch spikes "
+        f"in {STEPS} steps x {N} neurons"
+    )
     return 0
 
 

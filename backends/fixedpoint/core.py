@@ -114,8 +114,13 @@ class IntPopulation:
         if int(self.size) < 1:
             raise NircError(f"{owner}: size must be ≥ 1, got {self.size}")
         object.__setattr__(self, "size", int(self.size))
-        for name, (lo, hi) in (("du", DU_RANGE), ("dv", DV_RANGE), ("vth", VTH_RANGE),
-                               ("bias_mant", BIAS_MANT_RANGE), ("bias_exp", BIAS_EXP_RANGE)):
+        for name, (lo, hi) in (
+            ("du", DU_RANGE),
+            ("dv", DV_RANGE),
+            ("vth", VTH_RANGE),
+            ("bias_mant", BIAS_MANT_RANGE),
+            ("bias_exp", BIAS_EXP_RANGE),
+        ):
             object.__setattr__(self, name, _int_vector(owner, name, getattr(self, name), self.size, lo, hi))
         r = self.refractory
         if int(r) != r or r < 0:
@@ -183,11 +188,15 @@ class IntConnection:
         bad = (vals < lo) | (vals > hi)
         if bad.any():
             kind = "mixed-sign" if mode == "mixed" else mode
-            raise NircError(f"{owner}: weight mantissa ({int(vals[bad][0])}) out of the range [{lo}, {hi}] "
-                            f"for {kind} weights")
+            raise NircError(
+                f"{owner}: weight mantissa ({int(vals[bad][0])}) out of the range [{lo}, {hi}] "
+                f"for {kind} weights"
+            )
         if mode == "mixed" and np.any(vals % 2):
-            raise NircError(f"{owner}: mantissas of a mixed-sign connection must be even "
-                            f"(found {int(vals[vals % 2 != 0][0])})")
+            raise NircError(
+                f"{owner}: mantissas of a mixed-sign connection must be even "
+                f"(found {int(vals[vals % 2 != 0][0])})"
+            )
         object.__setattr__(self, "weight", w)
         object.__setattr__(self, "exp", int(e))
         object.__setattr__(self, "bias", bias)
@@ -213,9 +222,12 @@ class IntConnection:
 class IntNetwork:
     """Inputs (raster channels), integer populations and connections, validated together."""
 
-    def __init__(self, inputs: Mapping[str, int],
-                 populations: list[IntPopulation] | Mapping[str, IntPopulation],
-                 connections: list[IntConnection] | Mapping[str, IntConnection]):
+    def __init__(
+        self,
+        inputs: Mapping[str, int],
+        populations: list[IntPopulation] | Mapping[str, IntPopulation],
+        connections: list[IntConnection] | Mapping[str, IntConnection],
+    ):
         pops = list(populations.values()) if isinstance(populations, Mapping) else list(populations)
         conns = list(connections.values()) if isinstance(connections, Mapping) else list(connections)
         self.inputs: dict[str, int] = {k: int(v) for k, v in inputs.items()}
@@ -263,13 +275,15 @@ class IntNetwork:
 # Pure reference: one step, plain int64, no hidden state.
 # ---------------------------------------------------------------------------------------------
 
+
 def _round_toward_zero_shift(x: np.ndarray, shift: int) -> np.ndarray:
     """``sign(x) · (|x| >> shift)``."""
     return np.sign(x) * (np.abs(x) >> shift)
 
 
-def dendrite_accumulate(weight: np.ndarray, exp: int, spikes: np.ndarray, bias: np.ndarray | None = None
-                        ) -> np.ndarray:
+def dendrite_accumulate(
+    weight: np.ndarray, exp: int, spikes: np.ndarray, bias: np.ndarray | None = None
+) -> np.ndarray:
     """One connection's contribution to a[t]: ``acc = W·s (+ b)``, then ``acc << e`` or ``acc >> −e`` (floor).
 
     ``spikes`` are the source's spikes of the previous step (0/1, or integer payloads for graded
@@ -298,8 +312,9 @@ class PopState:
         return cls(z.copy(), z.copy(), z.copy(), z.copy())
 
 
-def cuba_int_step(u: np.ndarray, v: np.ndarray, refr: np.ndarray, a: np.ndarray, pop: IntPopulation
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, int]:
+def cuba_int_step(
+    u: np.ndarray, v: np.ndarray, refr: np.ndarray, a: np.ndarray, pop: IntPopulation
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, int]:
     """One integer CUBA-LIF step (module docstring, steps 2–5) for synaptic input ``a`` = a[t].
 
     Returns ``(u, v, s, refr, wraps, clips)``: new current and voltage, spikes (bool), remaining
@@ -320,8 +335,9 @@ def cuba_int_step(u: np.ndarray, v: np.ndarray, refr: np.ndarray, a: np.ndarray,
     return u, v, s, refr, int(up.sum() + down.sum()), int(clipped.sum())
 
 
-def network_step(net: IntNetwork, state: Mapping[str, PopState], inputs: Mapping[str, np.ndarray]
-                 ) -> tuple[dict[str, PopState], dict[str, np.ndarray], Counters]:
+def network_step(
+    net: IntNetwork, state: Mapping[str, PopState], inputs: Mapping[str, np.ndarray]
+) -> tuple[dict[str, PopState], dict[str, np.ndarray], Counters]:
     """One timestep of the whole network (reference implementation).
 
     Each population integrates ``a[t] = state[P].pending`` (sent at t−1); then every connection
@@ -359,6 +375,7 @@ def network_step(net: IntNetwork, state: Mapping[str, PopState], inputs: Mapping
 # Fast simulator
 # ---------------------------------------------------------------------------------------------
 
+
 def default_core_positions(n_cores: int) -> np.ndarray:
     """Row-major placement of core ids on the smallest square-ish mesh: [n_cores, 2] (x, y)."""
     width = max(1, int(np.ceil(np.sqrt(n_cores))))
@@ -379,12 +396,19 @@ class _Recurrent:
     DENSE_GATHER_FRACTION = 0.2
     SPARSE_GATHER_FRACTION = 0.1
 
-    def __init__(self, w: np.ndarray | sp.csr_matrix, src: slice, dst: slice, exp: int,
-                 bias: np.ndarray | None, sparse: bool | str):
+    def __init__(
+        self,
+        w: np.ndarray | sp.csr_matrix,
+        src: slice,
+        dst: slice,
+        exp: int,
+        bias: np.ndarray | None,
+        sparse: bool | str,
+    ):
         n_dst, n_src = w.shape
         self.src, self.dst, self.n_dst = src, dst, n_dst
         self.floored = exp < 0
-        scale = 2.0 ** exp if self.floored else float(1 << (exp + ACT_SHIFT))
+        scale = 2.0**exp if self.floored else float(1 << (exp + ACT_SHIFT))
         nnz = w.nnz if sp.issparse(w) else int(np.count_nonzero(w))
         density = nnz / max(1, n_dst * n_src)
         large_and_sparse = n_dst * n_src > _DENSE_MAX or (n_dst * n_src >= 1 << 16 and density < 0.08)
@@ -449,21 +473,35 @@ class FixedPointCore:
 
     target = "fixedpoint"
 
-    def __init__(self, net: IntNetwork, cores: Mapping[str, np.ndarray] | None = None,
-                 core_positions: np.ndarray | None = None, sparse: bool | str = "auto", chunk_steps: int = 0):
+    def __init__(
+        self,
+        net: IntNetwork,
+        cores: Mapping[str, np.ndarray] | None = None,
+        core_positions: np.ndarray | None = None,
+        sparse: bool | str = "auto",
+        chunk_steps: int = 0,
+    ):
         self.net = net
         n = net.n_neurons
         pops = net.populations
-        cat = (lambda attr: np.concatenate([getattr(p, attr) for p in pops.values()]).astype(np.float64)) \
-            if pops else (lambda attr: np.zeros(0))
+        cat = (
+            (lambda attr: np.concatenate([getattr(p, attr) for p in pops.values()]).astype(np.float64))
+            if pops
+            else (lambda attr: np.zeros(0))
+        )
         # the two decays stacked so that one multiply + one trunc update u and v together
-        self._decay = np.stack([(DECAY_UNITY - 1 - cat("du")) / DECAY_UNITY,
-                                (DECAY_UNITY - cat("dv")) / DECAY_UNITY])
-        self._bias = np.concatenate([p.bias for p in pops.values()]).astype(np.float64) if pops \
-            else np.zeros(0)
+        self._decay = np.stack(
+            [(DECAY_UNITY - 1 - cat("du")) / DECAY_UNITY, (DECAY_UNITY - cat("dv")) / DECAY_UNITY]
+        )
+        self._bias = (
+            np.concatenate([p.bias for p in pops.values()]).astype(np.float64) if pops else np.zeros(0)
+        )
         self._threshold = cat("vth") * (1 << VTH_SHIFT)
-        self._refr_len = np.concatenate([np.full(p.size, p.refractory) for p in pops.values()]) if pops \
+        self._refr_len = (
+            np.concatenate([np.full(p.size, p.refractory) for p in pops.values()])
+            if pops
             else np.zeros(0, np.int64)
+        )
         self._has_refr = bool(np.any(self._refr_len > 0))
         # chunks small enough for the per-chunk arrays (a[t] for every step) to stay in cache
         self.chunk_steps = int(chunk_steps) if chunk_steps else max(64, min(4096, (1 << 18) // max(1, n)))
@@ -554,8 +592,10 @@ class FixedPointCore:
                     continue
                 nz = self._nonzero[c.name]
                 dst_core = core_of[net.slice(c.dst)]
-                onehot = sp.csr_matrix((np.ones(dst_core.size), (dst_core, np.arange(dst_core.size))),
-                                       shape=(self.n_cores, dst_core.size))
+                onehot = sp.csr_matrix(
+                    (np.ones(dst_core.size), (dst_core, np.arange(dst_core.size))),
+                    shape=(self.n_cores, dst_core.size),
+                )
                 r = (onehot @ nz) != 0
                 reach = r if reach is None else (reach + r) != 0
             if reach is None:
@@ -564,8 +604,10 @@ class FixedPointCore:
             dx = np.abs(pos[reach.row, 0] - pos[own[reach.col], 0])
             dy = np.abs(pos[reach.row, 1] - pos[own[reach.col], 1])
             m = own.size
-            self._hops[src] = (np.bincount(reach.col, weights=dx, minlength=m).astype(np.int64),
-                               np.bincount(reach.col, weights=dy, minlength=m).astype(np.int64))
+            self._hops[src] = (
+                np.bincount(reach.col, weights=dx, minlength=m).astype(np.int64),
+                np.bincount(reach.col, weights=dy, minlength=m).astype(np.int64),
+            )
         # synops per destination neuron, for per-core totals: incoming nonzero pattern per connection
         self._per_neuron = {k: np.zeros(n, dtype=np.int64) for k in ("spikes", "synops_in", "active")}
 
@@ -588,8 +630,12 @@ class FixedPointCore:
         for p in self.net.populations:
             s = self.net.slice(p)
             pending = (self._pending[s] / (1 << ACT_SHIFT)).astype(np.int64)
-            out[p] = PopState(self._x[0, s].astype(np.int64), self._x[1, s].astype(np.int64),
-                              self._refr[s].astype(np.int64), pending)
+            out[p] = PopState(
+                self._x[0, s].astype(np.int64),
+                self._x[1, s].astype(np.int64),
+                self._refr[s].astype(np.int64),
+                pending,
+            )
         return out
 
     def per_core_counters(self) -> dict[str, np.ndarray]:
@@ -632,8 +678,10 @@ class FixedPointCore:
                 r = r.astype(np.uint8)
             if not np.issubdtype(r.dtype, np.integer):
                 if not (np.all(np.isfinite(r)) and np.all(r == np.round(r))):
-                    raise NircError(f"input {name}: the fixed-point target takes integer rasters "
-                                    "(0/1 spikes or integer payloads)")
+                    raise NircError(
+                        f"input {name}: the fixed-point target takes integer rasters "
+                        "(0/1 spikes or integer payloads)"
+                    )
             if t is None:
                 t = r.shape[0]
             elif r.shape[0] != t:
@@ -670,8 +718,9 @@ class FixedPointCore:
                 out[f"v/{p}"] = uv[:, 1, s].astype(np.int64)
         return out
 
-    def _run_chunk(self, rasters: dict[str, np.ndarray], steps: int, spikes: np.ndarray, uv: np.ndarray | None
-                   ) -> None:
+    def _run_chunk(
+        self, rasters: dict[str, np.ndarray], steps: int, spikes: np.ndarray, uv: np.ndarray | None
+    ) -> None:
         net = self.net
         n = net.n_neurons
         c = self.counters
@@ -688,7 +737,7 @@ class FixedPointCore:
             if exp >= 0:
                 acc *= float(1 << (exp + ACT_SHIFT))
             else:
-                acc *= 2.0 ** exp
+                acc *= 2.0**exp
                 np.floor(acc, out=acc)
                 acc *= float(1 << ACT_SHIFT)
             A[1:, dst] += acc

@@ -28,8 +28,10 @@ def int_network(art: Artifact) -> IntNetwork:
     m = art.manifest
     for name, inp in m["inputs"].items():
         if inp.get("kind", "spikes") != "spikes":
-            raise NircError(f"{art.path}: input {name} carries currents ({inp['kind']}, direct encoding); "
-                            "Loihi-1 cores take spikes: train with --encoding delta or rate")
+            raise NircError(
+                f"{art.path}: input {name} carries currents ({inp['kind']}, direct encoding); "
+                "Loihi-1 cores take spikes: train with --encoding delta or rate"
+            )
     pops = []
     for name, p in m["populations"].items():
         b = f"populations/{name}"
@@ -41,22 +43,33 @@ def int_network(art: Artifact) -> IntNetwork:
         w = art.array(f"{b}/weight")
         if w.size > _SPARSE_ENTRIES:
             w = sp.csr_matrix(w)
-        conns.append(IntConnection(name, art.string(f"{b}/src"), art.string(f"{b}/dst"), w,
-                                   int(art.array(f"{b}/exp")), art.arrays.get(f"{b}/bias")))
+        conns.append(
+            IntConnection(
+                name,
+                art.string(f"{b}/src"),
+                art.string(f"{b}/dst"),
+                w,
+                int(art.array(f"{b}/exp")),
+                art.arrays.get(f"{b}/bias"),
+            )
+        )
     return IntNetwork({n: int(i["size"]) for n, i in m["inputs"].items()}, pops, conns)
 
 
 def core_map(art: Artifact) -> tuple[dict[str, np.ndarray] | None, np.ndarray | None]:
     """Core id per neuron and the cores' mesh positions, when the artifact was partitioned."""
-    cores = {p: art.arrays[f"populations/{p}/core"] for p in art.population_names()
-             if f"populations/{p}/core" in art.arrays}
+    cores = {
+        p: art.arrays[f"populations/{p}/core"]
+        for p in art.population_names()
+        if f"populations/{p}/core" in art.arrays
+    }
     info = art.manifest.get("cores") or {}
     pos = np.asarray(info["positions"], dtype=np.int64).reshape(-1, 2) if info.get("positions") else None
     return (cores or None), pos
 
 
 def int8_readout(art: Artifact) -> QuantReadout | None:
-    arrays = {k[len(READOUT_PREFIX):]: v for k, v in art.arrays.items() if k.startswith(READOUT_PREFIX)}
+    arrays = {k[len(READOUT_PREFIX) :]: v for k, v in art.arrays.items() if k.startswith(READOUT_PREFIX)}
     if not arrays:
         return None
     meta = (art.manifest.get("host") or {}).get("readout_int8")
@@ -74,8 +87,10 @@ class FixedPointExecutor:
 
     def __init__(self, art: Artifact, readout: str = "auto", sparse: bool | str = "auto"):
         if art.target != "fixedpoint":
-            raise NircError(f"{art.path}: artifact is for target {art.target!r}, not fixedpoint; "
-                            "compile with --target fixedpoint")
+            raise NircError(
+                f"{art.path}: artifact is for target {art.target!r}, not fixedpoint; "
+                "compile with --target fixedpoint"
+            )
         if readout not in ("auto", "int8", "float"):
             raise NircError(f"fixedpoint: readout must be auto, int8 or float, got {readout!r}")
         self.art = art
@@ -88,8 +103,9 @@ class FixedPointExecutor:
         self.reset_per_sample = bool(host_manifest.get("reset_per_sample", False))
         self.quant_readout = int8_readout(art) if self.host is not None and readout != "float" else None
         if readout == "int8" and self.quant_readout is None:
-            raise NircError(f"{art.path}: artifact has no int8 readout (host/readout_int8); "
-                            "use readout='float'")
+            raise NircError(
+                f"{art.path}: artifact has no int8 readout (host/readout_int8); use readout='float'"
+            )
         self.readout_kind = "int8" if self.quant_readout is not None else "float"
         if self.host is not None and self.quant_readout is not None:
             n_in = self.quant_readout.weight[0].shape[1]
@@ -119,8 +135,9 @@ class FixedPointExecutor:
     def run_raster(self, raster: np.ndarray, record_uv: bool = True) -> dict[str, np.ndarray]:
         """Raster [steps, n_inputs] of 0/1 → ``spikes/<P>`` (bool) and ``u/<P>``, ``v/<P>`` (int)."""
         if len(self.inputs) != 1:
-            raise NircError(f"{self.art.path}: the graph has {len(self.inputs)} inputs; "
-                            "pass one raster per input")
+            raise NircError(
+                f"{self.art.path}: the graph has {len(self.inputs)} inputs; pass one raster per input"
+            )
         name, width = next(iter(self.inputs.items()))
         r = check_raster(raster, width, "spikes", self.art.path)
         return self.core.run({name: r}, record_uv=record_uv)
@@ -170,8 +187,9 @@ class FixedPointExecutor:
         self.counters.host_macs += self.macs_per_sample
         return self.readout(counts, np.asarray(prev_tau, dtype=np.float64)[None])[0]
 
-    def run_dataset(self, x: np.ndarray, prev_tau: np.ndarray, episode: np.ndarray | None = None
-                    ) -> np.ndarray:
+    def run_dataset(
+        self, x: np.ndarray, prev_tau: np.ndarray, episode: np.ndarray | None = None
+    ) -> np.ndarray:
         """Teacher-forced evaluation [N, dof]; the state is reset at the start of every episode."""
         h = self._need_host()
         x = np.asarray(x, dtype=np.float64)

@@ -33,11 +33,14 @@ class OnnxExecutor:
 
     def __init__(self, art: Artifact, threads: int = 1, optimization: str = "all"):
         if art.target not in FLOAT_TARGETS:
-            raise NircError(f"{art.path}: artifact is for target {art.target!r}, not a float target; "
-                            f"compile with --target onnx")
+            raise NircError(
+                f"{art.path}: artifact is for target {art.target!r}, not a float target; "
+                f"compile with --target onnx"
+            )
         if optimization not in _OPT_LEVELS:
-            raise NircError(f"onnx executor: optimization {optimization!r} must be one of "
-                            f"{', '.join(_OPT_LEVELS)}")
+            raise NircError(
+                f"onnx executor: optimization {optimization!r} must be one of {', '.join(_OPT_LEVELS)}"
+            )
         import onnxruntime as ort
 
         if SAMPLE_MODEL not in art.blobs or STEP_MODEL not in art.blobs:
@@ -51,14 +54,16 @@ class OnnxExecutor:
             "disable": ort.GraphOptimizationLevel.ORT_DISABLE_ALL,
             "basic": ort.GraphOptimizationLevel.ORT_ENABLE_BASIC,
             "extended": ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED,
-            "all": ort.GraphOptimizationLevel.ORT_ENABLE_ALL}[optimization]
+            "all": ort.GraphOptimizationLevel.ORT_ENABLE_ALL,
+        }[optimization]
         cpu = ["CPUExecutionProvider"]
         try:
             self._sample = ort.InferenceSession(art.blobs[SAMPLE_MODEL], opts, providers=cpu)
             self._step1 = ort.InferenceSession(art.blobs[STEP_MODEL], opts, providers=cpu)
         except Exception as e:  # a corrupt or foreign blob: say which file
-            raise NircError(f"{art.path}: the ONNX program cannot be loaded by onnxruntime "
-                            f"({type(e).__name__}: {e})") from None
+            raise NircError(
+                f"{art.path}: the ONNX program cannot be loaded by onnxruntime ({type(e).__name__}: {e})"
+            ) from None
         m = art.manifest
         self.steps = int(m["steps_per_sample"])
         self.inputs = {n: int(i["size"]) for n, i in m["inputs"].items()}
@@ -73,9 +78,14 @@ class OnnxExecutor:
         self._conns = []
         for c in art.connection_names():
             b = art.arrays.get(f"connections/{c}/bias")
-            self._conns.append((art.string(f"connections/{c}/src"), art.string(f"connections/{c}/dst"),
-                                (art.array(f"connections/{c}/weight") != 0).astype(np.float64),
-                                None if b is None else np.asarray(b) != 0))
+            self._conns.append(
+                (
+                    art.string(f"connections/{c}/src"),
+                    art.string(f"connections/{c}/dst"),
+                    (art.array(f"connections/{c}/weight") != 0).astype(np.float64),
+                    None if b is None else np.asarray(b) != 0,
+                )
+            )
         self.counters = Counters()
         self.reset()
 
@@ -91,13 +101,17 @@ class OnnxExecutor:
         self.counters = Counters()
 
     # -- program calls ---------------------------------------------------------------------------
-    def _call(self, session, out_names: list[str], rows: dict[str, np.ndarray],
-              prev_tau: np.ndarray | None) -> dict[str, np.ndarray]:
+    def _call(
+        self, session, out_names: list[str], rows: dict[str, np.ndarray], prev_tau: np.ndarray | None
+    ) -> dict[str, np.ndarray]:
         feed: dict[str, Any] = {f"state/{k}": v for k, v in self.state.items()}
         feed.update({f"input/{n}": np.ascontiguousarray(r, dtype=np.float64) for n, r in rows.items()})
         if session is self._sample and "prev_tau" in self._sample_in:
-            feed["prev_tau"] = np.zeros(self.host.dof) if prev_tau is None else \
-                np.ascontiguousarray(prev_tau, dtype=np.float64)
+            feed["prev_tau"] = (
+                np.zeros(self.host.dof)
+                if prev_tau is None
+                else np.ascontiguousarray(prev_tau, dtype=np.float64)
+            )
         res = dict(zip(out_names, session.run(out_names, feed), strict=True))
         for k in self.state:
             self.state[k] = res[f"next/{k}"]
@@ -113,16 +127,23 @@ class OnnxExecutor:
             whole = steps - k >= T
             n = T if whole else 1
             session, names = (self._sample, self._sample_out) if whole else (self._step1, self._step_out)
-            res = self._call(session, names, {s: r[k:k + n] for s, r in rasters.items()}, None)
+            res = self._call(session, names, {s: r[k : k + n] for s, r in rasters.items()}, None)
             for p in self.populations:
                 chunks[p].append(res[f"spikes/{p}"])
             k += n
-        return {p: (np.concatenate(c) if c else np.zeros((0, self.populations[p]), dtype=bool))
-                for p, c in chunks.items()}
+        return {
+            p: (np.concatenate(c) if c else np.zeros((0, self.populations[p]), dtype=bool))
+            for p, c in chunks.items()
+        }
 
     # -- counting ---------------------------------------------------------------------------------
-    def _count(self, rasters: dict[str, np.ndarray], spikes: dict[str, np.ndarray],
-               last: dict[str, np.ndarray], t0: int) -> None:
+    def _count(
+        self,
+        rasters: dict[str, np.ndarray],
+        spikes: dict[str, np.ndarray],
+        last: dict[str, np.ndarray],
+        t0: int,
+    ) -> None:
         """Event counts of one run (DESIGN §4), from its input rows, its spikes and the state before it."""
         c = self.counters
         steps = len(next(iter(rasters.values())))
@@ -157,8 +178,9 @@ class OnnxExecutor:
     def run_raster(self, raster: np.ndarray) -> dict[str, np.ndarray]:
         """Spiking part on a [steps, inputs] raster of any length: ``{"spikes/<P>": bool [steps, n]}``."""
         if len(self.inputs) != 1:
-            raise NircError(f"{self.art.path}: the graph has {len(self.inputs)} inputs; "
-                            "pass one raster per input")
+            raise NircError(
+                f"{self.art.path}: the graph has {len(self.inputs)} inputs; pass one raster per input"
+            )
         name, width = next(iter(self.inputs.items()))
         r = check_raster(raster, width, self.art.manifest["inputs"][name]["kind"], self.art.path)
         rasters = {name: np.asarray(r, dtype=np.float64)}
@@ -174,8 +196,9 @@ class OnnxExecutor:
             raise NircError(f"{self.art.path}: artifact has no host program; only `nirc sim` can run it")
         return self.host
 
-    def _samples(self, x_raw: np.ndarray, prev_tau: np.ndarray,
-                 readout: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    def _samples(
+        self, x_raw: np.ndarray, prev_tau: np.ndarray, readout: bool = True
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Torque [N, dof] and counts [N, n] for N consecutive samples (state carries over).
 
         ``readout=False``: only the counts are wanted; the program still evaluates the readout
@@ -193,7 +216,7 @@ class OnnxExecutor:
         counts = np.zeros((len(x_raw), self.populations[h.window]))
         spikes: dict[str, list[np.ndarray]] = {p: [] for p in self.populations}
         for k in range(len(x_raw)):
-            res = self._call(self._sample, self._sample_out, {name: raster[k * T:(k + 1) * T]}, prev_tau[k])
+            res = self._call(self._sample, self._sample_out, {name: raster[k * T : (k + 1) * T]}, prev_tau[k])
             tau[k], counts[k] = res["torque"], res["counts"]
             for p in self.populations:
                 spikes[p].append(res[f"spikes/{p}"])
@@ -215,8 +238,9 @@ class OnnxExecutor:
         """One control sample: raw x [3·dof] and previous torque [dof] → torque [dof]."""
         return self._samples(np.asarray(x)[None], np.asarray(prev_tau)[None])[0][0]
 
-    def run_dataset(self, x: np.ndarray, prev_tau: np.ndarray,
-                    episode: np.ndarray | None = None) -> np.ndarray:
+    def run_dataset(
+        self, x: np.ndarray, prev_tau: np.ndarray, episode: np.ndarray | None = None
+    ) -> np.ndarray:
         """Teacher-forced torque [N, dof]; the state and the encoder restart at every episode."""
         self._need_host()
         x = np.atleast_2d(np.asarray(x, dtype=np.float64))

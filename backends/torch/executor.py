@@ -123,11 +123,19 @@ class TorchExecutor:
 
     target = "torch"
 
-    def __init__(self, art: Artifact, dtype: str | torch.dtype = "float32", device: str | None = None,
-                 count_events: bool = True, max_bytes: int | None = None):
+    def __init__(
+        self,
+        art: Artifact,
+        dtype: str | torch.dtype = "float32",
+        device: str | None = None,
+        count_events: bool = True,
+        max_bytes: int | None = None,
+    ):
         if art.target not in FLOAT_TARGETS:
-            raise NircError(f"{art.path}: artifact is for target {art.target!r}, not a float target; "
-                            f"compile with --target torch")
+            raise NircError(
+                f"{art.path}: artifact is for target {art.target!r}, not a float target; "
+                f"compile with --target torch"
+            )
         if isinstance(dtype, str):
             if dtype not in DTYPES:
                 raise NircError(f"torch executor: dtype {dtype!r} must be one of {', '.join(DTYPES)}")
@@ -161,9 +169,13 @@ class TorchExecutor:
 
     def _pop(self, name: str, info: dict) -> _Pop:
         b = f"populations/{name}"
-        params = LIFParams(self._t(self.art.array(f"{b}/delta_i")), self._t(self.art.array(f"{b}/delta_v")),
-                           self._t(self.art.array(f"{b}/v_th")), self._t(self.art.array(f"{b}/bias")),
-                           int(info["refractory"]))
+        params = LIFParams(
+            self._t(self.art.array(f"{b}/delta_i")),
+            self._t(self.art.array(f"{b}/delta_v")),
+            self._t(self.art.array(f"{b}/v_th")),
+            self._t(self.art.array(f"{b}/bias")),
+            int(info["refractory"]),
+        )
         return _Pop(name, int(info["size"]), params)
 
     def _conn(self, c: str) -> _Conn:
@@ -171,10 +183,15 @@ class TorchExecutor:
         b = self.art.arrays.get(f"connections/{c}/bias")
         # (w != 0) is 0/1: exact in float32 sums up to 2^24 presynaptic sources
         mask = self._t((w != 0).T.astype(np.float64)) if self.count_events else None
-        return _Conn(c, self.art.string(f"connections/{c}/src"), self.art.string(f"connections/{c}/dst"),
-                     self._t(np.ascontiguousarray(w.T)), mask,
-                     None if b is None else self._t(b),
-                     None if b is None else self._t(np.asarray(b) != 0, torch.bool))
+        return _Conn(
+            c,
+            self.art.string(f"connections/{c}/src"),
+            self.art.string(f"connections/{c}/dst"),
+            self._t(np.ascontiguousarray(w.T)),
+            mask,
+            None if b is None else self._t(b),
+            None if b is None else self._t(np.asarray(b) != 0, torch.bool),
+        )
 
     def _initial_state(self, batch: int) -> _State:
         z = {p.name: torch.zeros(batch, p.size, dtype=self.dtype, device=self.device) for p in self.pops}
@@ -182,11 +199,21 @@ class TorchExecutor:
             batch=batch,
             i={k: v.clone() for k, v in z.items()},
             v={k: v.clone() for k, v in z.items()},
-            refr={p.name: (torch.zeros(batch, p.size, dtype=torch.int64, device=self.device)
-                           if p.params.refractory > 0 else None) for p in self.pops},
-            last={**{n: torch.zeros(batch, s, dtype=self.dtype, device=self.device)
-                     for n, s in self.inputs.items()},
-                  **{k: v.clone() for k, v in z.items()}},
+            refr={
+                p.name: (
+                    torch.zeros(batch, p.size, dtype=torch.int64, device=self.device)
+                    if p.params.refractory > 0
+                    else None
+                )
+                for p in self.pops
+            },
+            last={
+                **{
+                    n: torch.zeros(batch, s, dtype=self.dtype, device=self.device)
+                    for n, s in self.inputs.items()
+                },
+                **{k: v.clone() for k, v in z.items()},
+            },
         )
 
     # -- state -----------------------------------------------------------------------------------
@@ -206,8 +233,10 @@ class TorchExecutor:
         if st is None or (st.batch != batch and st.t == 0):
             st = self.batch_state = self._initial_state(batch)
         elif st.batch != batch:
-            raise NircError(f"torch executor: the batch holds {st.batch} streams, this call passes {batch}; "
-                            "call reset() before changing the batch size")
+            raise NircError(
+                f"torch executor: the batch holds {st.batch} streams, this call passes {batch}; "
+                "call reset() before changing the batch size"
+            )
         return st
 
     # -- memory ----------------------------------------------------------------------------------
@@ -225,8 +254,9 @@ class TorchExecutor:
 
     def _check_memory(self, batch: int, steps: int) -> None:
         need = self.bytes_needed(batch, steps)
-        limit = self.max_bytes if self.max_bytes is not None else \
-            int(_free_bytes(self.device) * MEMORY_FRACTION)
+        limit = (
+            self.max_bytes if self.max_bytes is not None else int(_free_bytes(self.device) * MEMORY_FRACTION)
+        )
         if need > limit:
             per_stream = max(1, self.bytes_needed(1, steps))
             most = max(0, limit // per_stream)
@@ -234,7 +264,8 @@ class TorchExecutor:
             raise NircError(
                 f"torch executor: a batch of {batch} streams x {steps} steps x {n} neurons needs about "
                 f"{need / 2**30:.3g} GiB, more than the {limit / 2**30:.3g} GiB available on {self.device}; "
-                f"pass at most {most} streams per call (or fewer steps)")
+                f"pass at most {most} streams per call (or fewer steps)"
+            )
 
     # -- the network -----------------------------------------------------------------------------
     def _run(self, st: _State, x: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -250,8 +281,9 @@ class TorchExecutor:
         last_before = dict(st.last) if self.count_events else {}
         t0 = st.t
         # input-driven currents for all steps at once: row t holds W·x[t−1] (one-step delay)
-        drive = {p.name: torch.zeros(B, steps, p.size, dtype=self.dtype, device=self.device)
-                 for p in self.pops}
+        drive = {
+            p.name: torch.zeros(B, steps, p.size, dtype=self.dtype, device=self.device) for p in self.pops
+        }
         tsteps = torch.arange(t0, t0 + steps, device=self.device)
         prev_in = {n: torch.cat([st.last[n][:, None], r[:, :-1]], dim=1) for n, r in x.items()}
         for c in self.conns:
@@ -280,8 +312,14 @@ class TorchExecutor:
             self._count(x, out, last_before, t0, B)
         return out
 
-    def _count(self, x: dict[str, torch.Tensor], out: dict[str, torch.Tensor], last: dict[str, torch.Tensor],
-               t0: int, B: int) -> None:
+    def _count(
+        self,
+        x: dict[str, torch.Tensor],
+        out: dict[str, torch.Tensor],
+        last: dict[str, torch.Tensor],
+        t0: int,
+        B: int,
+    ) -> None:
         """Event counts (DESIGN §4) with the numpy reference's rules, summed over the B streams."""
         c = self.counters
         steps = next(iter(x.values())).shape[1]
@@ -291,8 +329,9 @@ class TorchExecutor:
             c.input_spikes += int(per.sum())
             c.synops += int(per @ self._fanout[n])
         seq = {**{n: (r != 0) for n, r in x.items()}, **out}
-        received = {p.name: torch.zeros(B, steps, p.size, dtype=torch.bool, device=self.device)
-                    for p in self.pops}
+        received = {
+            p.name: torch.zeros(B, steps, p.size, dtype=torch.bool, device=self.device) for p in self.pops
+        }
         tsteps = torch.arange(t0, t0 + steps, device=self.device)
         for k in self.conns:
             prev = torch.cat([(last[k.src] != 0)[:, None], seq[k.src][:, :-1]], dim=1).to(self.dtype)
@@ -313,8 +352,9 @@ class TorchExecutor:
     # -- inputs ----------------------------------------------------------------------------------
     def _single_input(self) -> tuple[str, int, str]:
         if len(self.inputs) != 1:
-            raise NircError(f"{self.art.path}: the graph has {len(self.inputs)} inputs; "
-                            "pass one raster per input")
+            raise NircError(
+                f"{self.art.path}: the graph has {len(self.inputs)} inputs; pass one raster per input"
+            )
         name, width = next(iter(self.inputs.items()))
         return name, width, self.art.manifest["inputs"][name]["kind"]
 
@@ -323,8 +363,9 @@ class TorchExecutor:
         name, width, kind = self._single_input()
         shape = tuple(rasters.shape) if hasattr(rasters, "shape") else np.shape(rasters)
         if len(shape) != 3 or shape[2] != width:
-            raise NircError(f"{self.art.path}: raster batch has shape {shape}, "
-                            f"expected [batch, steps, {width}]")
+            raise NircError(
+                f"{self.art.path}: raster batch has shape {shape}, expected [batch, steps, {width}]"
+            )
         self._check_memory(shape[0], shape[1])
         if isinstance(rasters, torch.Tensor):
             r = rasters.to(self.device)
@@ -366,8 +407,9 @@ class TorchExecutor:
         self.counters.host_macs += h.macs_per_sample
         return h.readout(counts, np.asarray(prev_tau, dtype=np.float64)[None])[0]
 
-    def run_dataset(self, x: np.ndarray, prev_tau: np.ndarray,
-                    episode: np.ndarray | None = None) -> np.ndarray:
+    def run_dataset(
+        self, x: np.ndarray, prev_tau: np.ndarray, episode: np.ndarray | None = None
+    ) -> np.ndarray:
         """Teacher-forced torque [N, dof]; the state and the encoder restart at every episode."""
         h = self._need_host()
         x = np.atleast_2d(np.asarray(x, dtype=np.float64))
@@ -402,9 +444,11 @@ class TorchExecutor:
         h = self._need_host()
         x = np.asarray(x_raw, dtype=np.float64)
         if x.ndim != 3 or x.shape[2] != len(h.x_mean):
-            raise NircError(f"the model expects samples [batch, N, {len(h.x_mean)}] "
-                            f"(q, q̇, q̈ for {h.dof} joints), "
-                            f"got shape {x.shape}")
+            raise NircError(
+                f"the model expects samples [batch, N, {len(h.x_mean)}] "
+                f"(q, q̇, q̈ for {h.dof} joints), "
+                f"got shape {x.shape}"
+            )
         B, N = x.shape[:2]
         self._check_memory(B, N * h.steps)
         st = self._batch_state(B)
@@ -423,8 +467,10 @@ class TorchExecutor:
         x = np.asarray(x, dtype=np.float64)
         prev_tau = np.asarray(prev_tau, dtype=np.float64)
         if x.ndim != 2 or prev_tau.shape != (len(x), h.dof):
-            raise NircError(f"step_batch: x must be [batch, {len(h.x_mean)}] and prev_tau [batch, {h.dof}], "
-                            f"got {x.shape} and {prev_tau.shape}")
+            raise NircError(
+                f"step_batch: x must be [batch, {len(h.x_mean)}] and prev_tau [batch, {h.dof}], "
+                f"got {x.shape} and {prev_tau.shape}"
+            )
         counts = self.counts_batch(x[:, None])[:, 0]
         self.counters.samples += len(x)
         self.counters.host_macs += h.macs_per_sample * len(x)

@@ -44,9 +44,19 @@ ENCODINGS = ("delta", "direct", "rate")
 # Row names of the accuracy table, in display order. The tests look for exactly these names.
 LSM_PREV = "LSM (prev torque)"
 LSM_NOPREV = "LSM (no prev torque)"
-ROWS = (LSM_PREV, LSM_NOPREV, "MLP (prev torque)", "MLP (no prev torque)", "PC-ESN (prev torque)",
-        "PC-ESN (no prev torque)", "LSTM (prev torque)", "LSTM (no prev torque)", "persistence",
-        "extrapolation", "nominal RNEA")
+ROWS = (
+    LSM_PREV,
+    LSM_NOPREV,
+    "MLP (prev torque)",
+    "MLP (no prev torque)",
+    "PC-ESN (prev torque)",
+    "PC-ESN (no prev torque)",
+    "LSTM (prev torque)",
+    "LSTM (no prev torque)",
+    "persistence",
+    "extrapolation",
+    "nominal RNEA",
+)
 TRIVIAL = ("persistence", "extrapolation")
 
 DATASETS = {  # key -> (title, kind)
@@ -78,12 +88,32 @@ class Plan:
 def plan_for(quick: bool) -> Plan:
     """The run sizes: tiny everything for ``--quick``, the paper's sizes otherwise."""
     if quick:
-        return Plan(quick=True, sim_samples=1500, lsm_neurons=100, lsm_epochs=25, mlp_epochs=40,
-                    lstm_epochs=4, lstm_stride=1, pso_particles=(2, 3), pso_iterations=2, pso_epochs=10,
-                    pso_neurons=(100, 110))
-    return Plan(quick=False, sim_samples=None, lsm_neurons=None, lsm_epochs=None,
-                mlp_epochs=300, lstm_epochs=8, lstm_stride=1, pso_particles=(4, 8, 12), pso_iterations=8,
-                pso_epochs=None, pso_neurons=None)
+        return Plan(
+            quick=True,
+            sim_samples=1500,
+            lsm_neurons=100,
+            lsm_epochs=25,
+            mlp_epochs=40,
+            lstm_epochs=4,
+            lstm_stride=1,
+            pso_particles=(2, 3),
+            pso_iterations=2,
+            pso_epochs=10,
+            pso_neurons=(100, 110),
+        )
+    return Plan(
+        quick=False,
+        sim_samples=None,
+        lsm_neurons=None,
+        lsm_epochs=None,
+        mlp_epochs=300,
+        lstm_epochs=8,
+        lstm_stride=1,
+        pso_particles=(4, 8, 12),
+        pso_iterations=8,
+        pso_epochs=None,
+        pso_neurons=None,
+    )
 
 
 class Progress:
@@ -110,9 +140,17 @@ def dataset_info(ds: Dataset) -> dict:
     """What the report says about a dataset: source, sizes, split, joints."""
     from nirc.metrics import test_indices
 
-    return {"plant": ds.plant, "source": ds.meta.get("source", ""), "samples": ds.n,
-            "train_end": ds.train_end, "test_samples": int(len(test_indices(ds))), "dof": ds.dof,
-            "joints": ds.joints, "episodes": int(len(ds.episode_starts())), "dt": ds.dt}
+    return {
+        "plant": ds.plant,
+        "source": ds.meta.get("source", ""),
+        "samples": ds.n,
+        "train_end": ds.train_end,
+        "test_samples": int(len(test_indices(ds))),
+        "dof": ds.dof,
+        "joints": ds.joints,
+        "episodes": int(len(ds.episode_starts())),
+        "dt": ds.dt,
+    }
 
 
 def load_datasets(plants: tuple[str, ...], plan: Plan, seed: int, log: Progress) -> dict[str, dict]:
@@ -145,8 +183,9 @@ def load_datasets(plants: tuple[str, ...], plan: Plan, seed: int, log: Progress)
 
 
 # ---------------------------------------------------------------- models
-def lsm_config(plan: Plan, seed: int, prev_torque: bool = True, encoding: str = "delta",
-               epochs: int | None = None) -> TrainConfig:
+def lsm_config(
+    plan: Plan, seed: int, prev_torque: bool = True, encoding: str = "delta", epochs: int | None = None
+) -> TrainConfig:
     """TrainConfig of the run: the training defaults, sized by the plan (liquid size, epochs)."""
     from models.lsm import TrainConfig
 
@@ -154,8 +193,14 @@ def lsm_config(plan: Plan, seed: int, prev_torque: bool = True, encoding: str = 
     liquid = replace(base.liquid, seed=seed)
     if plan.lsm_neurons is not None:
         liquid = replace(liquid, neurons=plan.lsm_neurons)
-    cfg = replace(base, encoding=encoding, liquid=liquid, seed=seed, prev_torque=prev_torque,
-                  residual=base.residual and prev_torque)
+    cfg = replace(
+        base,
+        encoding=encoding,
+        liquid=liquid,
+        seed=seed,
+        prev_torque=prev_torque,
+        residual=base.residual and prev_torque,
+    )
     ep = epochs if epochs is not None else plan.lsm_epochs
     return replace(cfg, epochs=ep) if ep is not None else cfg
 
@@ -175,11 +220,23 @@ def score_lsm(ds: Dataset, cfg: TrainConfig, progress: bool = True) -> dict:
     art = compile_graph(model_to_graph(model), "numpy", calibration_raster=calibration_raster(model, ds))
     r = evaluate(art, ds)
     h = model["history"]
-    return {"nmse": r["nmse"], "nmse_mean": r["nmse_mean"], "train_seconds": float(h["train_seconds"]),
-            "val_nmse_mean": float(h["val_nmse_mean"]), "spikes_per_sample": float(r["spikes_per_sample"]),
-            "config": {"encoding": cfg.encoding, "neurons": cfg.liquid.neurons, "steps": cfg.steps,
-                       "epochs": cfg.epochs, "prev_torque": cfg.prev_torque, "residual": cfg.residual,
-                       "best_epoch": h.get("best_epoch"), "seed": cfg.seed}}
+    return {
+        "nmse": r["nmse"],
+        "nmse_mean": r["nmse_mean"],
+        "train_seconds": float(h["train_seconds"]),
+        "val_nmse_mean": float(h["val_nmse_mean"]),
+        "spikes_per_sample": float(r["spikes_per_sample"]),
+        "config": {
+            "encoding": cfg.encoding,
+            "neurons": cfg.liquid.neurons,
+            "steps": cfg.steps,
+            "epochs": cfg.epochs,
+            "prev_torque": cfg.prev_torque,
+            "residual": cfg.residual,
+            "best_epoch": h.get("best_epoch"),
+            "seed": cfg.seed,
+        },
+    }
 
 
 def _learned(fn: Callable, ds: Dataset, **kw: Any) -> dict:
@@ -202,12 +259,22 @@ def accuracy_rows(ds: Dataset, plan: Plan, seed: int, log: Progress, name: str) 
     for pt in (True, False):
         sfx = "prev torque" if pt else "no prev torque"
         jobs += [
-            (f"MLP ({sfx})", lambda pt=pt: _learned(mlp_baseline, ds, prev_torque=pt, epochs=plan.mlp_epochs,
-                                                    seed=seed)),
+            (
+                f"MLP ({sfx})",
+                lambda pt=pt: _learned(mlp_baseline, ds, prev_torque=pt, epochs=plan.mlp_epochs, seed=seed),
+            ),
             (f"PC-ESN ({sfx})", lambda pt=pt: _learned(esn_baseline, ds, prev_torque=pt, seed=seed)),
-            (f"LSTM ({sfx})", lambda pt=pt: _learned(lstm_baseline, ds, prev_torque=pt,
-                                                     epochs=plan.lstm_epochs, stride=plan.lstm_stride,
-                                                     seed=seed)),
+            (
+                f"LSTM ({sfx})",
+                lambda pt=pt: _learned(
+                    lstm_baseline,
+                    ds,
+                    prev_torque=pt,
+                    epochs=plan.lstm_epochs,
+                    stride=plan.lstm_stride,
+                    seed=seed,
+                ),
+            ),
         ]
     rows: dict[str, dict] = {}
     for row, job in jobs:
@@ -216,17 +283,26 @@ def accuracy_rows(ds: Dataset, plan: Plan, seed: int, log: Progress, name: str) 
         except NircError as e:  # reported in the table, never dropped silently
             rows[row] = {"reason": f"failed: {e}"}
         r = rows[row]
-        log.step(f"{name}: {row}: " + (f"test nMSE {r['nmse_mean']:.5f} ({r['train_seconds']:.1f} s)"
-                                       if "nmse_mean" in r else r["reason"]))
+        log.step(
+            f"{name}: {row}: "
+            + (
+                f"test nMSE {r['nmse_mean']:.5f} ({r['train_seconds']:.1f} s)"
+                if "nmse_mean" in r
+                else r["reason"]
+            )
+        )
     rnea = nominal_rnea_for(ds)
     base = baseline_table(ds, rnea)
     rows["persistence"] = base["persistence"]
     rows["extrapolation"] = base["extrapolation"]
     rows["nominal RNEA"] = base.get("nominal_rnea") or {
-        "reason": "not available: no nominal robot model for this recording"}
-    log.step(f"{name}: baselines: persistence {base['persistence']['nmse_mean']:.5f}, extrapolation "
-             f"{base['extrapolation']['nmse_mean']:.5f}"
-             + (f", nominal RNEA {base['nominal_rnea']['nmse_mean']:.5f}" if "nominal_rnea" in base else ""))
+        "reason": "not available: no nominal robot model for this recording"
+    }
+    log.step(
+        f"{name}: baselines: persistence {base['persistence']['nmse_mean']:.5f}, extrapolation "
+        f"{base['extrapolation']['nmse_mean']:.5f}"
+        + (f", nominal RNEA {base['nominal_rnea']['nmse_mean']:.5f}" if "nominal_rnea" in base else "")
+    )
     return {r: rows[r] for r in ROWS}
 
 
@@ -249,8 +325,9 @@ def verdict(rows: dict[str, dict]) -> dict:
     return out
 
 
-def encoding_table(datasets: dict[str, dict], accuracy: dict[str, dict], plan: Plan, seed: int,
-                   log: Progress) -> dict[str, dict]:
+def encoding_table(
+    datasets: dict[str, dict], accuracy: dict[str, dict], plan: Plan, seed: int, log: Progress
+) -> dict[str, dict]:
     """``{plant: {encoding: {"prev torque": row, "no prev torque": row}}}``.
 
     The delta rows are the accuracy table's LSM rows (same config and seed, so the same model).
@@ -273,8 +350,10 @@ def encoding_table(datasets: dict[str, dict], accuracy: dict[str, dict], plan: P
                 except NircError as e:
                     out[key][enc][sfx] = {"reason": f"failed: {e}"}
                 r = out[key][enc][sfx]
-                log.step(f"{key}: {enc} encoding, {sfx}: " +
-                         (f"test nMSE {r['nmse_mean']:.5f}" if "nmse_mean" in r else r["reason"]))
+                log.step(
+                    f"{key}: {enc} encoding, {sfx}: "
+                    + (f"test nMSE {r['nmse_mean']:.5f}" if "nmse_mean" in r else r["reason"])
+                )
     return out
 
 
@@ -287,15 +366,37 @@ def pso_curves(ds: Dataset, key: str, plan: Plan, seed: int, log: Progress) -> d
     runs = []
     for n in plan.pso_particles:
         workers = max(1, min(n, os.cpu_count() or 1))
-        _, hist = pso_search(ds, base, particles=n, iterations=plan.pso_iterations, workers=workers,
-                             seed=seed, bounds=bounds, progress=True)
-        runs.append({"particles": n, "iterations": plan.pso_iterations,
-                     "best_so_far": list(hist["best_so_far"]), "best_cost": hist["best_cost"],
-                     "best_liquid": hist["best_liquid"], "seconds": hist["seconds"], "workers": workers})
-        log.step(f"{key}: PSO with {n} particles × {plan.pso_iterations} iterations: best validation nMSE "
-                 f"{hist['best_cost']:.5f} ({hist['seconds']:.1f} s)")
-    return {"dataset": key, "epochs": base.epochs, "neurons_range": list(plan.pso_neurons or (100, 512)),
-            "runs": runs}
+        _, hist = pso_search(
+            ds,
+            base,
+            particles=n,
+            iterations=plan.pso_iterations,
+            workers=workers,
+            seed=seed,
+            bounds=bounds,
+            progress=True,
+        )
+        runs.append(
+            {
+                "particles": n,
+                "iterations": plan.pso_iterations,
+                "best_so_far": list(hist["best_so_far"]),
+                "best_cost": hist["best_cost"],
+                "best_liquid": hist["best_liquid"],
+                "seconds": hist["seconds"],
+                "workers": workers,
+            }
+        )
+        log.step(
+            f"{key}: PSO with {n} particles × {plan.pso_iterations} iterations: best validation nMSE "
+            f"{hist['best_cost']:.5f} ({hist['seconds']:.1f} s)"
+        )
+    return {
+        "dataset": key,
+        "epochs": base.epochs,
+        "neurons_range": list(plan.pso_neurons or (100, 512)),
+        "runs": runs,
+    }
 
 
 # ---------------------------------------------------------------- figures (matplotlib, no pyplot state)
@@ -323,8 +424,15 @@ def plot_accuracy(title: str, joints: list[str], rows: dict[str, dict], path: Pa
     for i, n in enumerate(names):
         vals = [*rows[n]["nmse"], rows[n]["nmse_mean"]]
         # one colour per model across all figures; the LSM bars outlined
-        ax.bar(x - 0.425 + (i + 0.5) * width, np.maximum(vals, 1e-12), width, label=n,
-               color=cmap(ROWS.index(n)), edgecolor="black" if n.startswith("LSM") else "none", linewidth=0.6)
+        ax.bar(
+            x - 0.425 + (i + 0.5) * width,
+            np.maximum(vals, 1e-12),
+            width,
+            label=n,
+            color=cmap(ROWS.index(n)),
+            edgecolor="black" if n.startswith("LSM") else "none",
+            linewidth=0.6,
+        )
     ax.set_yscale("log")  # nMSE spans orders of magnitude between persistence and state-only models
     ax.set_xticks(x, groups, rotation=30, ha="right", fontsize=8)
     ax.set_ylabel("test nMSE (log)")
@@ -399,7 +507,7 @@ MODELS_TEXT = (
     "LSTM on the raw state (q, q̇, q̈) with and without it; persistence (τ[k−1]), linear extrapolation "
     "(2τ[k−1] − τ[k−2]) and the nominal rigid-body model (RNEA on the plant's nominal parameters, "
     "simulated plants only). The prev-torque variants of the learned models predict the residual "
-    "τ[k] − τ[k−1], as the LSM's readout does. \"The best trivial baseline\" is the better of "
+    'τ[k] − τ[k−1], as the LSM\'s readout does. "The best trivial baseline" is the better of '
     "persistence and extrapolation."
 )
 QUICK_TEXT = (
@@ -448,9 +556,11 @@ def accuracy_markdown(entry: dict) -> list[str]:
     t, tn = v["best_trivial"], _f(v["best_trivial_nmse"])
     if "lsm_nmse" in v:
         does = "**beats**" if v["lsm_beats_best_trivial"] else "does **not** beat"
-        lines.append(f"- LSM vs the best trivial baseline: the LSM (prev torque) reaches mean nMSE "
-                     f"{_f(v['lsm_nmse'])}, the best trivial baseline ({t}) {tn}: the LSM {does} it "
-                     f"(ratio {v['lsm_ratio_to_best_trivial']:.4f}).")
+        lines.append(
+            f"- LSM vs the best trivial baseline: the LSM (prev torque) reaches mean nMSE "
+            f"{_f(v['lsm_nmse'])}, the best trivial baseline ({t}) {tn}: the LSM {does} it "
+            f"(ratio {v['lsm_ratio_to_best_trivial']:.4f})."
+        )
     else:
         lines.append(f"- The LSM could not be scored here (see its row); best trivial baseline: {t} {tn}.")
     best = f"- Best model overall: **{v['best_overall']}** (mean nMSE {_f(v['best_overall_nmse'])})"
@@ -462,9 +572,13 @@ def accuracy_markdown(entry: dict) -> list[str]:
 
 def _encoding_markdown(enc: dict) -> list[str]:
     """Table II: one row per (plant, readout variant), one column per encoding."""
-    L = ["LSM test nMSE (mean over joints) with delta, direct and rate encoding; same liquid, seed "
-         "and readout otherwise.", "", "| dataset | readout | delta | direct | rate | best |",
-         "|---|---|---|---|---|---|"]
+    L = [
+        "LSM test nMSE (mean over joints) with delta, direct and rate encoding; same liquid, seed "
+        "and readout otherwise.",
+        "",
+        "| dataset | readout | delta | direct | rate | best |",
+        "|---|---|---|---|---|---|",
+    ]
     for p, by_enc in enc.items():
         for sfx in ("prev torque", "no prev torque"):
             vals = {e: by_enc[e][sfx].get("nmse_mean", math.nan) for e in ENCODINGS}
@@ -478,14 +592,18 @@ def _encoding_markdown(enc: dict) -> list[str]:
 def _pso_markdown(pso: dict) -> list[str]:
     """Fig. 9 as a table: the best-so-far curve and the best liquid of each particle count."""
     lo, hi = pso["neurons_range"]
-    L = [f"On {DATASETS[pso['dataset']][0]}; objective: validation nMSE on the tail of the training "
-         f"split (LSM with {pso['epochs']} readout epochs, n ∈ [{lo}, {hi}] and the paper's Table I "
-         "ranges otherwise).", "",
-         "| particles | iterations | best validation nMSE per iteration | best liquid | s |",
-         "|---|---|---|---|---|"]
+    L = [
+        f"On {DATASETS[pso['dataset']][0]}; objective: validation nMSE on the tail of the training "
+        f"split (LSM with {pso['epochs']} readout epochs, n ∈ [{lo}, {hi}] and the paper's Table I "
+        "ranges otherwise).",
+        "",
+        "| particles | iterations | best validation nMSE per iteration | best liquid | s |",
+        "|---|---|---|---|---|",
+    ]
     for r in pso["runs"]:
-        liq = ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
-                        for k, v in r["best_liquid"].items())
+        liq = ", ".join(
+            f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in r["best_liquid"].items()
+        )
         curve = " → ".join(_f(c) for c in r["best_so_far"])
         L.append(f"| {r['particles']} | {r['iterations']} | {curve} | {liq} | {r['seconds']:.0f} |")
     return L
@@ -495,10 +613,12 @@ def report_markdown(res: dict) -> str:
     """The whole ``report.md``: the three experiments, their figures and the measured verdicts."""
     quick = res["plan"]["quick"]
     L: list[str] = ["# nirc reproduce: the paper's experiments", ""]
-    L.append(f"Mode: **{'quick' if quick else 'full'}**, seed {res['seed']}, simulated plants: "
-             f"{', '.join(res['plants'])}; run took {res['seconds']:.0f} s. Every number below was "
-             "measured in this run (nMSE = test MSE / test-split torque variance per joint, DESIGN §2; "
-             "all models are scored on the same test samples).")
+    L.append(
+        f"Mode: **{'quick' if quick else 'full'}**, seed {res['seed']}, simulated plants: "
+        f"{', '.join(res['plants'])}; run took {res['seconds']:.0f} s. Every number below was "
+        "measured in this run (nMSE = test MSE / test-split torque variance per joint, DESIGN §2; "
+        "all models are scored on the same test samples)."
+    )
     if quick:
         L += ["", QUICK_TEXT]
     L += ["", "## 1. Accuracy comparison (paper Figs. 6 and 7)", "", MODELS_TEXT]
@@ -510,8 +630,10 @@ def report_markdown(res: dict) -> str:
             continue
         i = e["info"]
         whole = " (the whole recording, in every mode)" if kind == "real" else ""
-        L.append(f"Source `{i['source'] or i['plant']}`: {i['samples']} samples ({i['episodes']} "
-                 f"episode(s)), train [0, {i['train_end']}), {i['test_samples']} test samples{whole}.")
+        L.append(
+            f"Source `{i['source'] or i['plant']}`: {i['samples']} samples ({i['episodes']} "
+            f"episode(s)), train [0, {i['train_end']}), {i['test_samples']} test samples{whole}."
+        )
         L += ["", f"![accuracy {title}]({e['figure']})", ""]
         L += accuracy_markdown(e)
     L += ["", f"Mean nMSE of every model on every dataset: ![summary]({res['summary_figure']})", ""]
@@ -549,8 +671,9 @@ def _jsonable(obj: Any) -> Any:
     return obj
 
 
-def run_reproduce(output: str | os.PathLike, plants: tuple[str, ...] = SIM_PLANTS, quick: bool = False,
-                  seed: int = 0) -> dict:
+def run_reproduce(
+    output: str | os.PathLike, plants: tuple[str, ...] = SIM_PLANTS, quick: bool = False, seed: int = 0
+) -> dict:
     """Run the three experiments and write ``report.md``, ``results.json`` and the PNGs into ``output``.
 
     Returns the results dict (what ``results.json`` holds).
@@ -578,8 +701,13 @@ def run_reproduce(output: str | os.PathLike, plants: tuple[str, ...] = SIM_PLANT
 def _run(out: Path, plants: tuple[str, ...], plan: Plan, seed: int) -> dict:
     real_present = sum((shared_datasets_dir() / f).is_file() for f in REAL_FILES.values())
     n_sets = len(plants) + real_present
-    total = (len(plants) + len(REAL_FILES) + n_sets * (len(ROWS) - 2) + len(plants) * 4
-             + (len(plan.pso_particles) if plants else 0))
+    total = (
+        len(plants)
+        + len(REAL_FILES)
+        + n_sets * (len(ROWS) - 2)
+        + len(plants) * 4
+        + (len(plan.pso_particles) if plants else 0)
+    )
     log = Progress(total)
     mode = "quick" if plan.quick else "full"
     log.line(f"{mode} mode, plants {', '.join(plants)}, seed {seed}, output {out}")
@@ -608,10 +736,19 @@ def _run(out: Path, plants: tuple[str, ...], plan: Plan, seed: int) -> dict:
         pso["figure"] = "pso.png"
         plot_pso(pso, out / "pso.png")
 
-    res = {"format": "nirc-reproduce", "version": 1, "seed": seed, "plants": list(plants),
-           "plan": asdict(plan),
-           "accuracy": accuracy, "summary_figure": "accuracy_summary.png", "encoding": enc,
-           "encoding_figure": "encoding.png" if enc else None, "pso": pso, "seconds": log.elapsed()}
+    res = {
+        "format": "nirc-reproduce",
+        "version": 1,
+        "seed": seed,
+        "plants": list(plants),
+        "plan": asdict(plan),
+        "accuracy": accuracy,
+        "summary_figure": "accuracy_summary.png",
+        "encoding": enc,
+        "encoding_figure": "encoding.png" if enc else None,
+        "pso": pso,
+        "seconds": log.elapsed(),
+    }
     atomic_write_text(out / "results.json", json.dumps(_jsonable(res), indent=2) + "\n")
     atomic_write_text(out / "report.md", report_markdown(res))  # last: its presence means the run finished
     log.line(f"wrote {out / 'report.md'}, {out / 'results.json'} and the figures")
@@ -628,7 +765,11 @@ def run_reproduce_command(args) -> None:
             print(f"{title}: {e['reason']}")
             continue
         v = e["verdict"]
-        lsm = (f"LSM {v['lsm_nmse']:.5f} {'beats' if v['lsm_beats_best_trivial'] else 'does NOT beat'} "
-               f"{v['best_trivial']} {v['best_trivial_nmse']:.5f}" if "lsm_nmse" in v else "LSM not scored")
+        lsm = (
+            f"LSM {v['lsm_nmse']:.5f} {'beats' if v['lsm_beats_best_trivial'] else 'does NOT beat'} "
+            f"{v['best_trivial']} {v['best_trivial_nmse']:.5f}"
+            if "lsm_nmse" in v
+            else "LSM not scored"
+        )
         print(f"{title}: {lsm}; best overall {v['best_overall']} {v['best_overall_nmse']:.5f}")
     print(f"wrote {Path(args.output) / 'report.md'} ({res['seconds']:.0f} s)")

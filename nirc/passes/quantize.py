@@ -69,8 +69,13 @@ class QuantPopulation:
     scale: float
 
     def params(self) -> dict[str, np.ndarray]:
-        return {"du": self.du, "dv": self.dv, "vth": self.vth, "bias_mant": self.bias_mant,
-                "bias_exp": self.bias_exp}
+        return {
+            "du": self.du,
+            "dv": self.dv,
+            "vth": self.vth,
+            "bias_mant": self.bias_mant,
+            "bias_exp": self.bias_exp,
+        }
 
 
 @dataclass
@@ -95,6 +100,7 @@ class QuantizedNetwork:
 # ------------------------------------------------------------------------------------------------
 # helpers
 # ------------------------------------------------------------------------------------------------
+
 
 def _vec(x: Any, size: int) -> np.ndarray:
     a = np.asarray(x, dtype=np.float64)
@@ -127,8 +133,9 @@ def sign_mode(weight: np.ndarray, bias: np.ndarray | None = None) -> str:
 def _calibration_entry(calibration: Mapping[str, Any], pop: str) -> tuple[float, float, int]:
     """(max |i|, max |v|, spike count) of a population's float calibration run."""
     if pop not in calibration:
-        raise NircError(f"quantize: the calibration has no entry for population {pop} "
-                        "(run the calibrate pass first)")
+        raise NircError(
+            f"quantize: the calibration has no entry for population {pop} (run the calibrate pass first)"
+        )
     c = calibration[pop]
     try:
         max_i, max_v = float(c["max_abs_i"]), float(c["max_abs_v"])
@@ -139,8 +146,9 @@ def _calibration_entry(calibration: Mapping[str, Any], pop: str) -> tuple[float,
     else:
         spikes = int(np.sum(c.get("spikes", 0)))
     if not (math.isfinite(max_i) and math.isfinite(max_v)):
-        raise NircError(f"quantize: calibration of population {pop} diverged (max |i| = {max_i}, "
-                        f"max |v| = {max_v})")
+        raise NircError(
+            f"quantize: calibration of population {pop} diverged (max |i| = {max_i}, max |v| = {max_v})"
+        )
     return abs(max_i), abs(max_v), spikes
 
 
@@ -148,15 +156,19 @@ def _calibration_entry(calibration: Mapping[str, Any], pop: str) -> tuple[float,
 # per-quantity quantizers
 # ------------------------------------------------------------------------------------------------
 
-def quantize_decays(name: str, delta_i: np.ndarray, delta_v: np.ndarray, warnings: list[str]
-                    ) -> tuple[np.ndarray, np.ndarray, dict[str, dict[str, float]]]:
+
+def quantize_decays(
+    name: str, delta_i: np.ndarray, delta_v: np.ndarray, warnings: list[str]
+) -> tuple[np.ndarray, np.ndarray, dict[str, dict[str, float]]]:
     """``du = round(4096·δ_i) − 1``, ``dv = round(4096·δ_v)`` with their range checks."""
     owner = f"population {name}"
     lo_i = 1.0 / DECAY_UNITY
     bad = ~((delta_i >= lo_i * (1 - 1e-9)) & (delta_i <= 1 + 1e-12))
     if bad.any():
-        raise NircError(f"{owner}: delta_i ({_first_bad(delta_i, bad)}) outside the representable range "
-                        f"[1/4096, 1] (du = 4096·delta_i − 1 must lie in [0, 4095])")
+        raise NircError(
+            f"{owner}: delta_i ({_first_bad(delta_i, bad)}) outside the representable range "
+            f"[1/4096, 1] (du = 4096·delta_i − 1 must lie in [0, 4095])"
+        )
     bad = ~((delta_v >= 0) & (delta_v <= 1 + 1e-12))
     if bad.any():
         raise NircError(f"{owner}: delta_v ({_first_bad(delta_v, bad)}) outside the range [0, 1]")
@@ -164,8 +176,10 @@ def quantize_decays(name: str, delta_i: np.ndarray, delta_v: np.ndarray, warning
     dv_raw = np.rint(delta_v * DECAY_UNITY)
     if np.any(dv_raw > DECAY_UNITY - 1):
         k = int(np.sum(dv_raw > DECAY_UNITY - 1))
-        warnings.append(f"{owner}: delta_v = 1 (no voltage memory) is not representable (dv ≤ 4095); "
-                        f"{k} neuron(s) keep 1/4096 of v per step")
+        warnings.append(
+            f"{owner}: delta_v = 1 (no voltage memory) is not representable (dv ≤ 4095); "
+            f"{k} neuron(s) keep 1/4096 of v per step"
+        )
     dv = np.clip(dv_raw, 0, DECAY_UNITY - 1).astype(np.int64)
     qi = (du + 1) / DECAY_UNITY
     qv = dv / DECAY_UNITY
@@ -175,12 +189,18 @@ def quantize_decays(name: str, delta_i: np.ndarray, delta_v: np.ndarray, warning
         if err.max(initial=0) > DECAY_WARN:
             j = int(np.argmax(err))
             got = qi[j] if q == "delta_i" else qv[j]
-            warnings.append(f"{owner}: {q} {d[j]:.6g} is not representable in steps of 1/4096; "
-                            f"using {got:.6g} ({100 * err[j]:.1f}% off)")
-    rep = {"du": {"rel_rms": _rel_rms(qi, delta_i), "max_rel_error": float(err_i.max(initial=0)),
-                  "clipped": 0},
-           "dv": {"rel_rms": _rel_rms(qv, delta_v), "max_rel_error": float(err_v.max(initial=0)),
-                  "clipped": int(np.sum(dv_raw > DECAY_UNITY - 1))}}
+            warnings.append(
+                f"{owner}: {q} {d[j]:.6g} is not representable in steps of 1/4096; "
+                f"using {got:.6g} ({100 * err[j]:.1f}% off)"
+            )
+    rep = {
+        "du": {"rel_rms": _rel_rms(qi, delta_i), "max_rel_error": float(err_i.max(initial=0)), "clipped": 0},
+        "dv": {
+            "rel_rms": _rel_rms(qv, delta_v),
+            "max_rel_error": float(err_v.max(initial=0)),
+            "clipped": int(np.sum(dv_raw > DECAY_UNITY - 1)),
+        },
+    }
     return du, dv, rep
 
 
@@ -201,8 +221,9 @@ def quantize_bias(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     return np.clip(mant, lo, hi).astype(np.int64), e, clipped
 
 
-def quantize_weights(name: str, weight: np.ndarray, bias: np.ndarray | None, scale: float
-                     ) -> tuple[np.ndarray, int, np.ndarray | None, str, dict[str, Any]]:
+def quantize_weights(
+    name: str, weight: np.ndarray, bias: np.ndarray | None, scale: float
+) -> tuple[np.ndarray, int, np.ndarray | None, str, dict[str, Any]]:
     """Float weights [dst, src] (and always-on bias [dst]) of a connection into a population of
     scale ``scale`` → (mantissas, exponent, bias mantissas, sign mode, report).
 
@@ -242,9 +263,13 @@ def quantize_weights(name: str, weight: np.ndarray, bias: np.ndarray | None, sca
     back = w_int * (step * 2**ACT_SHIFT / scale)
     nz = weight != 0
     rep: dict[str, Any] = {
-        "scale": float(scale), "exp": exp, "sign_mode": mode, "clipped": clipped,
+        "scale": float(scale),
+        "exp": exp,
+        "sign_mode": mode,
+        "clipped": clipped,
         "rel_rms": _rel_rms(back[nz], weight[nz]),
-        "zeroed": int(np.sum(nz & (w_int == 0))), "nonzero": int(nz.sum()),
+        "zeroed": int(np.sum(nz & (w_int == 0))),
+        "nonzero": int(nz.sum()),
         "mantissa_max_abs": int(np.abs(w_int).max(initial=0)),
         "exp_unclamped": int(exp_raw),
     }
@@ -257,8 +282,14 @@ def quantize_weights(name: str, weight: np.ndarray, bias: np.ndarray | None, sca
 Incoming = list[tuple[str, np.ndarray, np.ndarray | None]]  # (connection name, weight [dst, src], bias [dst])
 
 
-def choose_scale(theta: np.ndarray, bias: np.ndarray, incoming: Incoming, max_abs_i: float, max_abs_v: float,
-                 headroom: float) -> tuple[float, str]:
+def choose_scale(
+    theta: np.ndarray,
+    bias: np.ndarray,
+    incoming: Incoming,
+    max_abs_i: float,
+    max_abs_v: float,
+    headroom: float,
+) -> tuple[float, str]:
     """The largest membrane scale every constraint of the module docstring allows, and which
     constraint set it."""
     limits: dict[str, float] = {}
@@ -273,8 +304,9 @@ def choose_scale(theta: np.ndarray, bias: np.ndarray, incoming: Incoming, max_ab
     if b_pos > 0:
         limits["bias mantissa"] = BIAS_MANT_RANGE[1] * 2**BIAS_EXP_MAX / b_pos
     if b_neg > 0:
-        limits["bias mantissa"] = min(limits.get("bias mantissa", math.inf),
-                                      -BIAS_MANT_RANGE[0] * 2**BIAS_EXP_MAX / b_neg)
+        limits["bias mantissa"] = min(
+            limits.get("bias mantissa", math.inf), -BIAS_MANT_RANGE[0] * 2**BIAS_EXP_MAX / b_neg
+        )
     top = 2 ** (EXP_RANGE[1] + ACT_SHIFT)
     for cname, w, b in incoming:
         lo, hi = WEIGHT_RANGES[sign_mode(w, b)]
@@ -293,8 +325,13 @@ def choose_scale(theta: np.ndarray, bias: np.ndarray, incoming: Incoming, max_ab
 # the function and the pass
 # ------------------------------------------------------------------------------------------------
 
-def quantize(populations: Mapping[str, Any], connections: Mapping[str, Any], calibration: Mapping[str, Any],
-             headroom: float = 2.0) -> tuple[QuantizedNetwork, dict[str, Any]]:
+
+def quantize(
+    populations: Mapping[str, Any],
+    connections: Mapping[str, Any],
+    calibration: Mapping[str, Any],
+    headroom: float = 2.0,
+) -> tuple[QuantizedNetwork, dict[str, Any]]:
     """Quantize float populations and connections (objects with the attributes of
     :class:`nirc.ir.Population` / :class:`nirc.ir.Connection`) with ``calibration[P]`` =
     ``{"max_abs_i", "max_abs_v", "spike_counts" or "spikes"}`` from a float run.
@@ -318,14 +355,25 @@ def quantize(populations: Mapping[str, Any], connections: Mapping[str, Any], cal
             if not np.all(np.isfinite(arr)):
                 raise NircError(f"population {name}: {q} contains non-finite values")
         if np.any(theta < 0):
-            raise NircError(f"population {name}: threshold v_th ({_first_bad(theta, theta < 0)}) is "
-                            "negative; the fixed-point threshold vth·2^6 must be ≥ 0")
+            raise NircError(
+                f"population {name}: threshold v_th ({_first_bad(theta, theta < 0)}) is "
+                "negative; the fixed-point threshold vth·2^6 must be ≥ 0"
+            )
         max_i, max_v, spikes = _calibration_entry(calibration, name)
         if spikes == 0:
-            warnings.append(f"population {name}: the calibration run produced no spikes; its scale rests on "
-                            "the observed ranges only and the spiking behaviour is untested")
-        incoming = [(cn, np.asarray(c.weight, dtype=np.float64), None if c.bias is None else
-                     np.asarray(c.bias, dtype=np.float64)) for cn, c in connections.items() if c.dst == name]
+            warnings.append(
+                f"population {name}: the calibration run produced no spikes; its scale rests on "
+                "the observed ranges only and the spiking behaviour is untested"
+            )
+        incoming = [
+            (
+                cn,
+                np.asarray(c.weight, dtype=np.float64),
+                None if c.bias is None else np.asarray(c.bias, dtype=np.float64),
+            )
+            for cn, c in connections.items()
+            if c.dst == name
+        ]
         scale, limited_by = choose_scale(theta, bias, incoming, max_i, max_v, headroom)
         du, dv, drep = quantize_decays(name, delta_i, delta_v, warnings)
         vth_raw = np.rint(theta * scale / 2**VTH_SHIFT)
@@ -333,21 +381,35 @@ def quantize(populations: Mapping[str, Any], connections: Mapping[str, Any], cal
         vth = np.clip(vth_raw, 0, VTH_MAX).astype(np.int64)
         positive = theta > 0
         if positive.any() and vth[positive].min() < VTH_COARSE:
-            warnings.append(f"population {name}: threshold mantissa {int(vth[positive].min())} is coarse "
-                            f"(scale {scale:.4g} limited by {limited_by}); thresholds round by up to "
-                            f"{100 * 0.5 / max(1, int(vth[positive].min())):.1f}%")
+            warnings.append(
+                f"population {name}: threshold mantissa {int(vth[positive].min())} is coarse "
+                f"(scale {scale:.4g} limited by {limited_by}); thresholds round by up to "
+                f"{100 * 0.5 / max(1, int(vth[positive].min())):.1f}%"
+            )
         bias_mant, bias_exp, bias_clipped = quantize_bias(bias * scale)
         qpops[name] = QuantPopulation(name, du, dv, vth, bias_mant, bias_exp, int(p.refractory), scale)
-        pops_rep[name] = {"scale": scale, "limited_by": limited_by, "headroom": headroom,
-                          "calibration": {"max_abs_i": max_i, "max_abs_v": max_v, "spikes": spikes},
-                          "u_peak_expected": max_i * scale, "v_peak_expected": max_v * scale}
+        pops_rep[name] = {
+            "scale": scale,
+            "limited_by": limited_by,
+            "headroom": headroom,
+            "calibration": {"max_abs_i": max_i, "max_abs_v": max_v, "spikes": spikes},
+            "u_peak_expected": max_i * scale,
+            "v_peak_expected": max_v * scale,
+        }
         tensors[f"{name}/du"] = {"scale": float(DECAY_UNITY), **drep["du"]}
         tensors[f"{name}/dv"] = {"scale": float(DECAY_UNITY), **drep["dv"]}
-        tensors[f"{name}/vth"] = {"scale": scale, "exp": VTH_SHIFT, "clipped": vth_clipped,
-                                  "rel_rms": _rel_rms(vth * 2**VTH_SHIFT / scale, theta)}
-        tensors[f"{name}/bias"] = {"scale": scale, "exp": int(bias_exp.max(initial=0)),
-                                   "clipped": bias_clipped,
-                                   "rel_rms": _rel_rms(bias_mant * 2.0**bias_exp / scale, bias)}
+        tensors[f"{name}/vth"] = {
+            "scale": scale,
+            "exp": VTH_SHIFT,
+            "clipped": vth_clipped,
+            "rel_rms": _rel_rms(vth * 2**VTH_SHIFT / scale, theta),
+        }
+        tensors[f"{name}/bias"] = {
+            "scale": scale,
+            "exp": int(bias_exp.max(initial=0)),
+            "clipped": bias_clipped,
+            "rel_rms": _rel_rms(bias_mant * 2.0**bias_exp / scale, bias),
+        }
         for q in ("vth", "bias"):
             k = tensors[f"{name}/{q}"]["clipped"]
             if k:
@@ -364,17 +426,27 @@ def quantize(populations: Mapping[str, Any], connections: Mapping[str, Any], cal
         qconns[cname] = QuantConnection(cname, c.src, c.dst, mant, exp, bmant, mode)
         tensors[f"{cname}/weight"] = {k: v for k, v in rep.items() if not k.startswith("bias_")}
         if bmant is not None:
-            tensors[f"{cname}/bias"] = {"scale": rep["scale"], "exp": exp, "clipped": rep["bias_clipped"],
-                                        "rel_rms": rep["bias_rel_rms"]}
+            tensors[f"{cname}/bias"] = {
+                "scale": rep["scale"],
+                "exp": exp,
+                "clipped": rep["bias_clipped"],
+                "rel_rms": rep["bias_rel_rms"],
+            }
         if rep["clipped"]:
-            warnings.append(f"connection {cname}: {rep['clipped']} weight(s) clipped to the mantissa range "
-                            f"[{WEIGHT_RANGES[mode][0]}, {WEIGHT_RANGES[mode][1]}] at exponent {exp}")
+            warnings.append(
+                f"connection {cname}: {rep['clipped']} weight(s) clipped to the mantissa range "
+                f"[{WEIGHT_RANGES[mode][0]}, {WEIGHT_RANGES[mode][1]}] at exponent {exp}"
+            )
         if rep["zeroed"]:
-            warnings.append(f"connection {cname}: {rep['zeroed']} of {rep['nonzero']} nonzero weights round "
-                            f"to 0 (exponent {exp}, scale {scale:.4g})")
+            warnings.append(
+                f"connection {cname}: {rep['zeroed']} of {rep['nonzero']} nonzero weights round "
+                f"to 0 (exponent {exp}, scale {scale:.4g})"
+            )
         if rep["exp_unclamped"] < EXP_RANGE[0] and rep["nonzero"]:
-            warnings.append(f"connection {cname}: weights are small for the scale of {c.dst}; at the lowest "
-                            f"exponent (−8) the largest mantissa is only {rep['mantissa_max_abs']}")
+            warnings.append(
+                f"connection {cname}: weights are small for the scale of {c.dst}; at the lowest "
+                f"exponent (−8) the largest mantissa is only {rep['mantissa_max_abs']}"
+            )
     report = {"headroom": headroom, "populations": pops_rep, "tensors": tensors, "warnings": warnings}
     return QuantizedNetwork(qpops, qconns), report
 
@@ -420,8 +492,12 @@ class Quantize:
     requires = frozenset({"calibrated"})
     ensures = frozenset({"quantized"})
 
-    def __init__(self, headroom: float = 2.0, readout_quantizer: Callable[..., Any] | None = None,
-                 int8_readout: bool = True):
+    def __init__(
+        self,
+        headroom: float = 2.0,
+        readout_quantizer: Callable[..., Any] | None = None,
+        int8_readout: bool = True,
+    ):
         from nirc.readout_int8 import quantize_readout
 
         self.headroom = float(headroom)
@@ -439,13 +515,15 @@ class Quantize:
         if self.readout_quantizer is not None and graph.host is not None and graph.host.layers:
             z0 = readout_calibration_inputs(graph, ctx)
             if z0 is None:
-                report["warnings"].append("int8 readout: no calibration spikes of the window population; "
-                                          "the readout stays float")
+                report["warnings"].append(
+                    "int8 readout: no calibration spikes of the window population; the readout stays float"
+                )
             else:
                 program = self.readout_quantizer(graph.host.layers, z0)
                 graph.host.quant_readout = program.host_program()
-                report["readout_int8"] = {k: v for k, v in program.report.items()
-                                          if isinstance(v, int | float | str)}
+                report["readout_int8"] = {
+                    k: v for k, v in program.report.items() if isinstance(v, int | float | str)
+                }
         graph.reports[self.name] = report
         ctx.warnings.extend(f"quantize: {w}" for w in report["warnings"])
         return graph
