@@ -103,7 +103,7 @@ def collect_from_plant(
     qd = np.empty((n + 1, plant.dof))
     tau = np.empty((n, plant.dof))
     q[0], qd[0] = sim.q, sim.qd
-    bar = _progress(n, f"nirc data {plant_name}", progress)
+    bar = progress_bar(n, f"nirc data {plant_name}", progress)
     for k in range(n):
         s = slice(k * SUBSTEPS, (k + 1) * SUBSTEPS)
         tau[k] = sim.servo(tau_ff[k], q_ref[s], qd_ref[s], kp, kd)
@@ -149,14 +149,15 @@ def collect_from_plant(
     )
 
 
-def _progress(total: int, desc: str, enabled: bool):
+def progress_bar(total: int, desc: str, enabled: bool, unit: str = "sample"):
+    """A tqdm bar on stderr (none when disabled or tqdm is missing)."""
     if not enabled:
         return None
     try:
         from tqdm import tqdm
     except ImportError:  # progress is a nicety, never a requirement
         return None
-    return tqdm(total=total, desc=desc, unit="sample", file=sys.stderr, leave=False, mininterval=0.5)
+    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, leave=False, mininterval=0.5)
 
 
 def summarize(ds: Dataset, plant: Plant | None = None) -> dict:

@@ -34,7 +34,6 @@ trajectory.
 
 from __future__ import annotations
 
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -44,6 +43,7 @@ import numpy as np
 
 from nirc.energy import Counters
 from nirc.errors import NircError
+from runtime.collect import progress_bar
 from runtime.plant import CONTROL_DT, SIM_DT, SUBSTEPS, Plant
 from runtime.trajectory import ReachingTrajectory, plant_reaching
 
@@ -253,7 +253,7 @@ def run_loop(
     stopped = None
     sat_run = 0
     done = calls = 0
-    bar = _progress(n, f"nirc run {ctrl.name}", progress)
+    bar = progress_bar(n, f"nirc run {ctrl.name}", progress, unit="step")
     t_start = clock()
     for k in range(n):
         x = ref.x[k]
@@ -336,17 +336,6 @@ def _bad_state_warnings(sim) -> int:
     w, kinds = sim.data.warning, mujoco.mjtWarning
     bad = (kinds.mjWARN_BADQPOS, kinds.mjWARN_BADQVEL, kinds.mjWARN_BADQACC)
     return sum(int(w[int(k)].number) for k in bad)
-
-
-def _progress(total: int, desc: str, enabled: bool):
-    """A tqdm bar on stderr in control steps (none when disabled or tqdm is missing)."""
-    if not enabled:
-        return None
-    try:
-        from tqdm import tqdm
-    except ImportError:  # progress is a nicety, never a requirement
-        return None
-    return tqdm(total=total, desc=desc, unit="step", file=sys.stderr, leave=False, mininterval=0.5)
 
 
 def _copy(ctrl: Controller) -> Counters | None:

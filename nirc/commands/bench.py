@@ -155,8 +155,11 @@ def run_bench_command(a) -> None:
     quick = bool(getattr(a, "quick", False))
     steps_small, steps_big = (500, 50) if quick else (5000, 300)
     results = {"backends": [], "machine": {"cpus": mp.cpu_count()}}
-    cases = [(t, 128, steps_small, 1) for t in ("numpy", "torch", "onnx", "fixedpoint")]
-    cases += [("torch", 128, steps_small // 5, 64)]
+    from models.liquid import LiquidConfig
+
+    n_default = LiquidConfig().neurons
+    cases = [(t, n_default, steps_small, 1) for t in ("numpy", "torch", "onnx", "fixedpoint")]
+    cases += [("torch", n_default, steps_small // 5, 64)]
     cases += [(t, 10_000, steps_big, 1) for t in ("numpy", "torch", "fixedpoint")]
     if not quick:
         cases += [("torch", 10_000, steps_big // 5, 16)]
@@ -177,13 +180,14 @@ def run_bench_command(a) -> None:
     fp = [
         r
         for r in results["backends"]
-        if r["target"] == "fixedpoint" and r["neurons"] == 128 and "steps_per_s" in r
+        if r["target"] == "fixedpoint" and r["neurons"] == n_default and "steps_per_s" in r
     ]
     if fp:
         ratio = fp[0]["steps_per_s"] / LAVA_REFERENCE_STEPS_PER_S
         results["fixedpoint_vs_lava_reference"] = ratio
         print(
-            f"fixed point, 128 neurons: {fp[0]['steps_per_s']:.0f} steps/s = {ratio:.0f}x the Lava reference "
+            f"fixed point, {n_default} neurons: {fp[0]['steps_per_s']:.0f} steps/s = "
+            f"{ratio:.0f}x the Lava reference "
             f"({LAVA_REFERENCE_STEPS_PER_S:.0f} steps/s, quoted by the design, not measured here; "
             "target ≥ 100x)"
         )
