@@ -30,6 +30,7 @@ import numpy as np
 
 from nirc.atomic import atomic_write
 from nirc.errors import NircError
+from nirc.jsonutil import plain
 
 ARTIFACT_FORMAT = "nirc-artifact"
 ARTIFACT_VERSION = 1
@@ -97,7 +98,7 @@ def save_artifact(art: Artifact, path: str | os.PathLike) -> Path:
 
     def write(f):
         with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_DEFLATED) as z:
-            z.writestr("manifest.json", json.dumps(art.manifest, indent=1, sort_keys=False))
+            z.writestr("manifest.json", json.dumps(plain(art.manifest), indent=1, allow_nan=False))
             for k, a in art.arrays.items():  # insertion order: the input connection first
                 z.writestr(f"{k}.npy", _npy_bytes(a))
             for k, b in art.blobs.items():

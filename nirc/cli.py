@@ -36,9 +36,9 @@ def _positive_int(s: str) -> int:
 
 def _write_json(path: str, obj) -> None:
     from nirc.atomic import atomic_write_text
-    from nirc.passes.lower import jsonable
+    from nirc.jsonutil import plain
 
-    atomic_write_text(path, json.dumps(jsonable(obj), indent=2) + "\n")
+    atomic_write_text(path, json.dumps(plain(obj), indent=2, allow_nan=False) + "\n")
 
 
 # ---------------------------------------------------------------- commands

@@ -18,36 +18,17 @@ Definitions (each is also stated in the report where it could be ambiguous):
 from __future__ import annotations
 
 import json
-import math
 import os
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from nirc.energy import Counters, energy_breakdown, mac_energy
+from nirc.jsonutil import plain
 from runtime.loop import LoopResult, Reference
 from runtime.plant import CONTROL_DT, SIM_DT, SUBSTEPS
 
 ENERGY_PROFILE = "loihi1"
-
-
-def plain(obj: Any) -> Any:
-    """numpy → Python recursively; non-finite floats become None (strict JSON has no NaN)."""
-    if isinstance(obj, dict):
-        return {str(k): plain(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [plain(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return plain(obj.tolist())
-    if isinstance(obj, np.bool_ | bool):
-        return bool(obj)
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.floating | float):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    return obj
 
 
 def write_report(path: str | os.PathLike, report: dict) -> Path:

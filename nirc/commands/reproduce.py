@@ -31,6 +31,7 @@ import numpy as np
 from nirc.atomic import atomic_write, atomic_write_text
 from nirc.dataset import BAXTER_MAT, SARCOS_MAT, Dataset, load_dataset, shared_datasets_dir
 from nirc.errors import NircError
+from nirc.jsonutil import plain
 
 if TYPE_CHECKING:  # the packages above the core are imported inside the commands (fast `nirc --help`)
     from matplotlib.axes import Axes
@@ -654,23 +655,6 @@ def report_markdown(res: dict) -> str:
 
 
 # ---------------------------------------------------------------- command
-def _jsonable(obj: Any) -> Any:
-    """Plain JSON types; a non-finite float becomes its string (JSON has no inf/nan)."""
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, np.bool_ | bool):
-        return bool(obj)
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, float | np.floating):
-        return float(obj) if np.isfinite(obj) else str(float(obj))
-    return obj
-
-
 def run_reproduce(
     output: str | os.PathLike, plants: tuple[str, ...] = SIM_PLANTS, quick: bool = False, seed: int = 0
 ) -> dict:
@@ -749,7 +733,7 @@ def _run(out: Path, plants: tuple[str, ...], plan: Plan, seed: int) -> dict:
         "pso": pso,
         "seconds": log.elapsed(),
     }
-    atomic_write_text(out / "results.json", json.dumps(_jsonable(res), indent=2) + "\n")
+    atomic_write_text(out / "results.json", json.dumps(plain(res), indent=2) + "\n")
     atomic_write_text(out / "report.md", report_markdown(res))  # last: its presence means the run finished
     log.line(f"wrote {out / 'report.md'}, {out / 'results.json'} and the figures")
     return res

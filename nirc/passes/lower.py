@@ -6,30 +6,13 @@ parameters of §3 (after the quantize pass). All targets share one array layout.
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
 from nirc import __version__
 from nirc.artifact import ARTIFACT_FORMAT, ARTIFACT_VERSION, Artifact, content_hash, string_array
 from nirc.ir import Graph
+from nirc.jsonutil import plain as jsonable
 from nirc.passes.base import CompileContext
-
-
-def jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.floating):
-        return float(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    return obj
 
 
 def _scalar_or_vec(a: np.ndarray) -> np.ndarray:
