@@ -128,3 +128,50 @@ def check_raster(raster: np.ndarray, width: int, kind: str, where: str) -> np.nd
     elif not np.all(np.isfinite(r)):
         raise NircError(f"{where}: input raster has non-finite values")
     return r
+
+
+class ControlSampleMixin:
+    """``step`` and ``run_dataset`` of the executor interface, written once.
+
+    The executor provides ``art``, ``host`` (a :class:`HostSide` or None), ``counters``,
+    ``reset()`` and ``counts_for(x_raw) -> [N, n]`` (the spiking part); it may override
+    ``readout`` and ``macs_per_sample`` (fixed point runs the int8 program).
+    """
+
+    def _need_host(self) -> HostSide:
+        if self.host is None:
+            raise NircError(f"{self.art.path}: artifact has no host program; only `nirc sim` can run it")
+        return self.host
+
+    def readout(self, counts: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
+        """Counts [N, n] and previous torque [N, dof] → torque [N, dof]."""
+        return self._need_host().readout(counts, prev_tau)
+
+    @property
+    def macs_per_sample(self) -> int:
+        return self._need_host().macs_per_sample
+
+    def step(self, x: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
+        """One control sample: raw x [3·dof] and previous torque [dof] → torque [dof]."""
+        counts = self.counts_for(np.asarray(x, dtype=np.float64)[None])
+        self.counters.samples += 1
+        self.counters.host_macs += self.macs_per_sample
+        return self.readout(counts, np.asarray(prev_tau, dtype=np.float64)[None])[0]
+
+    def run_dataset(
+        self, x: np.ndarray, prev_tau: np.ndarray, episode: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Teacher-forced torque [N, dof]; the state and the encoder restart at every episode."""
+        h = self._need_host()
+        x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        episode = np.zeros(len(x), dtype=np.int64) if episode is None else np.asarray(episode)
+        if episode.shape != (len(x),):
+            raise NircError(f"episode has shape {episode.shape}, expected ({len(x)},)")
+        counts = np.zeros((len(x), int(self.art.manifest["populations"][h.window]["size"])))
+        starts = np.flatnonzero(np.r_[True, episode[1:] != episode[:-1]]) if len(x) else np.zeros(0, int)
+        for s, e in zip(starts, np.r_[starts[1:], len(x)], strict=True):
+            self.reset()
+            counts[s:e] = self.counts_for(x[s:e])
+        self.counters.samples += len(x)
+        self.counters.host_macs += self.macs_per_sample * len(x)
+        return self.readout(counts, np.asarray(prev_tau, dtype=np.float64))

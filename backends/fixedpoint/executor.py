@@ -15,7 +15,7 @@ from backends.fixedpoint.readout import QuantReadout, run_readout
 from nirc.artifact import Artifact
 from nirc.energy import Counters
 from nirc.errors import NircError
-from nirc.hostprog import check_raster, host_side
+from nirc.hostprog import ControlSampleMixin, check_raster, host_side
 from nirc.readout import mlp_forward
 
 READOUT_PREFIX = "host/readout_int8/"
@@ -76,7 +76,7 @@ def int8_readout(art: Artifact) -> QuantReadout | None:
     return QuantReadout.from_arrays(arrays, meta)
 
 
-class FixedPointExecutor:
+class FixedPointExecutor(ControlSampleMixin):
     """The executor interface of docs/ARCHITECTURE.md on :class:`~backends.fixedpoint.core.FixedPointCore`.
 
     ``readout``: "auto" (the artifact's int8 readout when it has one, else the float readout),
@@ -143,11 +143,6 @@ class FixedPointExecutor:
         return self.core.run({name: r}, record_uv=record_uv)
 
     # ----- the host part ------------------------------------------------------------------------
-    def _need_host(self):
-        if self.host is None:
-            raise NircError(f"{self.art.path}: artifact has no host program; only `nirc sim` can run it")
-        return self.host
-
     def counts_for(self, x_raw: np.ndarray) -> np.ndarray:
         """Spike counts [N, n] of the window population for N consecutive samples."""
         h = self._need_host()
@@ -179,29 +174,6 @@ class FixedPointExecutor:
         if self.quant_readout is not None:
             return self.quant_readout.macs
         return self._need_host().macs_per_sample
-
-    def step(self, x: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
-        """One control sample: raw state [3·dof] and previous torque [dof] → torque [dof]."""
-        counts = self.counts_for(np.asarray(x, dtype=np.float64)[None])
-        self.counters.samples += 1
-        self.counters.host_macs += self.macs_per_sample
-        return self.readout(counts, np.asarray(prev_tau, dtype=np.float64)[None])[0]
-
-    def run_dataset(
-        self, x: np.ndarray, prev_tau: np.ndarray, episode: np.ndarray | None = None
-    ) -> np.ndarray:
-        """Teacher-forced evaluation [N, dof]; the state is reset at the start of every episode."""
-        h = self._need_host()
-        x = np.asarray(x, dtype=np.float64)
-        episode = np.zeros(len(x), dtype=np.int64) if episode is None else np.asarray(episode)
-        counts = np.zeros((len(x), self.net.populations[h.window].size))
-        starts = np.flatnonzero(np.r_[True, episode[1:] != episode[:-1]]) if len(x) else np.zeros(0, int)
-        for s, e in zip(starts, np.r_[starts[1:], len(x)], strict=True):
-            self.reset()
-            counts[s:e] = self.counts_for(x[s:e])
-        self.counters.samples += len(x)
-        self.counters.host_macs += self.macs_per_sample * len(x)
-        return self.readout(counts, np.asarray(prev_tau, dtype=np.float64))
 
 
 def load(art: Artifact, **options) -> FixedPointExecutor:

@@ -8,7 +8,7 @@ from nirc.artifact import Artifact
 from nirc.energy import Counters
 from nirc.errors import NircError
 from nirc.floatsim import FloatConnection, FloatNetwork, FloatPopulation
-from nirc.hostprog import check_raster, fanout, hop_costs, host_side
+from nirc.hostprog import ControlSampleMixin, check_raster, fanout, hop_costs, host_side
 from nirc.neuron import LIFParams
 
 FLOAT_TARGETS = ("numpy", "torch", "onnx")  # artifacts with float parameters this executor can run
@@ -45,7 +45,7 @@ def float_network(art: Artifact) -> FloatNetwork:
     return FloatNetwork({n: int(i["size"]) for n, i in m["inputs"].items()}, pops, conns)
 
 
-class NumpyExecutor:
+class NumpyExecutor(ControlSampleMixin):
     target = "numpy"
 
     def __init__(self, art: Artifact, allow_targets: tuple[str, ...] = FLOAT_TARGETS):
@@ -101,38 +101,12 @@ class NumpyExecutor:
         self._count(rasters, out)
         return {k: v for k, v in out.items() if k.startswith("spikes/")}
 
-    def _need_host(self):
-        if self.host is None:
-            raise NircError(f"{self.art.path}: artifact has no host program; only `nirc sim` can run it")
-        return self.host
-
     def counts_for(self, x_raw: np.ndarray) -> np.ndarray:
         """Spike counts [N, n] for N consecutive samples (state carries over)."""
         h = self._need_host()
         raster = h.encode(x_raw)
         spikes = self.run_raster(raster)[f"spikes/{h.window}"]
         return spikes.reshape(-1, h.steps, spikes.shape[1]).sum(1)
-
-    def step(self, x: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
-        h = self._need_host()
-        counts = self.counts_for(np.asarray(x)[None])
-        self.counters.samples += 1
-        self.counters.host_macs += h.macs_per_sample
-        return h.readout(counts, np.asarray(prev_tau)[None])[0]
-
-    def run_dataset(
-        self, x: np.ndarray, prev_tau: np.ndarray, episode: np.ndarray | None = None
-    ) -> np.ndarray:
-        h = self._need_host()
-        episode = np.zeros(len(x), dtype=np.int64) if episode is None else np.asarray(episode)
-        counts = np.zeros((len(x), self.net.populations[0].size))
-        starts = np.flatnonzero(np.r_[True, episode[1:] != episode[:-1]])
-        for s, e in zip(starts, np.r_[starts[1:], len(x)], strict=True):
-            self.reset()
-            counts[s:e] = self.counts_for(x[s:e])
-        self.counters.samples += len(x)
-        self.counters.host_macs += h.macs_per_sample * len(x)
-        return h.readout(counts, prev_tau)
 
 
 def load(art: Artifact, **_options) -> NumpyExecutor:

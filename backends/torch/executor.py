@@ -28,7 +28,7 @@ from nirc.artifact import Artifact
 from nirc.encoding import Encoder, delta_counts, evenly_spread
 from nirc.energy import Counters
 from nirc.errors import NircError
-from nirc.hostprog import HostSide, check_raster, fanout, hop_costs, host_side
+from nirc.hostprog import ControlSampleMixin, HostSide, check_raster, fanout, hop_costs, host_side
 from nirc.neuron import LIFParams, cuba_lif_step
 
 FLOAT_TARGETS = ("numpy", "torch", "onnx")  # float artifacts: the same parameters whichever float target
@@ -118,7 +118,7 @@ class _BatchEncoder:
         return np.stack([enc.encode(x[b]) for b, enc in enumerate(self._rate)])
 
 
-class TorchExecutor:
+class TorchExecutor(ControlSampleMixin):
     """Executor of the torch target (interface of ``docs/ARCHITECTURE.md``, plus batched calls)."""
 
     target = "torch"
@@ -388,42 +388,11 @@ class TorchExecutor:
             out = self._run(self.state, {name: self._t(r)[None]})
         return {f"spikes/{p}": s[0].cpu().numpy() for p, s in out.items()}
 
-    def _need_host(self) -> HostSide:
-        if self.host is None:
-            raise NircError(f"{self.art.path}: artifact has no host program; only `nirc sim` can run it")
-        return self.host
-
     def counts_for(self, x_raw: np.ndarray) -> np.ndarray:
         """Spike counts [N, n] for N consecutive samples of the single stream (state carries over)."""
         h = self._need_host()
         spikes = self.run_raster(h.encode(x_raw))[f"spikes/{h.window}"]
         return spikes.reshape(-1, h.steps, spikes.shape[1]).sum(1)
-
-    def step(self, x: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
-        """One control sample: raw x [3·dof] and previous torque [dof] → torque [dof]."""
-        h = self._need_host()
-        counts = self.counts_for(np.asarray(x)[None])
-        self.counters.samples += 1
-        self.counters.host_macs += h.macs_per_sample
-        return h.readout(counts, np.asarray(prev_tau, dtype=np.float64)[None])[0]
-
-    def run_dataset(
-        self, x: np.ndarray, prev_tau: np.ndarray, episode: np.ndarray | None = None
-    ) -> np.ndarray:
-        """Teacher-forced torque [N, dof]; the state and the encoder restart at every episode."""
-        h = self._need_host()
-        x = np.atleast_2d(np.asarray(x, dtype=np.float64))
-        episode = np.zeros(len(x), dtype=np.int64) if episode is None else np.asarray(episode)
-        if episode.shape != (len(x),):
-            raise NircError(f"episode has shape {episode.shape}, expected ({len(x)},)")
-        counts = np.zeros((len(x), next(p.size for p in self.pops if p.name == h.window)))
-        starts = np.flatnonzero(np.r_[True, episode[1:] != episode[:-1]]) if len(x) else np.zeros(0, int)
-        for s, e in zip(starts, np.r_[starts[1:], len(x)], strict=True):
-            self.reset()
-            counts[s:e] = self.counts_for(x[s:e])
-        self.counters.samples += len(x)
-        self.counters.host_macs += h.macs_per_sample * len(x)
-        return h.readout(counts, prev_tau)
 
     # -- batched calls -----------------------------------------------------------------------------
     def run_batch(self, rasters, to_numpy: bool = True) -> dict:
