@@ -8,7 +8,6 @@ the Lava reference the design quotes, which is printed as such (not measured her
 
 from __future__ import annotations
 
-import json
 import multiprocessing as mp
 import resource
 import sys
@@ -208,4 +207,3 @@ def run_bench_command(a) -> None:
 
         _write_json(a.json, results)
         print(f"wrote {a.json}")
-    _ = json

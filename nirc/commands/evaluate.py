@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import sys
 
-import numpy as np
-
 from nirc.artifact import Artifact, load_artifact
 from nirc.dataset import Dataset, load_dataset
 from nirc.errors import NircError
@@ -106,4 +104,3 @@ def run_eval_command(model: str, data: str, target: str | None, json_path: str |
 
         _write_json(json_path, r)
         print(f"wrote {json_path}", file=sys.stderr)
-    _ = np
