@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 
 from models.liquid import LiquidConfig
-from models.lsm import TrainConfig, normalization, train_lsm
+from models.lsm import TrainConfig, train_lsm
 from nirc.dataset import load_dataset
 from nirc.errors import NircError
 from nirc.modelfile import save_model
@@ -76,7 +76,6 @@ def run_train_command(a) -> None:
             f"PSO best validation nMSE {pso_hist['best_cost']:.5f} with {pso_hist['best_liquid']}",
             file=sys.stderr,
         )
-    _ = normalization  # the statistics come from the training split only (see models.lsm)
     model = train_lsm(ds, cfg, progress=True, history=history)
     model["calibration"] = {"raster": calibration_raster(model, ds)}
     save_model(a.output, model)
