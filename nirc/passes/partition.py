@@ -109,18 +109,21 @@ class Partition:
         return g
 
 
+def output_axons_per_core(src_core: np.ndarray, dst_core: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """Output axons one connection needs on each source core: for every presynaptic neuron, the
+    number of distinct destination cores (own core included) holding one of its targets."""
+    cores = int(max(src_core.max(initial=0), dst_core.max(initial=0))) + 1
+    onehot = np.zeros((dst_core.size, cores), dtype=np.int32)
+    onehot[np.arange(dst_core.size), dst_core] = 1
+    reach = ((weight != 0).T.astype(np.int32) @ onehot) > 0  # [pre, destination core]
+    return np.bincount(src_core, weights=reach.sum(1), minlength=cores).astype(np.int64)
+
+
 def max_output_axons(core: np.ndarray, weights: list[np.ndarray]) -> int:
-    """Largest per-core count of (neuron, distinct destination core) routes — as validate_resources
-    counts output axons, own core included — for connections within the population."""
+    """Largest per-core output-axon count for the population's connections onto itself."""
     if not weights:
         return 0
-    nz = sum((w != 0).astype(np.int8) for w in weights) > 0  # [post, pre]
-    cores = int(core.max()) + 1
-    onehot = np.zeros((core.size, cores), dtype=np.int32)
-    onehot[np.arange(core.size), core] = 1
-    reach = (nz.T.astype(np.int32) @ onehot) > 0  # [pre, dst core]
-    per_core = np.bincount(core, weights=reach.sum(1), minlength=cores)
-    return int(per_core.max(initial=0))
+    return int(sum(output_axons_per_core(core, core, w) for w in weights).max(initial=0))
 
 
 def mesh_positions(count: int) -> np.ndarray:

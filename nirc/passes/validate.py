@@ -131,21 +131,17 @@ def check_core_limits(g: Graph, ctx: CompileContext) -> list[str]:
             info["synapses"] += int(np.count_nonzero(w))
             if conn.bias is not None:
                 info["sources"].add((f"{conn.name}.bias", 0))
-    # output axons: distinct destination cores per neuron, summed per source core
+    # output axons: distinct destination cores per neuron and connection, summed per source core
+    from nirc.passes.partition import output_axons_per_core
+
     out_axons: dict[int, int] = {}
-    for p in g.populations.values():
-        if p.core is None:
+    for conn in g.connections.values():
+        src = g.populations.get(conn.src)
+        if src is None or src.core is None or g.populations[conn.dst].core is None:
             continue
-        for conn in g.connections.values():
-            if conn.src != p.name or g.populations[conn.dst].core is None:
-                continue
-            dst_core = g.populations[conn.dst].core
-            for c in np.unique(p.core):
-                pre = np.flatnonzero(p.core == c)
-                nz = conn.weight[:, pre] != 0
-                out_axons[int(c)] = out_axons.get(int(c), 0) + sum(
-                    len(np.unique(dst_core[nz[:, j]])) for j in range(len(pre))
-                )
+        per = output_axons_per_core(src.core, g.populations[conn.dst].core, conn.weight)
+        for c in np.unique(src.core):
+            out_axons[int(c)] = out_axons.get(int(c), 0) + int(per[c])
     for c, info in sorted(cores.items()):
         names = "/".join(sorted(info["names"]))
         tag = f"{names} (core {c})"
