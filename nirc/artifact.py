@@ -31,10 +31,10 @@ import numpy as np
 from nirc.atomic import atomic_write
 from nirc.errors import NircError
 from nirc.jsonutil import plain
+from nirc.targets import TARGET_NAMES, TARGETS
 
 ARTIFACT_FORMAT = "nirc-artifact"
 ARTIFACT_VERSION = 1
-TARGETS = ("fixedpoint", "numpy", "torch", "onnx")
 FLOAT_POP_PARAMS = ("delta_i", "delta_v", "v_th", "bias")
 INT_POP_PARAMS = ("du", "dv", "vth", "bias_mant", "bias_exp")
 INT_RANGES = {
@@ -162,7 +162,7 @@ def _check_header(m: Any, path: str) -> None:
             f"({ARTIFACT_VERSION}); upgrade nirc"
         )
     if m.get("target") not in TARGETS:
-        raise NircError(f"{path}: unknown target {m.get('target')!r}; known: {', '.join(TARGETS)}")
+        raise NircError(f"{path}: unknown target {m.get('target')!r}; known: {', '.join(TARGET_NAMES)}")
     for key in ("populations", "connections", "inputs", "semantics"):
         if not isinstance(m.get(key), dict):
             raise NircError(f"{path}: manifest lacks {key!r}")
@@ -176,7 +176,7 @@ def validate_artifact(art: Artifact) -> None:
     sizes: dict[str, int] = {}
     for name, inp in m["inputs"].items():
         sizes[name] = int(inp["size"])
-    fixed = m["target"] == "fixedpoint"
+    fixed = TARGETS[m["target"]].integer
     for name, pop in m["populations"].items():
         n = sizes[name] = int(pop["size"])
         for q in INT_POP_PARAMS if fixed else FLOAT_POP_PARAMS:

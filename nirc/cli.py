@@ -4,14 +4,11 @@ package, importing each inside its command so that ``nirc --help`` stays instant
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
 
 from nirc.errors import NircError
-
-PLANTS = ("icub", "baxter")
-TARGETS = ("fixedpoint", "numpy", "torch", "onnx")
+from nirc.plants import PLANT_NAMES as PLANTS
+from nirc.targets import TARGET_NAMES as TARGETS
 
 
 def _positive_float(s: str) -> float:
@@ -34,23 +31,17 @@ def _positive_int(s: str) -> int:
     return v
 
 
-def _write_json(path: str, obj) -> None:
-    from nirc.atomic import atomic_write_text
-    from nirc.jsonutil import plain
-
-    atomic_write_text(path, json.dumps(plain(obj), indent=2, allow_nan=False) + "\n")
-
-
 # ---------------------------------------------------------------- commands
+# Each command's body lives in nirc/commands/<command>.py, imported on use.
 def cmd_data(a) -> int:
-    from runtime.collect import run_data_command
+    from nirc.commands.data import run_data_command
 
     run_data_command(a.plant, a.samples, a.seed, a.profile, a.output)
     return 0
 
 
 def cmd_train(a) -> int:
-    from models.train_cli import run_train_command
+    from nirc.commands.train import run_train_command
 
     run_train_command(a)
     return 0
@@ -63,88 +54,36 @@ def cmd_eval(a) -> int:
     return 0
 
 
-def _chip(a):
-    from nirc.passes.chip import chip_profile
-
-    return chip_profile(
-        a.chip,
-        max_neurons_per_core=a.max_neurons_per_core,
-        max_input_axons=a.max_input_axons,
-        max_output_axons=a.max_output_axons,
-        synaptic_memory_bytes=a.synaptic_memory,
-        max_cores=a.max_cores,
-    )
-
-
 def cmd_compile(a) -> int:
-    from nirc.artifact import save_artifact
-    from nirc.compiler import compile_file
-    from nirc.inspect import short_summary
+    from nirc.commands.compile import run_compile_command
 
-    art = compile_file(a.model, a.target, chip=_chip(a), dt=a.dt, convention=a.convention)
-    out = a.output or os.path.splitext(a.model)[0] + f".{a.target}.nirc"
-    save_artifact(art, out)
-    for w in art.manifest.get("warnings", []):
-        print(f"warning: {w}", file=sys.stderr)
-    print(f"wrote {out}: {short_summary(art)}")
+    run_compile_command(a)
     return 0
 
 
 def cmd_export(a) -> int:
-    from nirc.frontend import load_model_graph
-    from nirc.nir_io import write_nir
+    from nirc.commands.export import run_export_command
 
-    g = load_model_graph(a.model)
-    write_nir(g, a.output)
-    print(
-        f"wrote {a.output}: NIR graph of {sum(p.size for p in g.populations.values())} LIF neurons "
-        f"(dt {g.discretization.dt:g} s in metadata; the host readout is not part of NIR)"
-    )
+    run_export_command(a.model, a.output)
     return 0
 
 
 def cmd_inspect(a) -> int:
-    from nirc.artifact import load_artifact
-    from nirc.inspect import inspect_dict, inspect_text
+    from nirc.commands.inspect import run_inspect_command
 
-    art = load_artifact(a.artifact)
-    if a.json:
-        print(json.dumps(inspect_dict(art), indent=2))
-    else:
-        print(inspect_text(art))
+    run_inspect_command(a.artifact, a.json)
     return 0
 
 
 def cmd_sim(a) -> int:
-    import numpy as np
+    from nirc.commands.sim import run_sim_command
 
-    from backends.registry import load_executor
-    from nirc.artifact import load_artifact
-    from nirc.atomic import atomic_write
-
-    art = load_artifact(a.artifact)
-    try:
-        raster = np.load(a.input, allow_pickle=False)
-    except Exception as e:
-        raise NircError(f"{a.input}: not a readable .npy raster ({type(e).__name__}: {e})") from None
-    opts = {"dtype": a.dtype} if art.target == "torch" else {}
-    ex = load_executor(art, **opts)
-    out = ex.run_raster(raster)
-    pops = art.population_names()
-    arrays = {}
-    for k, v in out.items():
-        kind, pop = k.split("/", 1)
-        arrays[kind if len(pops) == 1 else k] = v
-        if len(pops) == 1 and kind == "spikes":
-            arrays[k] = v
-    atomic_write(a.output, lambda f: np.savez_compressed(f, **arrays))
-    total = sum(int(v.sum()) for k, v in out.items() if k.startswith("spikes/"))
-    print(f"wrote {a.output}: {len(raster)} steps, {total} spikes ({art.target})")
+    run_sim_command(a.artifact, a.input, a.output, {"dtype": a.dtype})
     return 0
 
 
 def cmd_run(a) -> int:
-    from runtime.cli_run import run_run_command
+    from nirc.commands.run import run_run_command
 
     return run_run_command(a)
 
@@ -205,6 +144,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("data", help="dataset (.npz from `nirc data`, or a .mat recording)")
     s.add_argument("-o", "--output", required=True, help="output model.pt")
+    # becomes tuple(nirc.encoding.ENCODERS) once the encoder registry lands (issue 9, another part)
     s.add_argument("--encoding", choices=("delta", "direct", "rate"), default="delta")
     s.add_argument("--neurons", type=_positive_int, default=None, help="liquid size (paper range 100–512)")
     s.add_argument("--steps", type=_positive_int, default=None, help="chip timesteps per control sample (T)")
@@ -213,8 +153,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--epochs", type=_positive_int, default=None)
     s.add_argument("--search", choices=("pso",), default=None, help="search the liquid structure by PSO")
-    s.add_argument("--particles", type=_positive_int, default=8)
-    s.add_argument("--iterations", type=_positive_int, default=8)
+    s.add_argument(
+        "--particles", type=_positive_int, default=None, help="PSO swarm size (default: models.pso's, 8)"
+    )
+    s.add_argument(
+        "--iterations", type=_positive_int, default=None, help="PSO iterations (default: models.pso's, 8)"
+    )
     s.add_argument(
         "--workers", type=_positive_int, default=None, help="PSO worker processes (default: cores)"
     )

@@ -2,18 +2,20 @@
 
     validate → normalize → calibrate → [quantize] → partition → validate_resources → place → lower
 
-``quantize`` runs for the fixed-point target only; ``validate_resources`` enforces the core
-limits of the chip profile on fixed point (float targets are partitioned too, so every target
-reports the same core map and hop counts).
+Each target's extra passes come from its record in :mod:`nirc.targets` (``quantize`` for the
+integer target, the ONNX program after lowering for ``onnx``); ``validate_resources`` enforces the
+core limits of the chip profile on integer targets (float targets are partitioned too, so every
+target reports the same core map and hop counts).
 """
 
 from __future__ import annotations
 
 import os
+import sys
 
 import numpy as np
 
-from nirc.artifact import TARGETS, Artifact
+from nirc.artifact import Artifact
 from nirc.errors import NircError
 from nirc.ir import Graph
 from nirc.passes.base import CompileContext, run_passes
@@ -23,6 +25,7 @@ from nirc.passes.lower import lower
 from nirc.passes.normalize import Normalize
 from nirc.passes.partition import Partition, Place
 from nirc.passes.validate import Validate, ValidateResources
+from nirc.targets import resolve, target_spec
 
 
 def load_source(
@@ -52,25 +55,20 @@ def compile_graph(
     target: str,
     chip: ChipProfile | None = None,
     calibration_raster=None,
-    fixedpoint_options: dict | None = None,
+    pass_options: dict | None = None,
 ) -> Artifact:
-    if target not in TARGETS:
-        raise NircError(f"unknown target {target!r}; valid targets: {', '.join(TARGETS)}")
+    """``pass_options`` go to the target's extra passes (e.g. the quantizer's settings)."""
+    spec = target_spec(target)
     ctx = CompileContext(target=target, chip=chip or chip_profile())
     if calibration_raster is not None:
         ctx.calibration["raster"] = calibration_raster
     passes = [Validate(), Normalize(), Calibrate()]
-    if target == "fixedpoint":
-        from nirc.passes.quantize import Quantize
-
-        passes.append(Quantize(**(fixedpoint_options or {})))
+    passes += [resolve(p)(**(pass_options or {})) for p in spec.before_partition]
     passes += [Partition(), ValidateResources(), Place()]
     g = run_passes(g, passes, ctx)
     art = lower(g, ctx)
-    if target == "onnx":
-        from nirc.onnx_export import attach_onnx
-
-        attach_onnx(art)
+    for fn in spec.after_lower:
+        resolve(fn)(art)
     return art
 
 
@@ -79,3 +77,28 @@ def compile_file(
 ) -> Artifact:
     g, raster = load_source(path, dt=dt, convention=convention)
     return compile_graph(g, target, chip, raster)
+
+
+def artifact_for(path: str, target: str | None, default_target: str = "numpy") -> Artifact:
+    """A ``.nirc`` loaded as it is, or a ``model.pt`` / ``.nir`` compiled for ``target``.
+
+    A ``.nirc`` must be for ``target`` when one is named (``None``: its own target); a model is
+    compiled for ``target`` or, when none is named, ``default_target``. Compiler warnings go to
+    stderr.
+    """
+    if not os.path.isfile(path):
+        raise NircError(f"{path}: no such model file")
+    if path.endswith(".nirc"):
+        from nirc.artifact import load_artifact
+
+        art = load_artifact(path)
+        if target is not None and art.target != target:
+            raise NircError(
+                f"{path}: artifact is compiled for target {art.target!r}, not {target!r}; pass "
+                f"--target {art.target}, or recompile the model: nirc compile MODEL.pt --target {target}"
+            )
+        return art
+    art = compile_file(path, target or default_target)
+    for w in art.manifest.get("warnings", []):
+        print(f"nirc: warning: {w}", file=sys.stderr)
+    return art

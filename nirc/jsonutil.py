@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import math
+import os
 from typing import Any
 
 import numpy as np
@@ -24,3 +26,10 @@ def plain(obj: Any) -> Any:
         v = float(obj)
         return v if math.isfinite(v) else None
     return obj
+
+
+def write_json(path: str | os.PathLike, obj: Any) -> None:
+    """Write ``obj`` as strict, indented JSON, atomically (the results files of the commands)."""
+    from nirc.atomic import atomic_write_text
+
+    atomic_write_text(path, json.dumps(plain(obj), indent=2, allow_nan=False) + "\n")

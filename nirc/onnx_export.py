@@ -37,12 +37,12 @@ from onnx import TensorProto, helper, numpy_helper
 
 from nirc.artifact import Artifact
 from nirc.errors import NircError
+from nirc.targets import FLOAT_TARGETS
 
 ONNX_OPSET = 17  # every op used exists in opset 13+; 17 is run by onnxruntime ≥ 1.12
 ONNX_IR_VERSION = 8  # the IR version of opset 17; newer onnx writes a newer one that older runtimes refuse
 SAMPLE_MODEL = "model.onnx"
 STEP_MODEL = "model_step.onnx"
-FLOAT_TARGETS = ("numpy", "torch", "onnx")
 
 _DT = {"float64": TensorProto.DOUBLE, "int64": TensorProto.INT64, "bool": TensorProto.BOOL}
 
@@ -134,7 +134,7 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
     """
     if art.target not in FLOAT_TARGETS:
         raise NircError(
-            f"{art.path}: an ONNX program needs a float artifact (numpy, torch or onnx target), "
+            f"{art.path}: an ONNX program needs a float artifact ({', '.join(FLOAT_TARGETS)} target), "
             f"this one is for {art.target!r}"
         )
     if steps < 1:

@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from nirc.errors import NircError
+from nirc.plants import PLANT_NAMES
 
 SIM_DT = 0.001
 """MuJoCo time step (s): the plant and the PD servo run at 1 kHz."""
@@ -181,8 +182,11 @@ _BAXTER = PlantSpec(
     default_train_end=15000,
 )
 
-PLANTS: dict[str, PlantSpec] = {"icub": _ICUB, "baxter": _BAXTER}
-"""Every plant by name."""
+_SPECS = {s.name: s for s in (_ICUB, _BAXTER)}
+if set(_SPECS) != set(PLANT_NAMES):  # the names live in nirc/plants.py; each needs a spec here
+    raise ImportError(f"plant specs {sorted(_SPECS)} do not match nirc.plants.PLANT_NAMES {PLANT_NAMES}")
+PLANTS: dict[str, PlantSpec] = {name: _SPECS[name] for name in PLANT_NAMES}
+"""Every plant by name, in the order of :data:`nirc.plants.PLANT_NAMES`."""
 
 
 def plant_names() -> list[str]:

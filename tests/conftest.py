@@ -27,7 +27,7 @@ def tiny_model(icub_small, tmp_path_factory):
     """A 48-neuron LSM trained for a few epochs on ``icub_small``; returns (path, model dict)."""
     from models.liquid import LiquidConfig
     from models.lsm import TrainConfig, train_lsm
-    from models.train_cli import calibration_raster
+    from nirc.commands.train import calibration_raster
     from nirc.modelfile import save_model
 
     _, ds = icub_small

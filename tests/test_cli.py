@@ -77,7 +77,7 @@ def test_missing_files_exit_2_with_one_line(args, needle, capsys, tmp_path, monk
     assert code == 2 and needle in err and "Traceback" not in err
 
 
-def test_bad_raster_and_wrong_target(tiny_model, tmp_path, capsys):
+def test_bad_raster_and_wrong_target(tiny_model, icub_small, tmp_path, capsys):
     model, _ = tiny_model
     art = tmp_path / "m.nirc"
     assert run(["compile", model, "--target", "numpy", "-o", art], capsys)[0] == 0
@@ -88,8 +88,10 @@ def test_bad_raster_and_wrong_target(tiny_model, tmp_path, capsys):
     np.save(bad, np.full((10, 42), 2, dtype=np.uint8))
     code, _, err = run(["sim", art, "--input", bad, "-o", tmp_path / "t.npz"], capsys)
     assert code == 2 and "only 0 and 1" in err
-    code, _, err = run(["eval", art, tmp_path / "none.npz", "--target", "torch"], capsys)
-    assert code == 2
+    code, _, err = run(["eval", art, icub_small[0], "--target", "torch"], capsys)
+    assert code == 2 and "compiled for target 'numpy', not 'torch'" in err and "Traceback" not in err
+    code, _, err = run(["run", art, "--plant", "icub", "--target", "fixedpoint"], capsys)
+    assert code == 2 and "compiled for target 'numpy', not 'fixedpoint'" in err
 
 
 def test_dt_flag_is_refused_for_model_files(tiny_model, capsys):

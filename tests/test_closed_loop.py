@@ -1,4 +1,4 @@
-"""The closed loop `nirc run` (runtime/loop.py, report.py, plot.py, cli_run.py): short runs on numpy."""
+"""The closed loop `nirc run` (runtime/loop.py, report.py, plot.py, nirc/commands/run.py) on numpy."""
 
 from __future__ import annotations
 
@@ -298,7 +298,7 @@ def test_bad_models_exit_2(tiny_model, numpy_artifact, tmp_path, capsys):
 
 
 def test_default_model_is_the_shipped_one():
-    from runtime.cli_run import default_model_path
+    from nirc.commands.run import default_model_path
 
     p = default_model_path("icub")
     assert p.name == "icub.pt" and p.parent.name == "pretrained" and p.parent.parent.name == "models"
@@ -312,7 +312,8 @@ def test_default_model_is_the_shipped_one():
 
 
 def test_compare_runs_every_available_target(tiny_model, tmp_path, capsys):
-    from runtime.cli_run import TARGET_ORDER, backend_missing
+    from backends.registry import backend_missing
+    from nirc.targets import TARGET_NAMES as TARGET_ORDER
 
     rep_path = tmp_path / "cmp.json"
     rc = main(

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from nirc.artifact import Artifact, load_artifact, save_artifact
+from nirc.artifact import load_artifact, save_artifact
 from nirc.compiler import compile_file, compile_graph
 from nirc.errors import DesignRuleError, NircError
 from nirc.ir import Connection, Discretization, Graph, InputNode, OutputNode, Population
@@ -175,11 +175,14 @@ def test_artifact_round_trip_field_by_field(tmp_path):
 
 
 def test_artifact_contains_no_pickle(tmp_path):
-    p = save_artifact(compile_graph(small_graph(), "numpy"), tmp_path / "a.nirc")
+    art = compile_graph(small_graph(), "numpy")
+    p = save_artifact(art, tmp_path / "a.nirc")
     with zipfile.ZipFile(p) as z:
-        for n in z.namelist():
-            if n.endswith(".npy"):
-                assert np.load(io.BytesIO(z.read(n)), allow_pickle=False) is not None
+        npy = sorted(n for n in z.namelist() if n.endswith(".npy"))
+        assert npy == sorted(f"{k}.npy" for k in art.arrays)
+        for n in npy:  # every member loads without pickle and is the array that was saved
+            a = np.load(io.BytesIO(z.read(n)), allow_pickle=False)
+            assert a.dtype != object and np.array_equal(a, art.arrays[n[: -len(".npy")]]), n
 
 
 def _rewrite(src, dst, mutate):
@@ -259,18 +262,29 @@ def test_random_bytes_never_crash_the_loader(tmp_path, data):
     st.integers(2, 25), st.integers(1, 8), st.integers(0, 10_000), st.floats(0.05, 1.0), st.floats(0.0, 1.0)
 )
 def test_random_graphs_compile_and_reload(n, n_in, seed, di, dv):
+    """Any small graph compiles, splits into exactly ⌈n/7⌉ cores of ≤ 7 neurons (no other limit
+    binds at this size), survives save → load unchanged, and the reloaded artifact runs the same."""
+    import tempfile
+
+    from backends.numpy import load
+
     art = compile_graph(
         small_graph(n=n, n_in=n_in, seed=seed, delta_i=di, delta_v=dv),
         "numpy",
         chip=chip_profile(max_neurons_per_core=7),
     )
-    buf = io.BytesIO()
-    art2 = Artifact(art.manifest, art.arrays)
-    from nirc.artifact import validate_artifact
-
-    validate_artifact(art2)
-    assert art.manifest["cores"]["count"] == -(-n // 7) or art.manifest["cores"]["count"] >= -(-n // 7)
-    _ = buf
+    assert art.manifest["cores"]["count"] == -(-n // 7)
+    assert max(art.manifest["reports"]["partition"]["populations"]["liquid"]["neurons_per_core"]) <= 7
+    with tempfile.TemporaryDirectory() as d:
+        back = load_artifact(save_artifact(art, f"{d}/r.nirc"))
+    assert back.manifest == json.loads(json.dumps(art.manifest))
+    assert set(back.arrays) == set(art.arrays)
+    for k, a in art.arrays.items():
+        assert back.arrays[k].dtype == a.dtype and np.array_equal(back.arrays[k], a), k
+    raster = (np.random.default_rng(seed).random((50, n_in)) < 0.3).astype(np.uint8)
+    assert np.array_equal(
+        load(art).run_raster(raster)["spikes/liquid"], load(back).run_raster(raster)["spikes/liquid"]
+    )
 
 
 def test_model_file_compiles_and_matches_training_features(tiny_model, icub_small):

@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from nirc.commands.data import run_data_command
 from nirc.dataset import load_dataset
 from nirc.errors import NircError
 from runtime import collect, plant, trajectory
@@ -348,7 +349,7 @@ def test_train_end_defaults():
 
 def test_run_data_command_writes_a_loadable_file(tmp_path, capsys):
     out = tmp_path / "sub" / "d.npz"
-    collect.run_data_command("icub", 120, 5, "default", out, progress=False)
+    run_data_command("icub", 120, 5, "default", out, progress=False)
     line = capsys.readouterr().out.strip()
     assert str(out) in line and "nominal RNEA" in line and "persistence" in line
     assert len(line.splitlines()) == 1
@@ -359,6 +360,6 @@ def test_run_data_command_writes_a_loadable_file(tmp_path, capsys):
 
 def test_same_seed_gives_a_byte_identical_file(tmp_path):
     a, b = tmp_path / "a.npz", tmp_path / "b.npz"
-    collect.run_data_command("baxter", 60, 9, "default", a, progress=False)
-    collect.run_data_command("baxter", 60, 9, "default", b, progress=False)
+    run_data_command("baxter", 60, 9, "default", a, progress=False)
+    run_data_command("baxter", 60, 9, "default", b, progress=False)
     assert a.read_bytes() == b.read_bytes()

@@ -32,27 +32,19 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:  # run as a script from a checkout
     sys.path.insert(0, str(REPO))
 
+from nirc.plants import PLANT_NAMES as PLANTS  # noqa: E402  (after the checkout is on sys.path)
+
 DATA_SEED = 0
 TRAIN_SEED = 0
 PROFILE = "default"
 MAX_BYTES = 2 * 2**20  # shipped files stay small (package data)
-PLANTS = ("icub", "baxter")
 
 
 def train_args(seed: int) -> Namespace:
     """The argument namespace `nirc train DATA --seed S` produces (so the recipe is the CLI's)."""
-    return Namespace(
-        encoding="delta",
-        neurons=None,
-        steps=None,
-        epochs=None,
-        no_prev_torque=False,
-        search=None,
-        particles=8,
-        iterations=8,
-        workers=None,
-        seed=seed,
-    )
+    from nirc.cli import build_parser
+
+    return build_parser().parse_args(["train", "DATA", "-o", "MODEL.pt", "--seed", str(seed)])
 
 
 def build(plant: str, out_dir: Path, progress: bool = True) -> tuple[dict, float]:
@@ -64,8 +56,8 @@ def build(plant: str, out_dir: Path, progress: bool = True) -> tuple[dict, float
 
     import nirc
     from models.lsm import train_lsm
-    from models.train_cli import calibration_raster, config_from_args
     from nirc.commands.evaluate import evaluate
+    from nirc.commands.train import calibration_raster, config_from_args
     from nirc.compiler import compile_file
     from nirc.modelfile import save_model
     from runtime.collect import collect_dataset
@@ -83,7 +75,7 @@ def build(plant: str, out_dir: Path, progress: bool = True) -> tuple[dict, float
     size = path.stat().st_size
     if size > MAX_BYTES:
         raise SystemExit(f"{path}: {size} bytes exceeds the {MAX_BYTES}-byte budget for shipped models")
-    ev = evaluate(compile_file(str(path), "numpy"), ds)
+    ev = evaluate(compile_file(str(path), "numpy"), ds)  # the figures nirc eval reports
     h = model["history"]
     c = model["config"]
     return {

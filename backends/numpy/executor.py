@@ -10,8 +10,7 @@ from nirc.errors import NircError
 from nirc.floatsim import FloatConnection, FloatNetwork, FloatPopulation
 from nirc.hostprog import ControlSampleMixin, check_raster, fanout, hop_costs, host_side
 from nirc.neuron import LIFParams
-
-FLOAT_TARGETS = ("numpy", "torch", "onnx")  # artifacts with float parameters this executor can run
+from nirc.targets import FLOAT_TARGETS
 
 
 def float_network(art: Artifact) -> FloatNetwork:

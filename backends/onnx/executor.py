@@ -21,7 +21,8 @@ from nirc.artifact import Artifact
 from nirc.energy import Counters
 from nirc.errors import NircError
 from nirc.hostprog import HostSide, check_raster, fanout, hop_costs, host_side
-from nirc.onnx_export import FLOAT_TARGETS, SAMPLE_MODEL, STEP_MODEL, attach_onnx, initial_state
+from nirc.onnx_export import SAMPLE_MODEL, STEP_MODEL, attach_onnx, initial_state
+from nirc.targets import FLOAT_TARGETS
 
 _OPT_LEVELS = ("disable", "basic", "extended", "all")
 

@@ -30,8 +30,8 @@ from nirc.energy import Counters
 from nirc.errors import NircError
 from nirc.hostprog import ControlSampleMixin, HostSide, check_raster, fanout, hop_costs, host_side
 from nirc.neuron import LIFParams, cuba_lif_step
+from nirc.targets import FLOAT_TARGETS
 
-FLOAT_TARGETS = ("numpy", "torch", "onnx")  # float artifacts: the same parameters whichever float target
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 MEMORY_FRACTION = 0.7  # share of the free memory one call may plan to use (the rest: allocator slack, others)
 

@@ -16,6 +16,9 @@ import traceback
 
 import numpy as np
 
+from nirc.plants import PLANT_NAMES
+from nirc.targets import TARGET_NAMES, TARGETS
+
 LAVA_REFERENCE_STEPS_PER_S = (
     350.0  # DESIGN §5/issue 5: Lava's bit-accurate Python sim, 90–200 neurons, upper end
 )
@@ -150,6 +153,48 @@ def feature_throughput(samples: int = 2000) -> dict:
     }
 
 
+def closed_loop_bench(quick: bool = False, plants: tuple[str, ...] = PLANT_NAMES) -> dict:
+    """Control-step latency and real-time factor of the shipped default model on every target
+    that loads here, on a short reaching run of each plant."""
+    from backends.registry import backend_missing
+    from nirc.commands.run import default_model_path, run_model
+    from nirc.compiler import artifact_for
+    from runtime.loop import make_reference
+    from runtime.plant import make_plant
+
+    seconds = 2.0 if quick else 10.0
+    out: dict = {"seconds": seconds, "runs": []}
+    print(
+        f"closed loop ({seconds:g} s of reaching, shipped models): "
+        "target, p50 / p99 latency, real-time factor"
+    )
+    for plant_name in plants:
+        ref = make_reference(make_plant(plant_name), seconds, seed=0)
+        model = str(default_model_path(plant_name))
+        for t in TARGET_NAMES:
+            why = backend_missing(t)
+            if why:
+                out["runs"].append({"plant": plant_name, "target": t, "skipped": why})
+                continue
+            res = run_model(ref, artifact_for(model, t), "applied", progress=False)
+            lat = np.asarray(res.latency_s)
+            row = {
+                "plant": plant_name,
+                "target": t,
+                "latency_p50_s": float(np.percentile(lat, 50)),
+                "latency_p99_s": float(np.percentile(lat, 99)),
+                "realtime_factor": seconds / res.wall_s if res.wall_s > 0 else float("inf"),
+                "stable": res.stable,
+            }
+            out["runs"].append(row)
+            print(
+                f"  {plant_name:7s} {t:11s} {row['latency_p50_s'] * 1e3:6.3f} / "
+                f"{row['latency_p99_s'] * 1e3:6.3f} ms"
+                f"   x{row['realtime_factor']:.0f}  (target p99 ≤ 1 ms, ≥ 10x)"
+            )
+    return out
+
+
 def run_bench_command(a) -> None:
     quick = bool(getattr(a, "quick", False))
     steps_small, steps_big = (500, 50) if quick else (5000, 300)
@@ -157,11 +202,12 @@ def run_bench_command(a) -> None:
     from models.liquid import LiquidConfig
 
     n_default = LiquidConfig().neurons
-    cases = [(t, n_default, steps_small, 1) for t in ("numpy", "torch", "onnx", "fixedpoint")]
-    cases += [("torch", n_default, steps_small // 5, 64)]
-    cases += [(t, 10_000, steps_big, 1) for t in ("numpy", "torch", "fixedpoint")]
+    batched = [t.name for t in TARGETS.values() if t.batched]
+    cases = [(t, n_default, steps_small, 1) for t in TARGET_NAMES]
+    cases += [(t, n_default, steps_small // 5, 64) for t in batched]
+    cases += [(t.name, 10_000, steps_big, 1) for t in TARGETS.values() if t.large_networks]
     if not quick:
-        cases += [("torch", 10_000, steps_big // 5, 16)]
+        cases += [(t, 10_000, steps_big // 5, 16) for t in batched]
     print(
         f"{'target':12s} {'neurons':>8s} {'batch':>6s} {'steps/s':>12s} {'per stream':>11s} {'peak MB':>8s}"
     )
@@ -176,10 +222,11 @@ def run_bench_command(a) -> None:
                 f"{r['peak_rss_mb']:8.0f}"
             )
         sys.stdout.flush()
+    integer = {t.name for t in TARGETS.values() if t.integer}  # the bit-accurate sim Lava is compared with
     fp = [
         r
         for r in results["backends"]
-        if r["target"] == "fixedpoint" and r["neurons"] == n_default and "steps_per_s" in r
+        if r["target"] in integer and r["neurons"] == n_default and r["batch"] == 1 and "steps_per_s" in r
     ]
     if fp:
         ratio = fp[0]["steps_per_s"] / LAVA_REFERENCE_STEPS_PER_S
@@ -196,14 +243,9 @@ def run_bench_command(a) -> None:
         f"liquid feature extraction: {ft['samples_per_s']:.0f} samples/s ({ft['neurons']} neurons, "
         f"T={ft['steps_per_sample']})"
     )
-    try:
-        from runtime.bench import closed_loop_bench
-
-        results["closed_loop"] = closed_loop_bench(quick=quick)
-    except ImportError:
-        results["closed_loop"] = {"skipped": "runtime.bench not available"}
+    results["closed_loop"] = closed_loop_bench(quick=quick)
     if a.json:
-        from nirc.cli import _write_json
+        from nirc.jsonutil import write_json
 
-        _write_json(a.json, results)
+        write_json(a.json, results)
         print(f"wrote {a.json}")

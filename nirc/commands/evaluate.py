@@ -5,26 +5,12 @@ from __future__ import annotations
 
 import sys
 
-from nirc.artifact import Artifact, load_artifact
+from nirc.artifact import Artifact
+from nirc.compiler import artifact_for
 from nirc.dataset import Dataset, load_dataset
 from nirc.errors import NircError
 from nirc.metrics import score, test_indices
-
-SIM_PLANTS = ("icub", "baxter")
-
-
-def artifact_for(path: str, target: str | None) -> Artifact:
-    if path.endswith(".nirc"):
-        art = load_artifact(path)
-        if target is not None and target != art.target:
-            raise NircError(
-                f"{path}: artifact is compiled for {art.target!r}, not {target!r}; "
-                f"recompile with --target {target}"
-            )
-        return art
-    from nirc.compiler import compile_file
-
-    return compile_file(path, target or "numpy")
+from nirc.plants import PLANT_NAMES
 
 
 def check_compatible(art: Artifact, ds: Dataset, data_path: str) -> None:
@@ -38,7 +24,7 @@ def check_compatible(art: Artifact, ds: Dataset, data_path: str) -> None:
 def nominal_rnea_for(ds: Dataset):
     """The plant's nominal rigid-body model when the dataset comes from a simulated plant."""
     plant = str(ds.meta.get("plant", ""))
-    if plant not in SIM_PLANTS:
+    if plant not in PLANT_NAMES:
         return None
     from runtime.plant import make_plant
 
@@ -100,7 +86,7 @@ def run_eval_command(model: str, data: str, target: str | None, json_path: str |
     print(f"test-split torque nMSE on {data} ({r['test_samples']} samples):")
     print(format_table(r))
     if json_path:
-        from nirc.cli import _write_json
+        from nirc.jsonutil import write_json
 
-        _write_json(json_path, r)
+        write_json(json_path, r)
         print(f"wrote {json_path}", file=sys.stderr)

@@ -212,8 +212,8 @@ def score_lsm(ds: Dataset, cfg: TrainConfig, progress: bool = True) -> dict:
     Going through the compiler scores exactly what would be deployed (encoder, liquid, readout).
     """
     from models.lsm import train_lsm
-    from models.train_cli import calibration_raster
     from nirc.commands.evaluate import evaluate
+    from nirc.commands.train import calibration_raster
     from nirc.compiler import compile_graph
     from nirc.frontend import model_to_graph
 

@@ -13,14 +13,16 @@ plot are still written), 2 for bad input (``NircError``).
 
 from __future__ import annotations
 
-import importlib
 import importlib.util
 import os
 import sys
 from pathlib import Path
 
+from backends.registry import backend_missing, load_executor
 from nirc.artifact import Artifact
+from nirc.compiler import artifact_for
 from nirc.errors import NircError
+from nirc.targets import TARGET_NAMES
 from runtime.loop import (
     ExecutorController,
     LoopResult,
@@ -33,7 +35,6 @@ from runtime.loop import (
 )
 from runtime.plant import CONTROL_DT, Plant, make_plant
 
-TARGET_ORDER = ("numpy", "torch", "onnx", "fixedpoint")  # --compare runs them in this order
 CONTROL_DT_TOLERANCE = 0.05  # relative: a model trained at another rate answers another question
 
 
@@ -43,43 +44,8 @@ def default_model_path(plant: str) -> Path:
     if spec is not None and spec.submodule_search_locations:
         base = Path(next(iter(spec.submodule_search_locations)))
     else:  # a checkout without the package installed
-        base = Path(__file__).resolve().parents[1] / "models"
+        base = Path(__file__).resolve().parents[2] / "models"
     return base / "pretrained" / f"{plant}.pt"
-
-
-def backend_missing(target: str) -> str | None:
-    """Why ``target``'s backend cannot run here, or None when it can."""
-    from backends.registry import PACKAGES
-
-    try:
-        mod = importlib.import_module(PACKAGES[target])
-    except ImportError as e:
-        return f"backend not importable ({e})"
-    if not callable(getattr(mod, "load", None)):
-        return f"backend package {PACKAGES[target]} has no load() yet"
-    return None
-
-
-def artifact_for(path: str, target: str) -> Artifact:
-    """Load a ``.nirc`` for ``target`` or compile a ``model.pt`` / ``.nir`` for it."""
-    if not os.path.isfile(path):
-        raise NircError(f"{path}: no such model file")
-    if path.endswith(".nirc"):
-        from nirc.artifact import load_artifact
-
-        art = load_artifact(path)
-        if art.target != target:
-            raise NircError(
-                f"{path}: artifact is compiled for target {art.target!r}, not {target!r}; pass "
-                f"--target {art.target}, or recompile the model: nirc compile MODEL.pt --target {target}"
-            )
-        return art
-    from nirc.compiler import compile_file
-
-    art = compile_file(path, target)
-    for w in art.manifest.get("warnings", []):
-        print(f"nirc: warning: {w}", file=sys.stderr)
-    return art
 
 
 def check_plant(art: Artifact, plant: Plant, path: str) -> None:
@@ -105,8 +71,6 @@ def check_plant(art: Artifact, plant: Plant, path: str) -> None:
 
 def run_model(ref: Reference, art: Artifact, prev_torque: str, progress: bool = True) -> LoopResult:
     """One closed-loop run of ``art`` on ``ref`` (any target, through ``load_executor``)."""
-    from backends.registry import load_executor
-
     return run_loop(ref, ExecutorController(load_executor(art), art.target), prev_torque, progress=progress)
 
 
@@ -121,7 +85,7 @@ def _primary_target(a, model_path: str) -> str:
     if why is None:
         return a.target
     if a.compare and not model_path.endswith(".nirc"):
-        for t in TARGET_ORDER:
+        for t in TARGET_NAMES:
             if backend_missing(t) is None:
                 print(
                     f"nirc: note: target {a.target} unavailable ({why}); the report's main target is {t}",
@@ -160,7 +124,7 @@ def run_run_command(a) -> int:
     extra: dict = {"model_shipped_default": shipped}
     if a.compare:
         targets, skipped = {target: run_summary(model, ref, art)}, {}
-        for t in TARGET_ORDER:
+        for t in TARGET_NAMES:
             if t == target:
                 continue
             if model_path.endswith(".nirc"):
@@ -219,8 +183,6 @@ def run_run_command(a) -> int:
 
 
 __all__ = [
-    "artifact_for",
-    "backend_missing",
     "check_plant",
     "default_model_path",
     "run_model",

@@ -27,7 +27,7 @@ def config_from_args(a) -> TrainConfig:
         cfg.epochs = a.epochs
     if a.no_prev_torque:
         cfg.prev_torque, cfg.residual = False, False
-    if a.search is None and (a.particles != 8 or a.iterations != 8):
+    if a.search is None and (a.particles is not None or a.iterations is not None):
         raise NircError("--particles/--iterations apply to a search; add --search pso")
     if a.search and a.neurons is not None:
         raise NircError("--neurons conflicts with --search pso (the search chooses the liquid size)")
@@ -68,9 +68,8 @@ def run_train_command(a) -> None:
     if a.search == "pso":
         from models.pso import pso_search
 
-        cfg, pso_hist = pso_search(
-            ds, cfg, particles=a.particles, iterations=a.iterations, workers=a.workers, seed=a.seed
-        )
+        swarm = {k: v for k, v in (("particles", a.particles), ("iterations", a.iterations)) if v is not None}
+        cfg, pso_hist = pso_search(ds, cfg, workers=a.workers, seed=a.seed, **swarm)
         history["pso"] = pso_hist
         print(
             f"PSO best validation nMSE {pso_hist['best_cost']:.5f} with {pso_hist['best_liquid']}",

@@ -13,6 +13,7 @@ from nirc.artifact import ARTIFACT_FORMAT, ARTIFACT_VERSION, Artifact, content_h
 from nirc.ir import Graph
 from nirc.jsonutil import plain as jsonable
 from nirc.passes.base import CompileContext
+from nirc.targets import target_spec
 
 
 def _scalar_or_vec(a: np.ndarray) -> np.ndarray:
@@ -21,7 +22,7 @@ def _scalar_or_vec(a: np.ndarray) -> np.ndarray:
 
 
 def lower(g: Graph, ctx: CompileContext) -> Artifact:
-    fixed = ctx.target == "fixedpoint"
+    fixed = target_spec(ctx.target).integer
     arrays: dict[str, np.ndarray] = {}
     conns = sorted(g.connections.values(), key=lambda c: (c.src not in g.inputs, c.name))
     for c in conns:

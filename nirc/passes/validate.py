@@ -15,6 +15,7 @@ import numpy as np
 from nirc.errors import DesignRuleError
 from nirc.ir import Graph
 from nirc.passes.base import CompileContext
+from nirc.targets import target_spec
 
 Check = Callable[[Graph, CompileContext], list[str]]
 
@@ -39,7 +40,7 @@ def check_decays(g: Graph, ctx: CompileContext) -> list[str]:
     for p in g.populations.values():
         for q in ("delta_i", "delta_v"):
             a = getattr(p, q)
-            lo, hi = (1 / 4096, 1.0) if q == "delta_i" and ctx.target == "fixedpoint" else (0.0, 1.0)
+            lo, hi = (1 / 4096, 1.0) if q == "delta_i" and target_spec(ctx.target).integer else (0.0, 1.0)
             bad = (a < lo) | (a > hi) if lo > 0 else (a < 0) | (a > hi)
             if np.any(bad):
                 out.append(
@@ -52,13 +53,13 @@ def check_decays(g: Graph, ctx: CompileContext) -> list[str]:
 def check_thresholds(g: Graph, ctx: CompileContext) -> list[str]:
     out = []
     for p in g.populations.values():
-        if np.any(p.v_th <= 0) and ctx.target == "fixedpoint":
+        if np.any(p.v_th <= 0) and target_spec(ctx.target).integer:
             out.append(f"{p.name}: v_th = {p.v_th.min():.6g} must be > 0 on fixed point (vth ∈ [0, 2^17−1])")
     return out
 
 
 def check_fixedpoint_inputs(g: Graph, ctx: CompileContext) -> list[str]:
-    if ctx.target != "fixedpoint":
+    if not target_spec(ctx.target).integer:
         return []
     return [
         f"{i.name}: input kind {i.kind!r} injects currents, but fixed-point cores take spikes only; "
@@ -116,7 +117,11 @@ def _core_members(g: Graph):
 def check_core_limits(g: Graph, ctx: CompileContext) -> list[str]:
     """Per-core neurons, input axons, output axons, synaptic memory; cores per chip."""
     chip = ctx.chip
-    if chip is None or ctx.target != "fixedpoint" or all(p.core is None for p in g.populations.values()):
+    if (
+        chip is None
+        or not target_spec(ctx.target).integer
+        or all(p.core is None for p in g.populations.values())
+    ):
         return []
     out = []
     cores: dict[int, dict] = {}

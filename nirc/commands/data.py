@@ -1,0 +1,43 @@
+"""`nirc data`: collect a dataset from a simulated arm (runtime/collect.py) and write it atomically."""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+from nirc.dataset import Dataset, save_dataset
+from runtime.collect import collect_dataset, summarize
+from runtime.plant import SUBSTEPS, make_plant
+
+
+def run_data_command(
+    plant: str,
+    samples: int | None = None,
+    seed: int = 0,
+    profile: str = "default",
+    out_path: str | os.PathLike = "data.npz",
+    progress: bool = True,
+) -> Dataset:
+    """``nirc data``: collect, write ``out_path`` atomically, print a one-line summary to stdout."""
+    t0 = time.perf_counter()
+    ds = collect_dataset(plant, samples=samples, seed=seed, profile=profile, progress=progress)
+    path = save_dataset(ds, Path(out_path))
+    s = summarize(ds, make_plant(plant, profile))
+    sat = ds.meta["saturated_servo_steps"] / (ds.n * SUBSTEPS)
+    if sat > 0.01:
+        # e.g. iCub's nominal profile: without armature its light wrist is not stable under the servo
+        print(
+            f"nirc: warning: torques hit the effort limits in {100 * sat:.1f}% of servo steps; "
+            "the run may be unstable or the trajectory too demanding",
+            file=sys.stderr,
+        )
+    print(
+        f"wrote {path}: {plant}/{profile} seed {seed}, {ds.n} samples ({ds.n * ds.dt:.1f} s at 100 Hz, "
+        f"train {ds.train_end}), min joint span {s['span_min_rad']:.2f} rad; test nMSE: nominal RNEA "
+        f"{s['nominal_rnea']:.4f}, persistence {s['persistence']:.5f}, "
+        f"extrapolation {s['extrapolation']:.5f} "
+        f"[{time.perf_counter() - t0:.1f} s]"
+    )
+    return ds
