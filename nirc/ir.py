@@ -19,7 +19,6 @@ from nirc.errors import NircError
 
 # quantities allowed per float population parameter
 LIF_FLOAT_PARAMS = ("delta_i", "delta_v", "v_th", "bias")
-INT_PARAMS = ("du", "dv", "vth", "bias_mant", "bias_exp")
 
 
 def _vec(name: str, owner: str, value: Any, size: int) -> np.ndarray:

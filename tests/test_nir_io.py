@@ -14,7 +14,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from backends.numpy.sim import FloatConnection, FloatNetwork, FloatPopulation
+from nirc.floatsim import FloatConnection, FloatNetwork, FloatPopulation
 from nirc import __version__
 from nirc.errors import NircError
 from nirc.ir import Connection, Discretization, Graph, InputNode, OutputNode, Population
