@@ -10,9 +10,10 @@ import pytest
 from nirc.commands.data import run_data_command
 from nirc.dataset import load_dataset
 from nirc.errors import NircError
+from nirc.plants import PLANT_NAMES
 from runtime import collect, plant, trajectory
 
-PLANTS = ["icub", "baxter"]
+PLANTS = list(PLANT_NAMES)
 JOINTS = {
     "icub": [
         "l_shoulder_pitch",
