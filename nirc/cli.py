@@ -1,5 +1,8 @@
-"""The ``nirc`` command line (DESIGN §7). The front door: the only module that sees every
-package, importing each inside its command so that ``nirc --help`` stays instant."""
+"""The ``nirc`` command line (DESIGN §7): the parser, the single source of the commands' defaults,
+and the dispatch to ``nirc/commands/<command>.py``. With those modules the front door, the only code
+that sees every package; each is imported inside its ``cmd_*`` function so that ``nirc --help``
+stays instant. Target and plant choices come from the core registries (nirc/targets.py,
+nirc/plants.py)."""
 
 from __future__ import annotations
 
