@@ -25,7 +25,7 @@ from nirc.passes.lower import lower
 from nirc.passes.normalize import Normalize
 from nirc.passes.partition import Partition, Place
 from nirc.passes.validate import Validate, ValidateResources
-from nirc.targets import resolve, target_spec
+from nirc.targets import REFERENCE_TARGET, resolve, target_spec
 
 
 def load_source(
@@ -79,7 +79,7 @@ def compile_file(
     return compile_graph(g, target, chip, raster)
 
 
-def artifact_for(path: str, target: str | None, default_target: str = "numpy") -> Artifact:
+def artifact_for(path: str, target: str | None, default_target: str = REFERENCE_TARGET) -> Artifact:
     """A ``.nirc`` loaded as it is, or a ``model.pt`` / ``.nir`` compiled for ``target``.
 
     A ``.nirc`` must be for ``target`` when one is named (``None``: its own target); a model is

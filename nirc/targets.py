@@ -72,6 +72,9 @@ TARGETS: dict[str, Target] = {
 }
 """Every target by name, in the order the CLI lists them and ``--compare`` / ``bench`` run them."""
 
+REFERENCE_TARGET = "numpy"
+"""The float64 reference: what a model is compiled for when a command names no target."""
+
 TARGET_NAMES: tuple[str, ...] = tuple(TARGETS)
 FLOAT_TARGETS: tuple[str, ...] = tuple(t.name for t in TARGETS.values() if not t.integer)
 """Targets whose artifacts hold the float parameters of DESIGN §2 (any float executor runs them)."""

@@ -16,6 +16,7 @@ from nirc.compiler import compile_file, compile_graph
 from nirc.errors import DesignRuleError, NircError
 from nirc.ir import Connection, Discretization, Graph, InputNode, OutputNode, Population
 from nirc.passes.chip import chip_profile
+from nirc.targets import TARGETS
 
 
 def small_graph(n=30, n_in=6, seed=0, **pop) -> Graph:
@@ -149,6 +150,22 @@ def test_partition_splits_and_keeps_spikes_identical():
     assert e1.counters.hops_ew + e1.counters.hops_ns == 0
     assert e2.counters.hops_ew + e2.counters.hops_ns > 0
     assert e1.counters.synops == e2.counters.synops
+
+
+@pytest.mark.parametrize("name", list(TARGETS))
+def test_each_target_record_drives_compile_and_executor(name):
+    """The Target record alone decides the stored arithmetic, the extra passes and the executor."""
+    from backends.registry import load_executor
+
+    spec = TARGETS[name]
+    art = compile_graph(small_graph(), name)
+    stored = {"du", "vth", "bias_mant"} if spec.integer else {"delta_i", "v_th", "bias"}
+    assert {f"populations/liquid/{q}" for q in stored} <= set(art.arrays)
+    assert ("quantize" in art.manifest["reports"]) == spec.integer
+    ex = load_executor(art)
+    assert ex.target == name and type(ex).__module__.startswith(spec.executor + ".")
+    raster = (np.random.default_rng(1).random((40, 6)) < 0.3).astype(np.uint8)
+    assert ex.run_raster(raster)["spikes/liquid"].shape == (40, 30)
 
 
 def test_passes_attach_reports_and_debug_dump(monkeypatch, capsys):
