@@ -200,8 +200,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--convention",
         choices=("nir", "snntorch"),
-        default="nir",
-        help="equations of the exporting framework (.nir input only)",
+        default=None,
+        help="equations of the exporting framework (.nir input only; default: the one the file "
+        "records, else nir)",
     )
     s.set_defaults(func=cmd_compile)
 
@@ -224,8 +225,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--dtype",
         choices=("float64", "float32"),
-        default="float64",
-        help="torch target precision for the trace (default float64, the reference)",
+        default=None,
+        help="torch target precision for the trace (default float64, the reference); "
+        "an error on other targets",
     )
     s.set_defaults(func=cmd_sim)
 

@@ -29,7 +29,7 @@ from nirc.targets import REFERENCE_TARGET, resolve, target_spec
 
 
 def load_source(
-    path: str, dt: float | None = None, convention: str = "nir"
+    path: str, dt: float | None = None, convention: str | None = None
 ) -> tuple[Graph, np.ndarray | None]:
     """Read a ``model.pt`` or ``.nir`` file into IR; returns (graph, calibration raster or None)."""
     if not os.path.isfile(path):
@@ -73,7 +73,11 @@ def compile_graph(
 
 
 def compile_file(
-    path: str, target: str, chip: ChipProfile | None = None, dt: float | None = None, convention: str = "nir"
+    path: str,
+    target: str,
+    chip: ChipProfile | None = None,
+    dt: float | None = None,
+    convention: str | None = None,
 ) -> Artifact:
     g, raster = load_source(path, dt=dt, convention=convention)
     return compile_graph(g, target, chip, raster)

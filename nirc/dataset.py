@@ -143,6 +143,40 @@ class Dataset:
         return self
 
 
+MAX_MAGNITUDE = 1e100
+"""Largest |value| a learner accepts: beyond it squares and variances overflow float64."""
+MIN_TORQUE_STD = 1e-9
+"""Per-joint torque standard deviation (N·m) below which a joint's torque is constant: nothing to
+learn, and every normalised error divides by zero."""
+
+
+def check_learnable(ds: Dataset, name: str = "dataset") -> None:
+    """Refuse data a model cannot be trained or scored on: values so large that their variance
+    overflows, or a joint whose torque is constant on the training or the test split."""
+    for k in SIGNALS:
+        a = getattr(ds, k)
+        big = np.abs(a) > MAX_MAGNITUDE
+        if np.any(big):
+            i, j = np.argwhere(big)[0]
+            raise _fail(
+                name,
+                f"array '{k}' holds {a[i, j]:.3g} at row {i}, joint {j}: beyond ±{MAX_MAGNITUDE:g} "
+                "(its variance overflows); fix the units or the recording",
+            )
+    splits = (("training", ds.tau[: ds.train_end]), ("test", ds.tau[ds.train_end :]))
+    for split, tau in splits:
+        std = tau.std(axis=0)
+        flat = np.flatnonzero(~(std > MIN_TORQUE_STD))
+        if len(flat):
+            j = int(flat[0])
+            raise _fail(
+                name,
+                f"torque of joint {j} ({ds.joints[j]}) is constant on the {split} split (std "
+                f"{std[j]:.3g} N·m ≤ {MIN_TORQUE_STD:g}, {len(flat)} joint(s)): there is nothing to "
+                "learn and its normalised error is undefined",
+            )
+
+
 def split_test_indices(episode: np.ndarray, train_end: int) -> np.ndarray:
     """k in ``[train_end + 2, N)`` with ``episode[k] == episode[k−1] == episode[k−2]``."""
     ep = np.asarray(episode)

@@ -23,16 +23,17 @@ readout) is not part of NIR and is not written.
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import re
-import tempfile
 from pathlib import Path
 
 import nir
 import numpy as np
 
 from nirc import __version__
+from nirc.atomic import atomic_write_bytes
 from nirc.errors import NircError
 from nirc.ir import Graph, Population
 
@@ -201,22 +202,9 @@ def graph_to_nir(graph: Graph) -> nir.NIRGraph:
 
 
 def write_nir(graph: Graph, path: str | os.PathLike) -> Path:
-    """Write ``graph_to_nir(graph)`` to ``path`` atomically (temp file in the same folder, then rename)."""
+    """Write ``graph_to_nir(graph)`` to ``path`` atomically (:mod:`nirc.atomic`: temp file, rename,
+    the usual file mode)."""
     g = graph_to_nir(graph)
-    path = Path(path)
-    folder = path.parent if str(path.parent) else Path(".")
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    except OSError as e:
-        raise NircError(f"{path}: cannot write ({e.strerror or e})") from e
-    os.close(fd)
-    try:
-        nir.write(tmp, g)
-        os.replace(tmp, path)
-    except OSError as e:
-        raise NircError(f"{path}: cannot write ({e.strerror or e})") from e
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
+    buf = io.BytesIO()
+    nir.write(buf, g)
+    return atomic_write_bytes(path, buf.getvalue())

@@ -28,7 +28,8 @@ Every δ must lie in (0, 1] (else dt is too large for forward Euler, or τ is no
 v_reset must be 0. Zero-delay simulators (snnTorch, Norse) see the same spikes one step earlier
 per connection on the path, since every nirc connection takes one step.
 
-Conventions (``convention=``):
+Conventions (``convention=``; a file that records one in its metadata, as nirc's exports do, is
+read under that one, and a different one given is an error):
 
 * ``"nir"`` (default): NIR's equations as above, reset at the spike, no refractory period.
   ``dt`` comes from the file's metadata (nirc writes it) or the ``dt`` argument; neither → error.
@@ -67,6 +68,7 @@ import numpy as np
 
 from nirc.errors import NircError
 from nirc.ir import Connection, Discretization, Graph, InputNode, OutputNode, Population
+from nirc.limits import check_neurons, check_steps
 from nirc.nir_flatten import FlatGraph, flatten, port_size
 
 CONVENTIONS = ("nir", "snntorch", "norse")
@@ -135,6 +137,24 @@ def resolve_dt(where: str, meta: dict[str, Any], dt: float | None, convention: s
     if convention == "snntorch":
         return SNNTORCH_DT
     raise NircError(f"{where}: the NIR file carries no time step; pass --dt (seconds per step)")
+
+
+def resolve_convention(where: str, meta: dict[str, Any], convention: str | None) -> str:
+    """The convention the file records (nirc's exporter writes ``convention``), else the argument,
+    else ``"nir"``; a given one that contradicts the file is an error, like a conflicting ``--dt``."""
+    if convention is not None and convention not in CONVENTIONS:
+        raise NircError(f"unknown NIR convention {convention!r}; valid: {', '.join(CONVENTIONS)}")
+    recorded = _plain(meta.get("convention")) if "convention" in meta else None
+    if recorded is not None and recorded not in CONVENTIONS:
+        raise NircError(
+            f"{where}: metadata convention = {recorded!r} is not one nirc knows ({', '.join(CONVENTIONS)})"
+        )
+    if recorded is not None and convention is not None and convention != recorded:
+        raise NircError(
+            f"{where}: the file records convention {recorded!r} but --convention {convention} was given; "
+            "drop --convention or fix the file"
+        )
+    return recorded or convention or "nir"
 
 
 def _kind(where: str, name: str, node: nir.NIRNode) -> str:
@@ -362,19 +382,19 @@ def _check_structure(where: str, flat: FlatGraph, kinds: dict[str, str]) -> None
 def nir_to_graph(
     g: nir.NIRGraph,
     dt: float | None = None,
-    convention: str = "nir",
+    convention: str | None = None,
     steps_per_sample: int | None = None,
     source: str = "<NIR graph>",
 ) -> Graph:
     """Convert an in-memory NIR graph to IR (see the module docstring for the equations).
 
+    ``convention`` None: the one the file records, else ``"nir"`` (:func:`resolve_convention`).
     Raises :class:`NircError` naming ``source`` and the node for everything nirc cannot
     represent exactly.
     """
     where = str(source)
-    if convention not in CONVENTIONS:
-        raise NircError(f"unknown NIR convention {convention!r}; valid: {', '.join(CONVENTIONS)}")
     meta = dict(g.metadata) if isinstance(g.metadata, dict) else {}
+    convention = resolve_convention(where, meta, convention)
     step = resolve_dt(where, meta, dt, convention)
     flat = flatten(g, where)
     kinds = {n: _kind(where, n, node) for n, node in flat.nodes.items()}
@@ -382,6 +402,10 @@ def nir_to_graph(
     conns = {n: _conn_arrays(where, n, node) for n, node in flat.nodes.items() if kinds[n] == "conn"}
     size = _sizes(where, flat, kinds, conns)
     _check_edge_sizes(where, flat, kinds, conns, size)
+    channels = sum(size[n] for n in flat.nodes if kinds[n] == "input")
+    neurons = check_neurons(
+        sum(size[n] for n in flat.nodes if kinds[n] == "pop"), channels, f"{where}: neurons (all populations)"
+    )
 
     names = _Names()
     ir: dict[str, str] = {}
@@ -433,6 +457,8 @@ def nir_to_graph(
 
     if steps_per_sample is None and "steps_per_sample" in meta:
         steps_per_sample = int(_positive(where, "metadata steps_per_sample", meta["steps_per_sample"]))
+    if steps_per_sample is not None:
+        check_steps(steps_per_sample, channels, neurons, f"{where}: steps_per_sample")
     disc = Discretization(dt=step, steps_per_sample=int(steps_per_sample or 1))
     graph_meta = {
         "source": where,
@@ -455,11 +481,11 @@ def nir_to_graph(
 def read_nir(
     path: str | os.PathLike,
     dt: float | None = None,
-    convention: str = "nir",
+    convention: str | None = None,
     steps_per_sample: int | None = None,
 ) -> Graph:
     """Read a ``.nir`` file into IR: :func:`load_nir`, then :func:`nir_to_graph` (module docstring)."""
-    if convention not in CONVENTIONS:
+    if convention is not None and convention not in CONVENTIONS:
         raise NircError(f"unknown NIR convention {convention!r}; valid: {', '.join(CONVENTIONS)}")
     g = load_nir(path)
     graph = nir_to_graph(g, dt=dt, convention=convention, steps_per_sample=steps_per_sample, source=str(path))

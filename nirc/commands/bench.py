@@ -196,6 +196,9 @@ def closed_loop_bench(quick: bool = False, plants: tuple[str, ...] = PLANT_NAMES
 
 
 def run_bench_command(a) -> None:
+    from nirc.outputs import check_outputs
+
+    check_outputs([(a.json, "--json")])
     quick = bool(getattr(a, "quick", False))
     steps_small, steps_big = (500, 50) if quick else (5000, 300)
     results = {"backends": [], "machine": {"cpus": mp.cpu_count()}}

@@ -7,26 +7,46 @@ import sys
 
 from nirc.artifact import save_artifact
 from nirc.compiler import compile_file
+from nirc.errors import NircError
 from nirc.inspect import short_summary
+from nirc.outputs import check_outputs
 from nirc.passes.chip import ChipProfile, chip_profile
+
+# per-core limits a flag may lower (a smaller core) but never raise past the chip's hardware
+PER_CORE_FLAGS = {
+    "max_neurons_per_core": ("--max-neurons-per-core", "neurons"),
+    "max_input_axons": ("--max-input-axons", "input axons"),
+    "max_output_axons": ("--max-output-axons", "output axons"),
+    "synaptic_memory_bytes": ("--synaptic-memory", "bytes of synaptic memory"),
+}
 
 
 def chip_from_args(a) -> ChipProfile:
     """The chip profile named by ``--chip`` with the per-core limits the flags override."""
-    return chip_profile(
-        a.chip,
-        max_neurons_per_core=a.max_neurons_per_core,
-        max_input_axons=a.max_input_axons,
-        max_output_axons=a.max_output_axons,
-        synaptic_memory_bytes=a.synaptic_memory,
-        max_cores=a.max_cores,
-    )
+    given = {
+        "max_neurons_per_core": a.max_neurons_per_core,
+        "max_input_axons": a.max_input_axons,
+        "max_output_axons": a.max_output_axons,
+        "synaptic_memory_bytes": a.synaptic_memory,
+    }
+    hw = chip_profile(a.chip)
+    for key, (flag, what) in PER_CORE_FLAGS.items():
+        v, cap = given[key], getattr(hw, key)
+        if v is not None and v > cap:
+            raise NircError(
+                f"{flag} {v}: a {hw.name} core has at most {cap} {what}; a value above the chip's "
+                "hardware would compile an artifact no chip can run (lower it or leave it out)"
+            )
+    return chip_profile(a.chip, **given, max_cores=a.max_cores)
 
 
 def run_compile_command(a) -> str:
     """Compile ``a.model`` for ``a.target``, write the artifact, print a summary; returns its path."""
-    art = compile_file(a.model, a.target, chip=chip_from_args(a), dt=a.dt, convention=a.convention)
+    if a.convention is not None and not a.model.endswith((".nir", ".h5", ".hdf5")):
+        raise NircError(f"--convention applies to .nir files only; {a.model} is not one")
     out = a.output or os.path.splitext(a.model)[0] + f".{a.target}.nirc"
+    check_outputs([(out, "-o" if a.output else "the default output")], [a.model])
+    art = compile_file(a.model, a.target, chip=chip_from_args(a), dt=a.dt, convention=a.convention)
     save_artifact(art, out)
     for w in art.manifest.get("warnings", []):
         print(f"warning: {w}", file=sys.stderr)

@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 from nirc.dataset import Dataset, save_dataset
+from nirc.outputs import check_outputs
 from runtime.collect import collect_dataset, summarize
 from runtime.plant import SUBSTEPS, make_plant
 
@@ -21,6 +22,7 @@ def run_data_command(
     progress: bool = True,
 ) -> Dataset:
     """``nirc data``: collect, write ``out_path`` atomically, print a one-line summary to stdout."""
+    check_outputs([(out_path, "-o")])
     t0 = time.perf_counter()
     ds = collect_dataset(plant, samples=samples, seed=seed, profile=profile, progress=progress)
     path = save_dataset(ds, Path(out_path))

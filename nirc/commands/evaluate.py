@@ -10,15 +10,26 @@ from nirc.compiler import artifact_for
 from nirc.dataset import Dataset, load_dataset
 from nirc.errors import NircError
 from nirc.metrics import score, test_indices
+from nirc.outputs import check_outputs
 from nirc.plants import PLANT_NAMES
 
 
 def check_compatible(art: Artifact, ds: Dataset, data_path: str) -> None:
+    """The model must have been trained for this dataset's arm: same number of joints and, where
+    both record them, the same joint names (as ``nirc run`` checks against its plant)."""
     h = art.manifest.get("host") or {}
     if not h:
         raise NircError(f"{art.path}: no host program (a bare NIR graph); it cannot predict torque")
-    if int(h["dof"]) != ds.dof:
-        raise NircError(f"{data_path}: dataset has {ds.dof} joints but the model was trained for {h['dof']}")
+    dof = int(h["dof"])
+    model_joints = [str(j) for j in h.get("joints") or []]
+    data_joints = [str(j) for j in ds.meta.get("joints") or []]
+    generic = data_joints == [f"joint{i}" for i in range(ds.dof)]  # the loader's names for a bare file
+    if dof != ds.dof or (model_joints and data_joints and not generic and model_joints != data_joints):
+        raise NircError(
+            f"{data_path}: dataset of plant {ds.plant!r} has {ds.dof} joints {data_joints}, but the "
+            f"model {art.path} was trained for plant {h.get('plant') or '?'!r} with {dof} joints "
+            f"{model_joints}; evaluate it on data of the arm it was trained for"
+        )
 
 
 def nominal_rnea_for(ds: Dataset):
@@ -78,6 +89,7 @@ def format_table(r: dict) -> str:
 
 
 def run_eval_command(model: str, data: str, target: str | None, json_path: str | None) -> None:
+    check_outputs([(json_path, "--json")], [model, data])
     ds = load_dataset(data)
     art = artifact_for(model, target)
     check_compatible(art, ds, data)

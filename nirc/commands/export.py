@@ -4,9 +4,11 @@ from __future__ import annotations
 
 from nirc.frontend import load_model_graph
 from nirc.nir_io import write_nir
+from nirc.outputs import check_outputs
 
 
 def run_export_command(model: str, output: str) -> None:
+    check_outputs([(output, "-o")], [model])
     g = load_model_graph(model)
     write_nir(g, output)
     print(

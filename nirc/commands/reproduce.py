@@ -741,6 +741,9 @@ def _run(out: Path, plants: tuple[str, ...], plan: Plan, seed: int) -> dict:
 
 def run_reproduce_command(args) -> None:
     """CLI entry: ``args.plant`` (None = both), ``args.quick``, ``args.output``, ``args.seed``."""
+    from nirc.outputs import check_output
+
+    check_output(args.output, flag="-o", folder=True)
     plants = (args.plant,) if args.plant else SIM_PLANTS
     res = run_reproduce(args.output, plants, bool(args.quick), int(args.seed))
     for key, e in res["accuracy"].items():

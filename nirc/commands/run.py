@@ -22,6 +22,7 @@ from backends.registry import backend_missing, load_executor
 from nirc.artifact import Artifact
 from nirc.compiler import artifact_for
 from nirc.errors import NircError
+from nirc.outputs import check_outputs
 from nirc.targets import TARGET_NAMES
 from runtime.loop import (
     ExecutorController,
@@ -112,6 +113,7 @@ def run_run_command(a) -> int:
         )
     if not os.path.isfile(model_path):
         raise NircError(f"{model_path}: no such model file")
+    check_outputs([(a.report, "--report"), (a.plot, "--plot")], [model_path])
     target = _primary_target(a, model_path)
     art = artifact_for(model_path, target)
     check_plant(art, plant, model_path)

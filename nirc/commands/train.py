@@ -9,9 +9,11 @@ import numpy as np
 
 from models.liquid import LiquidConfig
 from models.lsm import TrainConfig, train_lsm
-from nirc.dataset import load_dataset
+from nirc.dataset import check_learnable, load_dataset
 from nirc.errors import NircError
+from nirc.limits import check_neurons, check_steps
 from nirc.modelfile import save_model
+from nirc.outputs import check_outputs
 
 CALIBRATION_STEPS = 2000
 
@@ -55,9 +57,34 @@ def calibration_raster(model: dict, ds) -> np.ndarray:
     return r.astype(np.uint8) if cfg["encoding"] != "direct" else r.astype(np.float32)
 
 
+def check_resources(cfg: TrainConfig, ds) -> None:
+    """The liquid and the steps per sample must fit this machine's memory (nirc/limits.py);
+    training simulates one episode at a time."""
+    channels = 2 * ds.x.shape[1]  # every encoder has two channels per input dimension
+    n = check_neurons(cfg.liquid.neurons, channels, "--neurons")
+    starts = ds.episode_starts()
+    longest = int(np.max(np.diff(np.r_[starts, ds.n]))) if ds.n else 1
+    check_steps(cfg.steps, channels, n, "--steps", samples=longest)
+
+
+def check_trained(model: dict, data: str) -> None:
+    """A fit whose loss or validation error is not finite is refused: nothing is written."""
+    h = model["history"]
+    losses = np.asarray(list(h.get("train_loss") or []) + list(h.get("val_loss") or []), dtype=float)
+    val = float(h.get("val_nmse_mean", float("nan")))
+    if not np.isfinite(val) or not np.all(np.isfinite(losses)):
+        raise NircError(
+            f"{data}: training diverged (validation nMSE {val:g}, "
+            f"{int(np.sum(~np.isfinite(losses)))} non-finite loss value(s)); nothing was written"
+        )
+
+
 def run_train_command(a) -> None:
+    check_outputs([(a.output, "-o")], [a.data])
     ds = load_dataset(a.data)
     cfg = config_from_args(a)
+    check_learnable(ds, a.data)
+    check_resources(cfg, ds)
     min_len = 200
     if ds.train_end < min_len or ds.n - ds.train_end < 10:
         raise NircError(
@@ -76,6 +103,7 @@ def run_train_command(a) -> None:
             file=sys.stderr,
         )
     model = train_lsm(ds, cfg, progress=True, history=history)
+    check_trained(model, a.data)
     model["calibration"] = {"raster": calibration_raster(model, ds)}
     save_model(a.output, model)
     h = model["history"]

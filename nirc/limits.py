@@ -1,0 +1,139 @@
+"""Resource limits from the machine, not from hope (DESIGN §9).
+
+Every size a user or a file can set (liquid neurons, steps per sample, input dimensions, samples
+processed at once) has an upper bound that follows from the memory it needs, compared with a share
+of this machine's physical memory (``os.sysconf``). The checks run before any allocation: in
+``nirc train``, in the compiler, and when a model or artifact is loaded, and the message says the
+size, the memory it needs and why, the memory there is, and the largest size that fits.
+
+The memory models are deliberately simple upper estimates of the dominant arrays; they are meant
+to refuse sizes that cannot work (10^9 neurons, 10^9 steps), not to trim the last gigabyte.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+from nirc.errors import NircError
+
+MEMORY_FRACTION = 0.5
+"""Share of the physical memory one command may plan to use (the rest: OS, Python, torch, copies)."""
+FALLBACK_MEMORY = 8 * 2**30
+"""Assumed physical memory where ``os.sysconf`` cannot tell (8 GiB)."""
+
+FLOAT = 8  # bytes of a float64
+LIQUID_COPIES = 4
+"""Dense float64 copies of the liquid's weights alive at once: the model's, the compiler's (the
+quantizer and partitioner work on copies), the executor's, one temporary."""
+ENCODER_TEMPS = 3
+"""int64 temporaries per raster element while encoding (``nirc.encoding.evenly_spread``)."""
+
+
+def physical_memory() -> int:
+    """Bytes of physical memory of this machine."""
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return FALLBACK_MEMORY
+
+
+def memory_budget() -> int:
+    """Bytes one command may plan to use."""
+    return int(physical_memory() * MEMORY_FRACTION)
+
+
+def gib(b: float) -> str:
+    return f"{b / 2**30:.3g} GiB"
+
+
+def _budget_text() -> str:
+    return (
+        f"more than the {gib(memory_budget())} a command may use "
+        f"({MEMORY_FRACTION:.0%} of this machine's {gib(physical_memory())} physical memory)"
+    )
+
+
+def as_count(value, label: str) -> int:
+    """``value`` as an integer ≥ 1 (files may hold anything: "abc", 1.5, -3, true, null)."""
+    bad = NircError(f"{label} must be an integer ≥ 1, got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, int | float | str):
+        raise bad
+    try:
+        f = float(value)
+    except (TypeError, ValueError):
+        raise bad from None
+    if not math.isfinite(f) or f != int(f) or f < 1:
+        raise bad
+    return int(f)
+
+
+def liquid_bytes(neurons: int, channels: int) -> int:
+    """Dense weights: ``LIQUID_COPIES`` float64 copies of the [n, n] recurrent and [n, channels] input."""
+    return LIQUID_COPIES * FLOAT * neurons * (neurons + channels)
+
+
+def max_neurons(channels: int) -> int:
+    """The largest liquid whose weights fit the budget."""
+    a = memory_budget() / (LIQUID_COPIES * FLOAT)  # n² + c·n ≤ a
+    return max(0, int((-channels + math.sqrt(channels * channels + 4 * a)) / 2))
+
+
+def check_neurons(neurons, channels: int, label: str = "--neurons") -> int:
+    """A population of ``neurons`` fed by ``channels`` inputs must fit in memory; returns the count.
+    ``label`` says where the number comes from (``--neurons``, ``m.pt: config.liquid.neurons``)."""
+    n = as_count(neurons, label)
+    c = int(channels)
+    need = liquid_bytes(n, c)
+    if need > memory_budget():
+        raise NircError(
+            f"{label} {n}: a liquid of that size needs ≈ {gib(need)} for its weights "
+            f"({LIQUID_COPIES} float64 copies of the {n}×{n} recurrent and {n}×{c} input matrices), "
+            f"{_budget_text()} (limit {max_neurons(c)} neurons with {c} input channels)"
+        )
+    return n
+
+
+def sample_bytes(steps: int, channels: int, neurons: int, samples: int = 1) -> int:
+    """Memory to run ``samples`` control samples in one go: the encoded raster (with the encoder's
+    int64 temporaries) and a float64 trace per neuron and step."""
+    return samples * steps * (ENCODER_TEMPS * FLOAT * channels + FLOAT * neurons)
+
+
+def check_steps(steps, channels: int, neurons: int, label: str = "--steps", samples: int = 1) -> int:
+    """Steps per sample; ``samples`` consecutive samples (an episode) are simulated in one go."""
+    t = as_count(steps, label)
+    per_step = sample_bytes(1, channels, neurons, samples)
+    need = t * per_step
+    if need > memory_budget():
+        span = f"an episode of {samples} samples" if samples > 1 else "one control sample"
+        raise NircError(
+            f"{label} {t}: simulating {span} at that many steps per sample needs ≈ {gib(need)} "
+            f"for the input raster ({channels} channels) and the traces of {neurons} neurons, "
+            f"{_budget_text()} (limit {memory_budget() // max(1, per_step)} steps)"
+        )
+    return t
+
+
+def check_batch(batch, steps: int, channels: int, neurons: int, label: str = "batch") -> int:
+    """Independent streams run at once (the torch target's ``run_batch``)."""
+    b = as_count(batch, label)
+    per = sample_bytes(steps, channels, neurons, 1) + 2 * FLOAT * neurons  # raster + traces, u and v
+    need = b * per
+    if need > memory_budget():
+        raise NircError(
+            f"{label} {b}: {b} streams of {neurons} neurons at {steps} steps need ≈ {gib(need)}, "
+            f"{_budget_text()} (limit {memory_budget() // per} streams)"
+        )
+    return b
+
+
+def check_elements(count, itemsize: int, label: str) -> int:
+    """Any other array a file declares: ``count`` elements of ``itemsize`` bytes."""
+    n = as_count(count, label)
+    if n * itemsize > memory_budget():
+        raise NircError(
+            f"{label} {n}: {gib(n * itemsize)} of arrays, {_budget_text()} "
+            f"(limit {memory_budget() // itemsize})"
+        )
+    return n
