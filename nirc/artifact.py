@@ -34,7 +34,7 @@ from nirc.jsonutil import plain
 from nirc.targets import TARGET_NAMES, TARGETS
 
 ARTIFACT_FORMAT = "nirc-artifact"
-ARTIFACT_VERSION = 1
+ARTIFACT_VERSION = 2  # 2: manifest digest over every member
 FLOAT_POP_PARAMS = ("delta_i", "delta_v", "v_th", "bias")
 INT_POP_PARAMS = ("du", "dv", "vth", "bias_mant", "bias_exp")
 INT_RANGES = {
@@ -44,8 +44,6 @@ INT_RANGES = {
     "bias_mant": (-4096, 4095),
     "bias_exp": (0, 7),
 }
-MAX_MEMBERS = 100_000
-MAX_UNCOMPRESSED = 4 * 2**30
 
 
 @dataclass
@@ -93,59 +91,119 @@ def content_hash(arrays: dict[str, np.ndarray]) -> str:
     return h.hexdigest()
 
 
+DIGEST_KEY = "digest"
+"""Manifest entry ``{"sha256": ...}``: every member but manifest.json, by name (version ≥ 2)."""
+FIRST_DIGEST_VERSION = 2
+"""Artifacts of version 1 predate the digest and are read without one; from version 2 it is required."""
+
+
+class MemberDigest:
+    """sha256 over the members in name order: each member's name and the sha256 of its bytes."""
+
+    def __init__(self) -> None:
+        self._members: dict[str, bytes] = {}
+
+    def add(self, name: str, data: bytes) -> None:
+        self._members[name] = hashlib.sha256(data).digest()
+
+    def add_hash(self, name: str, h) -> None:
+        self._members[name] = h.digest()
+
+    def hexdigest(self) -> str:
+        h = hashlib.sha256()
+        for name in sorted(self._members):
+            h.update(name.encode() + b"\0" + self._members[name])
+        return h.hexdigest()
+
+
 def save_artifact(art: Artifact, path: str | os.PathLike) -> Path:
     validate_artifact(art)
+    members = {f"{k}.npy": _npy_bytes(a) for k, a in art.arrays.items()}  # insertion order: input first
+    members.update(art.blobs)
+    digest = MemberDigest()
+    for name, data in members.items():
+        digest.add(name, data)
+    manifest = {**art.manifest, DIGEST_KEY: {"sha256": digest.hexdigest()}}
 
     def write(f):
         with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_DEFLATED) as z:
-            z.writestr("manifest.json", json.dumps(plain(art.manifest), indent=1, allow_nan=False))
-            for k, a in art.arrays.items():  # insertion order: the input connection first
-                z.writestr(f"{k}.npy", _npy_bytes(a))
-            for k, b in art.blobs.items():
-                z.writestr(k, b)
+            z.writestr("manifest.json", json.dumps(plain(manifest), indent=1, allow_nan=False))
+            for name, data in members.items():
+                z.writestr(name, data)
 
-    return atomic_write(path, write)
+    out = atomic_write(path, write)
+    art.manifest = manifest
+    return out
+
+
+class _HashingReader(io.RawIOBase):
+    """A read-only stream that feeds every byte read through ``h`` (the member's sha256)."""
+
+    def __init__(self, f, h):
+        self.f, self.h = f, h
+
+    def readable(self) -> bool:
+        return True
+
+    def read(self, n: int = -1) -> bytes:
+        data = self.f.read(n)
+        self.h.update(data)
+        return data
+
+    def readinto(self, b) -> int:
+        data = self.read(len(b))
+        b[: len(data)] = data
+        return len(data)
 
 
 def load_artifact(path: str | os.PathLike) -> Artifact:
+    """Read a ``.nirc`` with bounded memory (:mod:`nirc.safezip`), check its digest, then every rule
+    a compiled artifact satisfies (:func:`validate_artifact`)."""
+    from nirc.safezip import SafeZip
+
     path = str(path)
     if not os.path.isfile(path):
         raise NircError(f"{path}: no such artifact file")
-    try:
-        z = zipfile.ZipFile(path)
-    except (zipfile.BadZipFile, OSError, ValueError) as e:
-        raise NircError(f"{path}: not a .nirc artifact (not a readable zip: {e})") from None
-    with z:
-        infos = z.infolist()
-        if len(infos) > MAX_MEMBERS or sum(i.file_size for i in infos) > MAX_UNCOMPRESSED:
-            raise NircError(f"{path}: artifact too large ({len(infos)} members)")
-        names = {i.filename for i in infos}
+    with SafeZip(path, "artifact") as z:
+        names = set(z.names())
         if "manifest.json" not in names:
             raise NircError(f"{path}: artifact lacks manifest.json")
         try:
-            manifest = json.loads(z.read("manifest.json"))
-        except Exception as e:
+            manifest = json.loads(z.read_text("manifest.json"))
+        except ValueError as e:
             raise NircError(f"{path}: manifest.json is not valid JSON ({type(e).__name__}: {e})") from None
         _check_header(manifest, path)
+        _check_manifest_fields(manifest, path)
         arrays: dict[str, np.ndarray] = {}
         blobs: dict[str, bytes] = {}
+        digest = MemberDigest()
         for name in sorted(names - {"manifest.json"}):
-            try:
-                data = z.read(name)
-            except Exception as e:
-                raise NircError(f"{path}: member {name} is unreadable ({type(e).__name__}: {e})") from None
             if name.endswith(".npy"):
-                try:
-                    arrays[name[:-4]] = np.load(io.BytesIO(data), allow_pickle=False)
-                except Exception as e:
-                    raise NircError(
-                        f"{path}: {name} is not a plain .npy array ({type(e).__name__}: {e})"
-                    ) from None
+                h = hashlib.sha256()
+                arrays[name[:-4]] = z.read_npy(name, wrap=lambda f, h=h: _HashingReader(f, h))
+                digest.add_hash(name, h)
             else:
-                blobs[name] = data
+                blobs[name] = z.read_bytes(name)
+                digest.add(name, blobs[name])
     art = Artifact(manifest, arrays, blobs, path)
-    validate_artifact(art)
+    validate_artifact(art)  # first: a tampered value gets the rule it breaks named
+    _check_digest(manifest, digest, path)  # then: any change the rules cannot see
     return art
+
+
+def _check_digest(m: dict, digest: MemberDigest, path: str) -> None:
+    d = m.get(DIGEST_KEY)
+    if d is None and m["version"] < FIRST_DIGEST_VERSION:
+        return
+    if not isinstance(d, dict) or not isinstance(d.get("sha256"), str):
+        raise NircError(
+            f"{path}: manifest lacks its member digest ({DIGEST_KEY}.sha256), required from version 2"
+        )
+    if d["sha256"] != digest.hexdigest():
+        raise NircError(
+            f"{path}: the members do not match the manifest's digest (the file is corrupt or was "
+            "changed after it was written); recompile it"
+        )
 
 
 def _check_header(m: Any, path: str) -> None:
@@ -154,7 +212,7 @@ def _check_header(m: Any, path: str) -> None:
     if m.get("format") != ARTIFACT_FORMAT:
         raise NircError(f"{path}: format {m.get('format')!r} is not {ARTIFACT_FORMAT!r}")
     v = m.get("version")
-    if not isinstance(v, int) or v < 1:
+    if not isinstance(v, int) or isinstance(v, bool) or v < 1:
         raise NircError(f"{path}: bad artifact version {v!r}")
     if v > ARTIFACT_VERSION:
         raise NircError(
@@ -168,17 +226,75 @@ def _check_header(m: Any, path: str) -> None:
             raise NircError(f"{path}: manifest lacks {key!r}")
 
 
+def _check_manifest_fields(m: dict, path: str) -> None:
+    """Types and memory bounds of what the manifest declares, before any array is read."""
+    from nirc.limits import as_count, check_neurons, check_steps
+
+    for section in ("inputs", "populations", "connections"):
+        for name, entry in m[section].items():
+            if not isinstance(entry, dict):
+                raise NircError(
+                    f"{path}: manifest {section}.{name} must be an object, got {type(entry).__name__} "
+                    f"{entry!r:.60}"
+                )
+            if section != "connections":
+                as_count(entry.get("size"), f"{path}: manifest {section}.{name}.size")
+    for name, entry in m["inputs"].items():
+        if entry.get("kind", "spikes") not in ("spikes", "current"):
+            raise NircError(
+                f"{path}: manifest inputs.{name}.kind = {entry.get('kind')!r} is not spikes or current"
+            )
+    for name, entry in m["populations"].items():
+        r = entry.get("refractory", 0)
+        if isinstance(r, bool) or not isinstance(r, int) or r < 0:
+            raise NircError(f"{path}: manifest populations.{name}.refractory = {r!r} must be an integer ≥ 0")
+    channels = sum(int(e["size"]) for e in m["inputs"].values())
+    neurons = sum(int(e["size"]) for e in m["populations"].values())
+    if neurons:
+        check_neurons(neurons, channels, f"{path}: manifest populations (neurons in all)")
+    check_steps(m.get("steps_per_sample"), channels, neurons, f"{path}: manifest steps_per_sample")
+    dt = m.get("dt")
+    if isinstance(dt, bool) or not isinstance(dt, int | float) or not (np.isfinite(dt) and dt > 0):
+        raise NircError(f"{path}: manifest dt = {dt!r} must be a positive number of seconds")
+    h = m.get("host")
+    if h is not None and not isinstance(h, dict):
+        raise NircError(f"{path}: manifest host must be an object or null, got {type(h).__name__}")
+    if h:
+        k = h.get("readout_layers")
+        if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k <= 64:
+            raise NircError(f"{path}: manifest host.readout_layers = {k!r} must be an integer in [0, 64]")
+        if h.get("window_population") not in m["populations"]:
+            raise NircError(
+                f"{path}: manifest host.window_population = {h.get('window_population')!r} "
+                "names no population"
+            )
+
+
 def validate_artifact(art: Artifact) -> None:
-    """Shapes, dtypes and ranges of every entry the manifest names (all problems collected)."""
+    """Every rule a compiled artifact satisfies, all problems collected: shapes, dtypes and ranges
+    of every entry the manifest names, and the compiler's design rules (nirc/passes/validate.py:
+    decays and thresholds in range, host encoder, normalisation and readout, steps per sample)."""
+    from nirc.passes.validate import (
+        decay_violations,
+        host_violations,
+        steps_violations,
+        threshold_violations,
+    )
+
     m, p = art.manifest, art.path
     _check_header(m, p)
+    _check_manifest_fields(m, p)
     problems: list[str] = []
     sizes: dict[str, int] = {}
     for name, inp in m["inputs"].items():
         sizes[name] = int(inp["size"])
     fixed = TARGETS[m["target"]].integer
+    for name, inp in m["inputs"].items():
+        if fixed and inp.get("kind", "spikes") != "spikes":
+            problems.append(f"input {name}: kind {inp.get('kind')!r}: fixed-point cores take spikes only")
     for name, pop in m["populations"].items():
         n = sizes[name] = int(pop["size"])
+        params: dict[str, np.ndarray] = {}
         for q in INT_POP_PARAMS if fixed else FLOAT_POP_PARAMS:
             a = art.arrays.get(f"populations/{name}/{q}")
             if a is None:
@@ -196,8 +312,19 @@ def validate_artifact(art: Artifact) -> None:
                     problems.append(
                         f"population {name}: {q} range [{a.min()}, {a.max()}] exceeds [{lo}, {hi}]"
                     )
+                    continue
             elif a.dtype.kind != "f" or not np.all(np.isfinite(a)):
                 problems.append(f"population {name}: {q} must be finite float")
+                continue
+            params[q] = a
+        where = f"population {name}"
+        if fixed:
+            if "vth" in params:
+                problems += threshold_violations(where, params["vth"], integer=True)
+        else:
+            for q in ("delta_i", "delta_v"):
+                if q in params:
+                    problems += decay_violations(where, q, params[q], integer=False)
     for name in m["connections"]:
         base = f"connections/{name}"
         try:
@@ -222,12 +349,44 @@ def validate_artifact(art: Artifact) -> None:
                 problems.append(
                     f"connection {name}: weight mantissa range [{w.min()}, {w.max()}] exceeds [-256, 255]"
                 )
-            if e is None or e.shape != () or not (-8 <= int(e) <= 7):
+            if e is None or e.shape != () or e.dtype.kind not in "iu" or not (-8 <= int(e) <= 7):
                 problems.append(f"connection {name}: exponent must be a scalar in [-8, 7], got {e}")
         elif w.dtype.kind != "f" or not np.all(np.isfinite(w)):
             problems.append(f"connection {name}: weight must be finite float")
         b = art.arrays.get(f"{base}/bias")
         if b is not None and b.shape != (sizes[dst],):
             problems.append(f"connection {name}: bias shape {b.shape}, expected ({sizes[dst]},)")
+        elif b is not None and (b.dtype.kind not in "iuf" or not np.all(np.isfinite(b))):
+            problems.append(f"connection {name}: bias must be finite numbers")
+    channels = sum(int(i["size"]) for i in m["inputs"].values())
+    problems += steps_violations(
+        m["steps_per_sample"], channels, sum(int(q["size"]) for q in m["populations"].values())
+    )
+    h = m.get("host")
+    if h:
+        problems += host_violations(
+            h,
+            {q: _numeric_or_none(art.arrays.get(f"host/{q}")) for q in HOST_ARRAYS},
+            _readout_layers(art, int(h["readout_layers"])),
+            int(m["populations"][h["window_population"]]["size"]),
+            channels,
+        )
     if problems:
         raise NircError(f"{p}: invalid artifact:\n  " + "\n  ".join(problems))
+
+
+HOST_ARRAYS = ("theta", "x_mean", "x_std", "tau_mean", "tau_std", "feat_mean", "feat_std", "delta_std")
+
+
+def _numeric_or_none(a: np.ndarray | None) -> np.ndarray | None:
+    """An array the host reads as numbers; a string or object array is treated as absent."""
+    return a if a is not None and a.dtype.kind in "iuf" else None
+
+
+def _readout_layers(art: Artifact, k: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    layers = []
+    for i in range(k):
+        w = _numeric_or_none(art.arrays.get(f"host/readout/{i}/weight"))
+        b = _numeric_or_none(art.arrays.get(f"host/readout/{i}/bias"))
+        layers.append((np.zeros((0,)) if w is None else w, np.zeros((0, 0)) if b is None else b))
+    return layers

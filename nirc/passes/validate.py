@@ -3,6 +3,12 @@
 Every check returns the violations it finds; ``validate`` runs them all and raises one
 ``DesignRuleError`` listing every violation. Messages name the node, the quantity, its value
 and the limit, and say what to change.
+
+The rules themselves are functions of plain values (:func:`decay_violations`,
+:func:`threshold_violations`, :func:`host_violations`, :func:`steps_violations`): the graph checks
+here apply them to the IR, and the loaders of ``model.pt`` (:mod:`nirc.modelfile`) and ``.nirc``
+(:mod:`nirc.artifact`) apply the same functions to what they read, so a loaded model or artifact
+is one the compiler could have produced (DESIGN §9).
 """
 
 from __future__ import annotations
@@ -35,27 +41,41 @@ def check_connection_shapes(g: Graph, ctx: CompileContext) -> list[str]:
     return out
 
 
+def decay_violations(name: str, q: str, a: np.ndarray, integer: bool) -> list[str]:
+    """δ_i, δ_v of population ``name`` (per neuron or scalar) in range, finite."""
+    a = np.asarray(a, dtype=np.float64)
+    lo, hi = (1 / 4096, 1.0) if q == "delta_i" and integer else (0.0, 1.0)
+    bad = ~((a >= lo) & (a <= hi)) if lo > 0 else ~((a >= 0) & (a <= hi))  # NaN is bad too
+    if np.any(bad):
+        return [
+            f"{name}: {q} = {a[bad].flat[0]:.6g} is outside [{lo:.6g}, {hi}] "
+            f"({int(bad.sum())} neuron(s)); the discrete update needs 0 ≤ δ ≤ 1"
+        ]
+    return []
+
+
+def threshold_violations(name: str, v_th: np.ndarray, integer: bool) -> list[str]:
+    """Thresholds finite; > 0 on fixed point (a zero threshold fires on any positive voltage)."""
+    v = np.asarray(v_th, dtype=np.float64)
+    if not np.all(np.isfinite(v)):
+        return [f"{name}: v_th has non-finite values"]
+    if integer and v.size and np.any(v <= 0):
+        return [f"{name}: v_th = {v.min():.6g} must be > 0 on fixed point (vth ∈ [1, 2^17−1])"]
+    return []
+
+
 def check_decays(g: Graph, ctx: CompileContext) -> list[str]:
+    integer = target_spec(ctx.target).integer
     out = []
     for p in g.populations.values():
         for q in ("delta_i", "delta_v"):
-            a = getattr(p, q)
-            lo, hi = (1 / 4096, 1.0) if q == "delta_i" and target_spec(ctx.target).integer else (0.0, 1.0)
-            bad = (a < lo) | (a > hi) if lo > 0 else (a < 0) | (a > hi)
-            if np.any(bad):
-                out.append(
-                    f"{p.name}: {q} = {a[bad][0]:.6g} is outside [{lo:.6g}, {hi}] "
-                    f"({int(bad.sum())} neuron(s)); the discrete update needs 0 ≤ δ ≤ 1"
-                )
+            out += decay_violations(p.name, q, getattr(p, q), integer)
     return out
 
 
 def check_thresholds(g: Graph, ctx: CompileContext) -> list[str]:
-    out = []
-    for p in g.populations.values():
-        if np.any(p.v_th <= 0) and target_spec(ctx.target).integer:
-            out.append(f"{p.name}: v_th = {p.v_th.min():.6g} must be > 0 on fixed point (vth ∈ [0, 2^17−1])")
-    return out
+    integer = target_spec(ctx.target).integer
+    return [v for p in g.populations.values() for v in threshold_violations(p.name, p.v_th, integer)]
 
 
 def check_fixedpoint_inputs(g: Graph, ctx: CompileContext) -> list[str]:
@@ -81,28 +101,149 @@ def check_reachable(g: Graph, ctx: CompileContext) -> list[str]:
     ]
 
 
+HOST_FLAGS = ("prev_torque", "residual")
+HOST_VECTORS = {  # name: (length from "dims" | "dof" | "window", must be > 0)
+    "x_mean": ("dims", False),
+    "x_std": ("dims", True),
+    "tau_mean": ("dof", False),
+    "tau_std": ("dof", True),
+    "feat_mean": ("window", False),
+    "feat_std": ("window", True),
+    "delta_std": ("dof", True),
+}
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int | np.integer) and not isinstance(v, bool | np.bool_)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool | np.bool_)
+
+
+def host_violations(
+    fields: dict,
+    vectors: dict[str, np.ndarray | None],
+    layers: list[tuple[np.ndarray, np.ndarray]],
+    window_size: int | None,
+    channels: int,
+) -> list[str]:
+    """The host program (DESIGN §2): encoder, normalisation and readout.
+
+    ``fields``: encoding, dof, prev_torque, residual, rate_gain, encoder_seed (as a manifest or a
+    model config holds them, so their types are checked too); ``vectors``: theta and
+    :data:`HOST_VECTORS`; ``layers``: the readout MLP (W [out, in], b [out]); ``window_size``: the
+    neurons whose spike counts feed the readout (None: the window population does not exist);
+    ``channels``: the spiking part's input width.
+    """
+    from nirc.encoding import ENCODINGS
+
+    out: list[str] = []
+    enc, dof = fields.get("encoding"), fields.get("dof")
+    if not isinstance(enc, str) or enc not in ENCODINGS:
+        out.append(f"host encoder: encoding {enc!r} is not one of {', '.join(ENCODINGS)}")
+    if not _is_int(dof) or dof < 1:
+        return out + [f"host: dof = {dof!r} must be an integer ≥ 1 (the number of joints)"]
+    for k in HOST_FLAGS:
+        if not isinstance(fields.get(k), bool | np.bool_):
+            out.append(f"host: {k} = {fields.get(k)!r} must be true or false")
+    rate_gain = fields.get("rate_gain", 0.5)
+    if not _is_number(rate_gain) or not (np.isfinite(rate_gain) and rate_gain > 0):
+        out.append(f"host encoder: rate_gain = {rate_gain!r} must be a finite number > 0")
+    if not _is_int(fields.get("encoder_seed", 0)):
+        out.append(f"host encoder: encoder_seed = {fields.get('encoder_seed')!r} must be an integer")
+    if window_size is None:
+        return out + [f"host: window population {fields.get('window_population')!r} does not exist"]
+    dims = 3 * dof
+    lengths = {"dims": dims, "dof": dof, "window": window_size}
+    theta = vectors.get("theta")
+    if theta is None or np.shape(theta) not in ((), (dims,)):
+        out.append(f"host encoder: theta has shape {np.shape(theta)}, expected ({dims},) for {dof} joints")
+    elif enc == "delta" and not np.all(np.asarray(theta, dtype=np.float64) > 0):
+        bad = np.asarray(theta, dtype=np.float64)
+        out.append(
+            f"host encoder: delta threshold theta = {bad[~(bad > 0)].flat[0]:.6g} must be finite and > 0"
+        )
+    elif not np.all(np.isfinite(np.asarray(theta, dtype=np.float64))):
+        out.append("host encoder: theta has non-finite values")
+    for k, (length, positive) in HOST_VECTORS.items():
+        v = vectors.get(k)
+        want = lengths[length]
+        if v is None or np.shape(v) != (want,):
+            out.append(f"host normalisation: {k} has shape {np.shape(v)}, expected ({want},)")
+            continue
+        a = np.asarray(v, dtype=np.float64)
+        ok = np.isfinite(a) & (a > 0) if positive else np.isfinite(a)
+        if not np.all(ok):
+            need = "finite and > 0" if positive else "finite"
+            out.append(
+                f"host normalisation: {k} = {a[~ok].flat[0]:.6g} must be {need} ({int((~ok).sum())} value(s))"
+            )
+    if not layers:
+        return out + ["host readout: no layers (the readout MLP is missing)"]
+    n_in = window_size + (dof if fields.get("prev_torque") is True else 0)
+    for k, (w, b) in enumerate(layers):
+        if np.ndim(w) != 2 or np.shape(b) != (np.shape(w)[0],):
+            out.append(
+                f"host readout: layer {k} has weight shape {np.shape(w)} and bias shape {np.shape(b)}, "
+                "expected [out, in] and [out]"
+            )
+            return out
+        if not (
+            np.all(np.isfinite(np.asarray(w, dtype=np.float64)))
+            and np.all(np.isfinite(np.asarray(b, dtype=np.float64)))
+        ):
+            out.append(f"host readout: layer {k} has non-finite values")
+        if np.shape(w)[1] != n_in:
+            what = (
+                f"({window_size} counts + {dof if fields.get('prev_torque') is True else 0} previous torques)"
+                if k == 0
+                else "(the previous layer's outputs)"
+            )
+            out.append(f"host readout: layer {k} takes {np.shape(w)[1]} inputs, expected {n_in} {what}")
+        n_in = np.shape(w)[0]
+    if n_in != dof:
+        out.append(f"host readout: last layer gives {n_in} outputs, expected {dof} joints")
+    if channels != 2 * dims:
+        out.append(f"host encoder: {channels} input channels, expected 2 x 3 x {dof} = {2 * dims}")
+    return out
+
+
 def check_host(g: Graph, ctx: CompileContext) -> list[str]:
     h = g.host
     if h is None:
         return []
-    out = []
     win = g.populations.get(h.window_population)
-    if win is None:
-        return [f"host: window population {h.window_population!r} does not exist"]
-    n_in = win.size + (h.dof if h.prev_torque else 0)
-    if h.layers and h.layers[0][0].shape[1] != n_in:
-        out.append(
-            f"host readout: first layer takes {h.layers[0][0].shape[1]} inputs, expected {n_in} "
-            f"({win.size} counts + {h.dof if h.prev_torque else 0} previous torques)"
-        )
-    if h.layers and h.layers[-1][0].shape[0] != h.dof:
-        out.append(
-            f"host readout: last layer gives {h.layers[-1][0].shape[0]} outputs, expected {h.dof} joints"
-        )
-    ch = sum(i.size for i in g.inputs.values())
-    if ch != 2 * 3 * h.dof:
-        out.append(f"host encoder: {ch} input channels, expected 2 x 3 x {h.dof} = {6 * h.dof}")
-    return out
+    fields = {
+        "encoding": h.encoding,
+        "dof": h.dof,
+        "prev_torque": h.prev_torque,
+        "residual": h.residual,
+        "rate_gain": h.rate_gain,
+        "encoder_seed": h.encoder_seed,
+        "window_population": h.window_population,
+    }
+    vectors = {k: getattr(h, k) for k in ("theta", *HOST_VECTORS)}
+    channels = sum(i.size for i in g.inputs.values())
+    return host_violations(fields, vectors, h.layers, None if win is None else win.size, channels)
+
+
+def steps_violations(steps, channels: int, neurons: int) -> list[str]:
+    """Steps per sample: an integer ≥ 1 whose simulation fits this machine (nirc/limits.py)."""
+    from nirc.errors import NircError
+    from nirc.limits import check_steps
+
+    try:
+        check_steps(steps, channels, neurons, "steps_per_sample")
+    except NircError as e:
+        return [str(e)]
+    return []
+
+
+def check_resources(g: Graph, ctx: CompileContext) -> list[str]:
+    channels = sum(i.size for i in g.inputs.values())
+    neurons = sum(p.size for p in g.populations.values())
+    return steps_violations(g.discretization.steps_per_sample, channels, neurons)
 
 
 def _core_members(g: Graph):
@@ -186,6 +327,7 @@ PRE_CHECKS: list[Check] = [
     check_fixedpoint_inputs,
     check_reachable,
     check_host,
+    check_resources,
 ]
 POST_PARTITION_CHECKS: list[Check] = [check_core_limits]
 
