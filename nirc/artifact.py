@@ -372,7 +372,8 @@ def validate_artifact(art: Artifact) -> None:
             channels,
         )
     if problems:
-        raise NircError(f"{p}: invalid artifact:\n  " + "\n  ".join(problems))
+        more = f" (and {len(problems) - 6} more)" if len(problems) > 6 else ""
+        raise NircError(f"{p}: invalid artifact: " + "; ".join(problems[:6]) + more)
 
 
 HOST_ARRAYS = ("theta", "x_mean", "x_std", "tau_mean", "tau_std", "feat_mean", "feat_std", "delta_std")

@@ -15,6 +15,7 @@ The core reads it without importing ``models`` (the frontend of the compiler).
 
 from __future__ import annotations
 
+import hashlib
 import io
 import os
 from pathlib import Path
@@ -26,16 +27,22 @@ from nirc.atomic import atomic_write_bytes
 from nirc.errors import NircError
 
 MODEL_FORMAT = "nirc-model"
-MODEL_VERSION = 1
+MODEL_VERSION = 2  # 2: a digest of every tensor and value
+FIRST_DIGEST_VERSION = 2
+"""Model files of version 1 predate the digest and are read without one (the shipped models among
+them); from version 2 the digest is required and checked."""
 REQUIRED_STATE = ("liquid.w_in", "liquid.w_rec")
 REQUIRED_NORM = ("x_mean", "x_std", "tau_mean", "tau_std", "feat_mean", "feat_std")
+ENVELOPE = ("format", "version", "digest")
 
 
 def save_model(path: str | os.PathLike, model: dict[str, Any]) -> Path:
     import torch
 
-    model = {"format": MODEL_FORMAT, "version": MODEL_VERSION, **model}
+    body = {k: v for k, v in model.items() if k not in ENVELOPE}
+    model = {"format": MODEL_FORMAT, "version": MODEL_VERSION, **body}
     validate_model(model, str(path))
+    model["digest"] = {"sha256": model_digest(model)}
     buf = io.BytesIO()
     torch.save(_to_plain(model, torch), buf)
     return atomic_write_bytes(path, buf.getvalue())
@@ -43,20 +50,77 @@ def save_model(path: str | os.PathLike, model: dict[str, Any]) -> Path:
 
 def load_model(path: str | os.PathLike) -> dict[str, Any]:
     """Load and validate; tensors become float64/bool numpy arrays. Never executes code."""
+    import pickle
+
     import torch
+
+    from nirc.safezip import SafeZip
 
     path = str(path)
     if not os.path.isfile(path):
         raise NircError(f"{path}: no such model file")
+    with SafeZip(path, "nirc model file"):  # declared sizes and compression ratios, before torch reads
+        pass
     try:
         raw = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # torch raises many types for corrupt or unsafe files
+    except pickle.UnpicklingError:
+        # torch's text here advises weights_only=False, i.e. running the file's code: never pass it on
         raise NircError(
-            f"{path}: not a readable nirc model file ({type(e).__name__}: {str(e)[:200]})"
+            f"{path}: not a nirc model file: it holds Python objects other than tensors and plain "
+            "containers, which nirc never loads (a safe load refuses to run a file's code)"
         ) from None
+    except Exception as e:  # torch raises many types for corrupt files
+        text = " ".join(str(e).split("\n")[0].split())[:200]
+        raise NircError(f"{path}: not a readable nirc model file ({type(e).__name__}: {text})") from None
     model = _to_numpy(raw)
     validate_model(model, path)
+    _check_digest(model, path)
     return model
+
+
+def model_digest(model: dict[str, Any]) -> str:
+    """sha256 over every tensor (dtype, shape, bytes) and value of ``model`` but its digest, in
+    key order: a flipped bit anywhere in the data changes it."""
+    h = hashlib.sha256()
+    _feed(h, {k: v for k, v in model.items() if k != "digest"})
+    return h.hexdigest()
+
+
+def _feed(h, obj: Any) -> None:
+    if isinstance(obj, dict):
+        h.update(b"{")
+        for k in sorted(obj, key=str):
+            h.update(repr(str(k)).encode())
+            _feed(h, obj[k])
+        h.update(b"}")
+    elif isinstance(obj, list | tuple):
+        h.update(b"[")
+        for v in obj:
+            _feed(h, v)
+        h.update(b"]")
+    elif hasattr(obj, "detach") and hasattr(obj, "numpy"):
+        _feed(h, obj.detach().cpu().numpy())
+    elif isinstance(obj, np.ndarray):
+        a = np.ascontiguousarray(obj)
+        h.update(f"<{a.dtype.str}{a.shape}>".encode())
+        h.update(a.view(np.uint8).reshape(-1).data if a.size else b"")
+    elif isinstance(obj, np.generic):
+        _feed(h, obj.item())
+    else:
+        h.update(f"{type(obj).__name__}:{obj!r};".encode())
+
+
+def _check_digest(model: dict[str, Any], path: str) -> None:
+    d = model.get("digest")
+    if d is None and model["version"] < FIRST_DIGEST_VERSION:
+        return
+    if not isinstance(d, dict) or not isinstance(d.get("sha256"), str):
+        raise NircError(f"{path}: model file lacks its digest (digest.sha256), required from version 2")
+    if d["sha256"] != model_digest(model):
+        raise NircError(
+            f"{path}: the tensors do not match the file's digest (the file is corrupt or was changed "
+            "after it was written); retrain or restore it"
+        )
 
 
 def _to_plain(obj: Any, torch) -> Any:
@@ -106,13 +170,78 @@ def validate_model(model: Any, path: str) -> None:
     for key in REQUIRED_NORM:
         if key not in model["norm"]:
             raise NircError(f"{path}: norm lacks {key!r}")
-    n = int(cfg["liquid"]["neurons"])
-    w_in, w_rec = np.asarray(state["liquid.w_in"]), np.asarray(state["liquid.w_rec"])
+    _check_semantics(model, path)
+
+
+def _numeric(v: Any, where: str) -> np.ndarray:
+    if not isinstance(v, np.ndarray) or v.dtype.kind not in "biuf":
+        raise NircError(f"{where} must be a numeric tensor, got {type(v).__name__} {str(v)[:40]!r}")
+    return v
+
+
+def _check_semantics(model: dict, path: str) -> None:
+    """The rules of the compiler (nirc/passes/validate.py) and the machine's limits (nirc/limits.py),
+    applied to the file's values, so that a loaded model is one ``nirc train`` could have written."""
+    from nirc.limits import as_count, check_neurons, check_steps
+    from nirc.passes.validate import HOST_VECTORS, decay_violations, host_violations, threshold_violations
+
+    cfg, state, norm = model["config"], model["state"], model["norm"]
+    liquid = cfg["liquid"]
+    if not isinstance(liquid, dict):
+        raise NircError(f"{path}: config.liquid must be an object, got {type(liquid).__name__}")
+    for name, arr in state.items():
+        a = _numeric(arr, f"{path}: state {name}")
+        if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+            raise NircError(f"{path}: state {name} contains non-finite values")
+    n = as_count(liquid.get("neurons"), f"{path}: config.liquid.neurons")
+    w_in, w_rec = state["liquid.w_in"], state["liquid.w_rec"]
     if w_rec.shape != (n, n):
         raise NircError(f"{path}: liquid.w_rec has shape {w_rec.shape}, expected ({n}, {n})")
     if w_in.ndim != 2 or w_in.shape[0] != n:
         raise NircError(f"{path}: liquid.w_in has shape {w_in.shape}, expected ({n}, channels)")
-    for name, arr in state.items():
-        a = np.asarray(arr)
-        if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
-            raise NircError(f"{path}: state {name} contains non-finite values")
+    channels = int(w_in.shape[1])
+    check_neurons(n, channels, f"{path}: config.liquid.neurons")
+    check_steps(cfg["steps"], channels, n, f"{path}: config.steps")
+    dt = cfg.get("dt", 0.01)
+    if isinstance(dt, bool) or not isinstance(dt, int | float) or not (np.isfinite(dt) and dt > 0):
+        raise NircError(f"{path}: config.dt = {dt!r} must be a positive number of seconds")
+    problems: list[str] = []
+    for q in ("delta_i", "delta_v", "v_th"):
+        v = state.get(f"liquid.{q}", liquid.get(q, 0.0 if q != "v_th" else 1.0))
+        if (
+            isinstance(v, bool)
+            or not isinstance(v, int | float | np.ndarray)
+            or np.shape(v) not in ((), (n,))
+        ):
+            problems.append(f"liquid: {q} = {str(v)[:40]!r} must be a number or [{n}] numbers")
+        elif q == "v_th":
+            problems += threshold_violations("liquid", v, integer=False)
+        else:
+            problems += decay_violations("liquid", q, v, integer=False)
+    r = liquid.get("refractory", 0)
+    if isinstance(r, bool) or not isinstance(r, int) or r < 0:
+        problems.append(f"liquid: refractory = {r!r} must be an integer ≥ 0")
+    fields = {
+        "encoding": cfg["encoding"],
+        "dof": cfg["dof"],
+        "prev_torque": cfg["prev_torque"],
+        "residual": cfg["residual"],
+        "rate_gain": cfg.get("rate_gain", 0.5),
+        "encoder_seed": cfg.get("seed", 0),
+    }
+    vectors = {k: norm.get(k) for k in HOST_VECTORS}
+    if vectors["delta_std"] is None and isinstance(cfg["dof"], int):  # older files: unit σ_Δ
+        vectors["delta_std"] = np.ones(cfg["dof"])
+    vectors["theta"] = model["encoder"].get("theta")
+    for k, v in vectors.items():
+        if v is not None and not (isinstance(v, np.ndarray) and v.dtype.kind in "iuf"):
+            problems.append(f"{k} must be a numeric tensor, got {type(v).__name__}")
+            vectors[k] = None
+    layers, k = [], 0
+    while f"readout.{k}.weight" in state:
+        layers.append((state[f"readout.{k}.weight"], state.get(f"readout.{k}.bias", np.zeros((0, 0)))))
+        k += 1
+    problems += host_violations(fields, vectors, layers, n, channels)
+    if problems:
+        more = f" (and {len(problems) - 6} more)" if len(problems) > 6 else ""
+        raise NircError(f"{path}: invalid model: " + "; ".join(problems[:6]) + more)

@@ -252,11 +252,20 @@ def test_instability_stops_and_still_reports(numpy_artifact, tmp_path):
 
 def test_non_finite_feedforward_stops(numpy_artifact, tmp_path, ref):
     from backends.registry import load_executor
-    from nirc.artifact import load_artifact
+    from nirc.artifact import Artifact, save_artifact
+    from nirc.errors import NircError
     from runtime.loop import ExecutorController, run_loop
     from runtime.report import tracking
 
-    art = load_artifact(_tampered(numpy_artifact[1], tmp_path, "nan.numpy.nirc", np.nan))
+    # a NaN readout is refused at save and load (nothing the compiler produces), so the loop's
+    # own guard is exercised on an in-memory artifact
+    src = numpy_artifact[1]
+    arrays = dict(src.arrays)
+    key = f"host/readout/{int(src.manifest['host']['readout_layers']) - 1}/bias"
+    arrays[key] = np.full_like(arrays[key], np.nan)
+    art = Artifact(dict(src.manifest), arrays)
+    with pytest.raises(NircError, match="non-finite"):
+        save_artifact(art, tmp_path / "nan.numpy.nirc")
     r = run_loop(ref, ExecutorController(load_executor(art)))
     assert r.stopped["reason"].startswith("the controller produced a non-finite") and r.stopped["at_s"] == 0
     assert r.steps == 0 and tracking(r, ref)["rmse_rad_mean"] is None
