@@ -164,7 +164,7 @@ def load_artifact(path: str | os.PathLike) -> Artifact:
     path = str(path)
     if not os.path.isfile(path):
         raise NircError(f"{path}: no such artifact file")
-    with SafeZip(path, "artifact") as z:
+    with SafeZip(path, "artifact", unreadable="not a .nirc artifact (not a readable zip: {error})") as z:
         names = set(z.names())
         if "manifest.json" not in names:
             raise NircError(f"{path}: artifact lacks manifest.json")

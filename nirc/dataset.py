@@ -24,7 +24,6 @@ with one line naming the file and the problem.
 
 from __future__ import annotations
 
-import io
 import json
 import math
 import os
@@ -295,39 +294,29 @@ def load_dataset(path: str | os.PathLike) -> Dataset:
     if path.is_dir():
         raise _fail(name, "is a folder, not a dataset file")
     try:
-        raw = path.read_bytes()
+        with open(path, "rb") as f:
+            head = f.read(4)
     except OSError as e:
         raise _fail(name, f"cannot read: {e.strerror or e}") from None
-    return _load_npz_bytes(raw, name)
+    if not head.startswith(b"PK"):
+        what = "a single .npy array, not an archive" if head.startswith(b"\x93NUM") else "not a zip archive"
+        raise _fail(name, f"not a dataset .npz ({what})")
+    return _parse_arrays(_read_members(path, name), name)
 
 
-def _load_npz_bytes(raw: bytes, name: str) -> Dataset:
-    """Parse the bytes of a dataset ``.npz``; any failure becomes a NircError naming ``name``."""
-    if not raw.startswith(b"PK"):
-        raise _fail(name, "not a dataset .npz (not a zip archive)")
-    arrays: dict[str, np.ndarray] = {}
-    try:
-        with np.load(io.BytesIO(raw), allow_pickle=False) as z:
-            if not hasattr(z, "files"):
-                raise _fail(name, "not a dataset .npz (a single array, not an archive)")
-            missing = [k for k in ARRAYS if k not in z.files]
-            if missing:
-                raise _fail(
-                    name, f"missing array(s) {', '.join(missing)}; a dataset needs {', '.join(ARRAYS)}"
-                )
-            for k in ARRAYS:
-                arrays[k] = z[k]
-    except NircError:
-        raise
-    except ValueError as e:
-        if "pickle" in str(e).lower():
-            raise _fail(name, "holds object arrays (pickled data); datasets are plain arrays") from None
-        raise _fail(name, f"corrupt dataset archive ({_short(e)})") from None
-    except (zipfile.BadZipFile, OSError, EOFError, KeyError, RuntimeError, MemoryError, TypeError) as e:
-        raise _fail(name, f"corrupt dataset archive ({_short(e)})") from None
-    except Exception as e:  # noqa: BLE001 (numpy/zipfile can raise many types on garbage; never leak them)
-        raise _fail(name, f"corrupt dataset archive ({type(e).__name__}: {_short(e)})") from None
+def _read_members(path: Path, name: str) -> dict[str, np.ndarray]:
+    """The arrays of :data:`ARRAYS`, read streamed with bounded memory (nirc/safezip.py)."""
+    from nirc.safezip import SafeZip
 
+    with SafeZip(path, "dataset .npz", unreadable="corrupt dataset archive ({error})") as z:
+        present = set(z.names())
+        missing = [k for k in ARRAYS if f"{k}.npy" not in present]
+        if missing:
+            raise _fail(name, f"missing array(s) {', '.join(missing)}; a dataset needs {', '.join(ARRAYS)}")
+        return {k: z.read_npy(f"{k}.npy") for k in ARRAYS}
+
+
+def _parse_arrays(arrays: dict[str, np.ndarray], name: str) -> Dataset:
     for k in SIGNALS:
         a = arrays[k]
         if a.dtype.kind not in "fiu":

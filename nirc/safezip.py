@@ -51,14 +51,21 @@ def zip_limits() -> ZipLimits:
 class SafeZip:
     """A zip archive opened for bounded reading; ``what`` names it in messages ("artifact")."""
 
-    def __init__(self, path: str | os.PathLike, what: str = "archive", limits: ZipLimits | None = None):
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        what: str = "archive",
+        limits: ZipLimits | None = None,
+        unreadable: str = "not a {what} (not a readable zip: {error})",
+    ):
         self.path, self.what = os.fspath(path), what
         self.limits = limits or zip_limits()
         try:
             self.zip = zipfile.ZipFile(self.path)
             infos = self.zip.infolist()
         except (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, ValueError, EOFError) as e:
-            raise NircError(f"{self.path}: not a {what} (not a readable zip: {e})") from None
+            error = " ".join(str(e).split())[:160] or type(e).__name__
+            raise NircError(f"{self.path}: " + unreadable.format(what=what, error=error)) from None
         self.infos = {i.filename: i for i in infos}
         self._check_declared(infos)
 
@@ -149,7 +156,9 @@ class SafeZip:
             with self.zip.open(info) as f:
                 shape, dtype, header_len = _npy_header(f)
             if dtype.hasobject:
-                raise NircError(f"{self.path}: {name} is not a plain .npy array (it holds Python objects)")
+                raise NircError(
+                    f"{self.path}: {name} is not a plain .npy array (it holds Python objects: pickled data)"
+                )
             count = int(np.prod(shape, dtype=object))
             if header_len + count * dtype.itemsize != info.file_size:
                 raise NircError(
