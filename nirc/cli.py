@@ -7,6 +7,7 @@ nirc/plants.py)."""
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from nirc.errors import NircError
@@ -284,6 +285,14 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("nirc: interrupted", file=sys.stderr)
         return 130
+    except MemoryError:
+        # the limits of nirc/limits.py are estimates; a shortfall still ends in one line, nothing
+        # written (every write is atomic and happens last)
+        print(f"nirc: {a.command}: out of memory; use smaller sizes", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # `nirc inspect ... | head`: the reader left; no traceback
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
 
 
 if __name__ == "__main__":
