@@ -1,10 +1,13 @@
 """Resource limits from the machine, not from hope (DESIGN §9).
 
 Every size a user or a file can set (liquid neurons, steps per sample, input dimensions, samples
-processed at once) has an upper bound that follows from the memory it needs, compared with a share
+simulated in one go) has an upper bound that follows from the memory it needs, compared with a share
 of this machine's physical memory (``os.sysconf``). The checks run before any allocation: in
 ``nirc train``, in the compiler, and when a model or artifact is loaded, and the message says the
 size, the memory it needs and why, the memory there is, and the largest size that fits.
+
+Batches of independent streams (the torch target's ``run_batch``) are bounded by that executor
+against its device's memory (``backends/torch/executor.py``), where the device is known.
 
 The memory models are deliberately simple upper estimates of the dominant arrays; they are meant
 to refuse sizes that cannot work (10^9 neurons, 10^9 steps), not to trim the last gigabyte.
@@ -113,27 +116,3 @@ def check_steps(steps, channels: int, neurons: int, label: str = "--steps", samp
             f"{_budget_text()} (limit {memory_budget() // max(1, per_step)} steps)"
         )
     return t
-
-
-def check_batch(batch, steps: int, channels: int, neurons: int, label: str = "batch") -> int:
-    """Independent streams run at once (the torch target's ``run_batch``)."""
-    b = as_count(batch, label)
-    per = sample_bytes(steps, channels, neurons, 1) + 2 * FLOAT * neurons  # raster + traces, u and v
-    need = b * per
-    if need > memory_budget():
-        raise NircError(
-            f"{label} {b}: {b} streams of {neurons} neurons at {steps} steps need ≈ {gib(need)}, "
-            f"{_budget_text()} (limit {memory_budget() // per} streams)"
-        )
-    return b
-
-
-def check_elements(count, itemsize: int, label: str) -> int:
-    """Any other array a file declares: ``count`` elements of ``itemsize`` bytes."""
-    n = as_count(count, label)
-    if n * itemsize > memory_budget():
-        raise NircError(
-            f"{label} {n}: {gib(n * itemsize)} of arrays, {_budget_text()} "
-            f"(limit {memory_budget() // itemsize})"
-        )
-    return n
