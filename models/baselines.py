@@ -1,10 +1,9 @@
 """The honest-comparison baselines of DESIGN §2, scored on the shared test split.
 
-* persistence: predict the previous applied torque, τ̂[k] = τ[k−1];
-* linear extrapolation: τ̂[k] = 2·τ[k−1] − τ[k−2];
+* persistence and linear extrapolation, and "the best trivial baseline" (the better of the two):
+  the learning protocol's, :mod:`nirc.protocol` (imported, never rewritten here);
 * nominal rigid-body model: τ̂[k] = RNEA(q[k], q̇[k], q̈[k]) on the plant's nominal parameters.
 
-"The best trivial baseline" is the better (lower mean nMSE) of persistence and extrapolation.
 The rigid-body model belongs to the plant (``runtime``), which ``models`` must not import: the
 caller passes the plant's ``rnea`` callable in.
 """
@@ -17,31 +16,10 @@ import numpy as np
 
 from nirc import metrics
 from nirc.dataset import Dataset
-from nirc.errors import NircError
+from nirc.protocol import extrapolation, persistence, trivial_baselines
 
 Rnea = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 """``rnea(q, qd, qdd) -> tau`` for one sample ([dof] arrays)."""
-
-
-def _idx(ds: Dataset, idx: np.ndarray | None) -> np.ndarray:
-    idx = metrics.test_indices(ds) if idx is None else np.asarray(idx, dtype=np.int64)
-    if idx.size and (idx.min() < 2 or np.any(ds.episode[idx] != ds.episode[idx - 1])):
-        raise NircError("baseline indices need a previous sample in the same episode")
-    return idx
-
-
-def persistence(ds: Dataset, idx: np.ndarray | None = None) -> np.ndarray:
-    """τ[k−1] at each index k (default: the test indices), [len(idx), dof]."""
-    idx = _idx(ds, idx)
-    return ds.tau[idx - 1].copy()
-
-
-def extrapolation(ds: Dataset, idx: np.ndarray | None = None) -> np.ndarray:
-    """2·τ[k−1] − τ[k−2] at each index k (default: the test indices), [len(idx), dof]."""
-    idx = _idx(ds, idx)
-    if idx.size and np.any(ds.episode[idx] != ds.episode[idx - 2]):
-        raise NircError("extrapolation indices need two previous samples in the same episode")
-    return 2.0 * ds.tau[idx - 1] - ds.tau[idx - 2]
 
 
 def nominal_rnea(ds: Dataset, rnea: Rnea, idx: np.ndarray | None = None) -> np.ndarray:
@@ -61,14 +39,11 @@ def baseline_table(ds: Dataset, rnea: Rnea | None = None) -> dict:
     "nmse": [...], "nmse_mean": x}, "test_samples": M}``.
     """
     idx = metrics.test_indices(ds)
-    table: dict = {
-        "persistence": metrics.score(ds, persistence(ds, idx), idx),
-        "extrapolation": metrics.score(ds, extrapolation(ds, idx), idx),
-    }
+    trivial = trivial_baselines(ds)
+    table: dict = {"persistence": trivial["persistence"], "extrapolation": trivial["extrapolation"]}
     if rnea is not None:
         table["nominal_rnea"] = metrics.score(ds, nominal_rnea(ds, rnea, idx), idx)
-    best = min(("persistence", "extrapolation"), key=lambda k: table[k]["nmse_mean"])
-    table["best_trivial"] = {"name": best, **table[best]}
+    table["best_trivial"] = trivial["best_trivial"]
     table["test_samples"] = int(len(idx))
     return table
 

@@ -1,17 +1,13 @@
 """Learned baselines for the paper's accuracy comparison (Figs. 6, 7): MLP, PC-ESN and LSTM.
 
-Every baseline here shares the LSM's data handling so that the comparison is about the model,
-not about the protocol:
-
-* **splits** — training samples are k < train_end with a previous sample in the same episode;
-  the last ``val_fraction`` (15 %, as ``TrainConfig``) of them is the validation tail used for
-  early stopping / hyperparameter choice; predictions are returned on the shared test indices
-  (:func:`nirc.metrics.test_indices`) and scored by the caller with :func:`nirc.metrics.score`;
-* **normalization** — x = (q, q̇, q̈) and τ standardized with training-split statistics;
-* **previous torque** — the previous *applied* torque τ[k−1] (teacher forced, as ``nirc eval``
-  feeds the LSM) is an optional input; when it is on, the target is the residual
-  (τ[k] − τ[k−1]) / std, the LSM's default readout, so the prev-torque variants of every model
-  start from persistence and learn the correction.
+Every baseline here is trained and validated through the LSM's learning protocol
+(:mod:`nirc.protocol`: split and validation tail, normalisation, residual target, optimiser,
+zero-initialised output, early stopping), so the comparison is about the model, not about the
+protocol. The features are the normalised state x = (q, q̇, q̈) where the LSM has spike counts;
+the previous *applied* torque τ[k−1] (teacher forced, as ``nirc eval`` feeds the LSM) is an
+optional input, and with it the target is the residual, so the prev-torque variants of every
+model start from persistence and learn the correction. Predictions are returned on the shared
+test indices (:func:`nirc.metrics.test_indices`) and scored with :func:`nirc.metrics.score`.
 
 Models:
 
@@ -42,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from models.readout import fit_mlp
-from nirc import metrics
+from nirc import metrics, protocol
 from nirc.dataset import Dataset
 from nirc.errors import NircError
 from nirc.readout import mlp_forward
@@ -65,75 +61,15 @@ class LearnedResult:
 
 
 # ---------------------------------------------------------------- shared data handling
-@dataclass
-class _Prepared:
-    """Normalized inputs and targets of a dataset, with the LSM's train/validation split."""
-
-    u: np.ndarray  # [N, d_in] model input per sample: normalized x (and normalized previous torque)
-    y: np.ndarray  # [N, dof] normalized target (residual when prev_torque)
-    prev: np.ndarray  # [N, dof] previous applied torque, raw
-    tr: np.ndarray  # training sample indices
-    va: np.ndarray  # validation tail indices
-    idx: np.ndarray  # test indices
-    tau_mean: np.ndarray
-    tau_std: np.ndarray
-    delta_std: np.ndarray
-    residual: bool
-    train_var: np.ndarray  # per-joint variance of τ on the training split (validation nMSE denominator)
-
-    def decode(self, y_hat: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        """Normalized model output at ``rows`` → torque in raw units."""
-        if self.residual:
-            return self.prev[rows] + y_hat * self.delta_std
-        return self.tau_mean + y_hat * self.tau_std
-
-    def val_nmse(self, ds: Dataset, y_hat_va: np.ndarray) -> float:
-        pred = self.decode(y_hat_va, self.va)
-        return float((((pred - ds.tau[self.va]) ** 2).mean(0) / self.train_var).mean())
+split_train_val = protocol.split  # the protocol's split, under the name this module exported
 
 
-def split_train_val(ds: Dataset, val_fraction: float = 0.15) -> tuple[np.ndarray, np.ndarray]:
-    """The LSM's split: k in [1, train_end) with k−1 in the same episode; the last fraction validates."""
-    if not 0 < val_fraction < 0.5:
-        raise NircError(f"val_fraction must be in (0, 0.5), got {val_fraction}")
-    k = np.arange(1, ds.train_end)
-    k = k[ds.episode[k] == ds.episode[k - 1]]
-    n_val = max(1, int(round(len(k) * val_fraction)))
-    if len(k) - n_val < 10:
-        raise NircError(
-            f"dataset {ds.meta.get('source', ds.plant)}: only {len(k)} usable training samples; "
-            "a learned baseline needs at least 10 beside the validation tail"
-        )
-    return k[:-n_val], k[-n_val:]
-
-
-def _prepare(ds: Dataset, prev_torque: bool, residual: bool | None, val_fraction: float) -> _Prepared:
-    residual = prev_torque if residual is None else residual
-    if residual and not prev_torque:
-        raise NircError("a residual target needs the previous-torque input")
-    tr, va = split_train_val(ds, val_fraction)
-    x = ds.x
-    # statistics from the training split only, exactly as the LSM's normalization
-    x_mean, x_std = x[: ds.train_end].mean(0), np.maximum(x[: ds.train_end].std(0), 1e-9)
-    tau_mean = ds.tau[: ds.train_end].mean(0)
-    tau_std = np.maximum(ds.tau[: ds.train_end].std(0), 1e-9)
-    prev = ds.prev_tau
-    delta_std = np.maximum((ds.tau[tr] - prev[tr]).std(0), 1e-12)
-    xn = (x - x_mean) / x_std
-    u = np.concatenate([xn, (prev - tau_mean) / tau_std], axis=1) if prev_torque else xn
-    y = (ds.tau - prev) / delta_std if residual else (ds.tau - tau_mean) / tau_std
-    return _Prepared(
-        u=u,
-        y=y,
-        prev=prev,
-        tr=tr,
-        va=va,
-        idx=metrics.test_indices(ds),
-        tau_mean=tau_mean,
-        tau_std=tau_std,
-        delta_std=delta_std,
-        residual=residual,
-        train_var=np.maximum(ds.tau[: ds.train_end].var(0), 1e-18),
+def _prepare(
+    ds: Dataset, prev_torque: bool, residual: bool | None, settings: protocol.Settings
+) -> protocol.Prepared:
+    """The protocol's preparation with the normalised state x = (q, q̇, q̈) as the features."""
+    return protocol.prepare(
+        ds, protocol.normalized_state(ds, protocol.normalization(ds)), prev_torque, residual, settings
     )
 
 
@@ -148,33 +84,31 @@ def mlp_baseline(
     *,
     residual: bool | None = None,
     hidden: Sequence[int] = (128, 64),
-    epochs: int = 300,
-    lr: float = 2e-3,
-    patience: int = 30,
-    val_fraction: float = 0.15,
+    epochs: int | None = None,
+    settings: protocol.Settings = protocol.DEFAULT,
     seed: int = 0,
 ) -> LearnedResult:
     """The LSM readout's MLP on [normalized x, normalized previous torque] (or x alone) → torque.
 
-    Same trainer (``fit_mlp``: Adam on MSE, early stopping on the validation tail), same hidden sizes
-    and residual target as the LSM's readout; only the spike counts are replaced by the raw state.
+    Same trainer and protocol (``fit_mlp``), same hidden sizes and target as the LSM's readout;
+    only the spike counts are replaced by the normalised state.
     """
     t0 = time.perf_counter()
-    p = _prepare(ds, prev_torque, residual, val_fraction)
+    p = _prepare(ds, prev_torque, residual, settings)
     fit = fit_mlp(
-        p.u[p.tr],
+        p.z[p.tr],
         p.y[p.tr],
-        p.u[p.va],
+        p.z[p.va],
         p.y[p.va],
         hidden=list(hidden),
+        residual=p.residual,
+        settings=settings,
         epochs=epochs,
-        lr=lr,
-        patience=patience,
         seed=seed,
     )
     seconds = time.perf_counter() - t0
-    pred = p.decode(mlp_forward(fit.layers, p.u[p.idx]), p.idx)
-    val = p.val_nmse(ds, mlp_forward(fit.layers, p.u[p.va]))
+    pred = p.decode(mlp_forward(fit.layers, p.z[p.idx]), p.idx)
+    val = p.val_nmse(ds, mlp_forward(fit.layers, p.z[p.va]))
     return LearnedResult(
         f"MLP ({_suffix(prev_torque)})",
         pred,
@@ -252,7 +186,7 @@ def esn_baseline(
     ridges: Sequence[float] = (1e-3, 1e-1, 10.0, 1e2, 1e3, 1e4),
     keep_variance: float = 0.999,
     washout: int = 20,
-    val_fraction: float = 0.15,
+    settings: protocol.Settings = protocol.DEFAULT,
     seed: int = 0,
 ) -> LearnedResult:
     """PC-ESN: input principal components → leaky tanh reservoir → ridge readout on [state, input, 1].
@@ -264,9 +198,9 @@ def esn_baseline(
     if not 0 < spectral_radius < 1:
         raise NircError(f"ESN spectral radius must be in (0, 1) (echo-state property), got {spectral_radius}")
     t0 = time.perf_counter()
-    p = _prepare(ds, prev_torque, residual, val_fraction)
-    mean, proj = _principal_components(p.u[p.tr], keep_variance)
-    v = (p.u - mean) @ proj
+    p = _prepare(ds, prev_torque, residual, settings)
+    mean, proj = _principal_components(p.z[p.tr], keep_variance)
+    v = (p.z - mean) @ proj
     rng = np.random.default_rng(seed)
     w = rng.standard_normal((reservoir, reservoir))
     w *= spectral_radius / max(np.abs(np.linalg.eigvals(w)).max(), 1e-12)
@@ -333,10 +267,8 @@ def lstm_baseline(
     burn_in: int = 8,
     stride: int = 1,
     epochs: int = 8,
-    lr: float = 3e-3,
     batch: int = 32,
-    patience: int = 3,
-    val_fraction: float = 0.15,
+    settings: protocol.Settings = protocol.DEFAULT,
     seed: int = 0,
 ) -> LearnedResult:
     """One-layer LSTM on windows of [normalized x, (normalized previous torque)] → torque.
@@ -354,7 +286,7 @@ def lstm_baseline(
             f"LSTM window {window} / burn-in {burn_in}: need window >= 2 and 0 <= burn-in < window"
         )
     t0 = time.perf_counter()
-    p = _prepare(ds, prev_torque, residual, val_fraction)
+    p = _prepare(ds, prev_torque, residual, settings)
     starts = ds.episode_starts()
     ep_start = starts[np.searchsorted(starts, np.arange(ds.n), side="right") - 1]
     is_tr = np.zeros(ds.n, dtype=bool)
@@ -366,7 +298,7 @@ def lstm_baseline(
     mask_tr = is_tr[rows_tr] & ~padded
     mask_tr[:, :burn_in] = False
 
-    u32 = torch.from_numpy(p.u.astype(np.float32))
+    u32 = torch.from_numpy(p.z.astype(np.float32))
     y32 = torch.from_numpy(p.y.astype(np.float32))
 
     with torch.random.fork_rng(devices=[]):  # seed locally; leave the caller's global RNG untouched
@@ -376,14 +308,18 @@ def lstm_baseline(
         class Net(nn.Module):
             def __init__(self) -> None:
                 super().__init__()
-                self.lstm = nn.LSTM(p.u.shape[1], hidden, batch_first=True)
+                self.lstm = nn.LSTM(p.z.shape[1], hidden, batch_first=True)
                 self.head = nn.Linear(hidden, ds.dof)
 
             def forward(self, seq: torch.Tensor) -> torch.Tensor:
                 return self.head(self.lstm(seq)[0])
 
         net = Net()
-        opt = torch.optim.Adam(net.parameters(), lr=lr)
+        if settings.zero_init_output:  # the protocol's start: persistence (residual) or the mean
+            with torch.no_grad():
+                net.head.weight.zero_()
+                net.head.bias.zero_()
+        opt, sched = protocol.optimizer(net.parameters(), settings, p.residual, epochs)
         xr, yr, mr = torch.from_numpy(rows_tr), y32, torch.from_numpy(mask_tr)
 
         def last_step(rows_np: np.ndarray) -> np.ndarray:
@@ -396,7 +332,14 @@ def lstm_baseline(
             return np.concatenate(out) if out else np.zeros((0, ds.dof))
 
         rows_va = _window_rows(p.va, window, ep_start)
-        best_val, best_state, best_epoch, val_hist = float("inf"), None, -1, []
+        val_hist: list[float] = []
+
+        def snapshot() -> dict:
+            return {k: t.detach().clone() for k, t in net.state_dict().items()}
+
+        stop = protocol.EarlyStopping(settings.patience)
+        if settings.zero_init_output:
+            stop.update(-1, p.val_nmse(ds, last_step(rows_va)), snapshot)
         for epoch in range(epochs):
             net.train()
             perm = torch.randperm(len(xr), generator=gen)
@@ -409,15 +352,13 @@ def lstm_baseline(
                 loss.backward()
                 nn.utils.clip_grad_norm_(net.parameters(), 1.0)  # LSTMs on unscaled sequences spike early
                 opt.step()
+            sched.step()
             val = p.val_nmse(ds, last_step(rows_va))
             val_hist.append(val)
-            if val < best_val:
-                best_val, best_epoch = val, epoch
-                best_state = {k: t.detach().clone() for k, t in net.state_dict().items()}
-            if epoch - best_epoch >= patience:
+            if stop.update(epoch, val, snapshot):
                 break
-        assert best_state is not None
-        net.load_state_dict(best_state)
+        net.load_state_dict(stop.best_state if stop.best_state is not None else snapshot())
+        best_val, best_epoch = stop.best_loss, stop.best_epoch
         seconds = time.perf_counter() - t0
         pred = p.decode(last_step(_window_rows(p.idx, window, ep_start)), p.idx)
     return LearnedResult(

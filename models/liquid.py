@@ -158,32 +158,47 @@ def input_signs(channels: int, signed: bool) -> np.ndarray:
     return s
 
 
+def _skip(rng: np.random.Generator, draws: int) -> np.random.Generator:
+    """A generator at the state ``rng`` will have after ``draws`` more doubles (PCG64: one 64-bit
+    output per double), leaving ``rng`` itself untouched."""
+    bg = np.random.PCG64()
+    bg.state = rng.bit_generator.state
+    bg.advance(int(draws))
+    return np.random.Generator(bg)
+
+
+ROW_CHUNK = 256  # rows of the recurrent matrix drawn at once: a 10,000-neuron liquid needs no n×n temporaries
+
+
 def build_liquid(cfg: LiquidConfig, channels: int) -> Liquid:
-    """Draw the fixed liquid from ``cfg.seed`` (same seed → same liquid)."""
+    """Draw the fixed liquid from ``cfg.seed`` (same seed → same liquid).
+
+    The random stream is: the inhibitory choice, then n² uniforms deciding the connections, then
+    n² weight jitters (both in row-major [post, pre] order), then the input synapses. The rows are
+    drawn in chunks from generators positioned on that stream, so memory stays O(chunk·n)
+    beside the result and the liquid is the same as one drawn all at once."""
     cfg.validate(strict_paper_bounds=False)
     rng = np.random.default_rng(cfg.seed)
     n = int(cfg.neurons)
     pos = grid_positions(n)
     inhib = np.zeros(n, dtype=bool)
     inhib[rng.choice(n, size=int(round(cfg.inhibitory_fraction * n)), replace=False)] = True
-    d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)  # [post, pre]
-    pre_i, post_i = inhib[None, :], inhib[:, None]
-    c = (
-        np.where(~pre_i & ~post_i, cfg.c_ee, 0.0)
-        + np.where(~pre_i & post_i, cfg.c_ei, 0.0)
-        + np.where(pre_i & ~post_i, cfg.c_ie, 0.0)
-        + np.where(pre_i & post_i, cfg.c_ii, 0.0)
-    )
-    prob = np.clip(c * np.exp(-d / cfg.lam), 0.0, 1.0)
-    connected = rng.random((n, n)) < prob
-    mag = (
-        np.where(~pre_i & ~post_i, cfg.w_ee, 0.0)
-        + np.where(~pre_i & post_i, cfg.w_ei, 0.0)
-        + np.where(pre_i & ~post_i, cfg.w_ie, 0.0)
-        + np.where(pre_i & post_i, cfg.w_ii, 0.0)
-    )
-    jitter = rng.uniform(0.5, 1.5, size=(n, n))
-    w_rec = connected * mag * jitter * np.where(pre_i, -1.0, 1.0)
+    if not isinstance(rng.bit_generator, np.random.PCG64):  # _skip relies on PCG64's advance
+        raise NircError("liquid construction needs numpy's PCG64 generator")
+    conn_rng, jitter_rng, rng = rng, _skip(rng, n * n), _skip(rng, 2 * n * n)
+    # [pre_inhibitory, post_inhibitory] → connection constant C and weight magnitude (sign: pre type)
+    c_tab = np.array([[cfg.c_ee, cfg.c_ei], [cfg.c_ie, cfg.c_ii]])
+    w_tab = np.array([[cfg.w_ee, cfg.w_ei], [cfg.w_ie, cfg.w_ii]])
+    pre_i = inhib.astype(np.int64)
+    w_rec = np.zeros((n, n))
+    for s in range(0, n, ROW_CHUNK):
+        post = np.arange(s, min(n, s + ROW_CHUNK))
+        d = np.linalg.norm(pos[post][:, None, :] - pos[None, :, :], axis=-1)  # [post, pre]
+        post_i = pre_i[post][:, None]
+        prob = np.clip(c_tab[pre_i[None, :], post_i] * np.exp(-d / cfg.lam), 0.0, 1.0)
+        connected = conn_rng.random((len(post), n)) < prob
+        jitter = jitter_rng.uniform(0.5, 1.5, size=(len(post), n))
+        w_rec[post] = connected * w_tab[pre_i[None, :], post_i] * jitter * np.where(inhib[None, :], -1.0, 1.0)
     in_mask = (rng.random((n, channels)) < cfg.p_input) & ~inhib[:, None]
     w_in = in_mask * cfg.w_in * rng.uniform(0.5, 1.5, size=(n, channels))
     w_in = w_in * input_signs(channels, cfg.signed_input)

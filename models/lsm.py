@@ -24,7 +24,8 @@ data seeds 0/7/3, and on the real Baxter recording; ratios to the best trivial b
 * the residual readout starts at persistence (``zero_init_output``: last layer zero, and the
   untrained state competes in early stopping) and learns slowly (lr 3e-4), and the validation
   tail is 25% of the training split (with 15%, seed 0's tail often showed no gain at all and
-  early stopping kept persistence):
+  early stopping kept persistence); these are the learning protocol's settings
+  (``nirc.protocol``), which every learned baseline shares:
   0.91 / 0.98 / 0.96, real Baxter 0.96 (persistence 0.0096). Over training seeds 0–7 on data
   seed 7 the ratio spreads 0.975–1.008: the margin there is within the spread.
 """
@@ -32,16 +33,17 @@ data seeds 0/7/3, and on the real Baxter recording; ratios to the best trivial b
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
 from models.liquid import Liquid, LiquidConfig, build_liquid
 from models.readout import fit_mlp
-from nirc.encoding import ENCODINGS, Encoder
+from nirc import protocol
+from nirc.encoding import Encoder, encode_episodes, encoder_params, encoder_spec
 from nirc.errors import NircError
 from nirc.floatsim import FloatConnection, FloatNetwork, FloatPopulation
-from nirc.readout import ReadoutSpec
+from nirc.readout import readout_features
 
 
 @dataclass
@@ -52,40 +54,41 @@ class TrainConfig:
     hidden: list[int] = field(default_factory=lambda: [128, 64])
     prev_torque: bool = True
     residual: bool = True  # output = previous torque + MLP (needs prev_torque)
-    epochs: int = 300
-    lr: float | None = None  # readout learning rate; None: 3e-4 for the residual readout, 2e-3 otherwise
-    weight_decay: float = 1e-5
-    patience: int = 30  # early stopping: epochs without a better validation loss
-    zero_init_output: bool = True  # the readout starts at persistence (residual) / the mean (direct)
-    val_fraction: float = 0.25  # validation tail of the training split (early stopping, PSO)
+    # the learning protocol's settings (nirc.protocol.Settings), shared with every learned baseline
+    epochs: int = protocol.DEFAULT.epochs
+    lr: float | None = None  # one readout learning rate; None: the protocol's (by target)
+    weight_decay: float = protocol.DEFAULT.weight_decay
+    patience: int = protocol.DEFAULT.patience  # early stopping: epochs without a better validation loss
+    zero_init_output: bool = protocol.DEFAULT.zero_init_output  # start at persistence / the mean
+    val_fraction: float = protocol.DEFAULT.val_fraction  # validation tail (early stopping, PSO)
     theta_quantile: float = 0.95  # |Δx| quantile that yields T spikes (delta encoder θ)
     rate_gain: float = 0.5
     seed: int = 0
 
+    def settings(self) -> protocol.Settings:
+        """The protocol settings of this run (the shared defaults unless overridden here)."""
+        return replace(
+            protocol.DEFAULT,
+            val_fraction=float(self.val_fraction),
+            epochs=self.epochs,
+            weight_decay=float(self.weight_decay),
+            patience=self.patience,
+            zero_init_output=bool(self.zero_init_output),
+        ).with_lr(self.lr)
+
     def readout_lr(self) -> float:
-        """The learning rate used: the residual readout starts at persistence and needs only small
-        corrections (a fast rate overfits within an epoch); the direct one learns the whole torque."""
-        if self.lr is not None:
-            return float(self.lr)
-        return 3e-4 if self.residual else 2e-3
+        """The learning rate used (the protocol's rule for this readout's target)."""
+        return self.settings().lr(self.residual)
 
     def validate(self) -> None:
-        if self.encoding not in ENCODINGS:
-            raise NircError(f"unknown encoding {self.encoding!r}; valid: {', '.join(ENCODINGS)}")
-        if self.steps < 1:
-            raise NircError(f"--steps must be ≥ 1, got {self.steps}")
+        encoder_spec(self.encoding)
+        if int(self.steps) != self.steps or self.steps < 1:
+            raise NircError(f"--steps must be an integer ≥ 1, got {self.steps}")
         if self.residual and not self.prev_torque:
             raise NircError("a residual readout needs the previous-torque input (use --no-residual)")
-        if not 0 < self.val_fraction < 0.5:
-            raise NircError(f"val_fraction must be in (0, 0.5), got {self.val_fraction}")
-        if int(self.epochs) != self.epochs or self.epochs < 1:
-            raise NircError(f"--epochs must be an integer ≥ 1, got {self.epochs}")
         if self.lr is not None and not (np.isfinite(self.lr) and self.lr > 0):
             raise NircError(f"readout learning rate must be > 0, got {self.lr}")
-        if not (np.isfinite(self.weight_decay) and self.weight_decay >= 0):
-            raise NircError(f"readout weight decay must be ≥ 0, got {self.weight_decay}")
-        if int(self.patience) != self.patience or self.patience < 0:
-            raise NircError(f"early-stopping patience must be an integer ≥ 0, got {self.patience}")
+        self.settings().check()
         if any(int(h) != h or h < 1 for h in self.hidden):
             raise NircError(f"readout hidden sizes must be integers ≥ 1, got {list(self.hidden)}")
         if not 0 < self.theta_quantile <= 1:
@@ -94,25 +97,14 @@ class TrainConfig:
             raise NircError(f"rate_gain must be > 0, got {self.rate_gain}")
         self.liquid.validate(strict_paper_bounds=False)
 
-
-def _sample_mask(ds, val_fraction: float = 0.15) -> tuple[np.ndarray, np.ndarray]:
-    """Train and validation sample indices: k < train_end with a previous sample in the same episode;
-    the last ``val_fraction`` of them (in time) validate."""
-    k = np.arange(1, ds.train_end)
-    k = k[ds.episode[k] == ds.episode[k - 1]]
-    n_val = max(1, int(round(len(k) * val_fraction)))
-    return k[:-n_val], k[-n_val:]
+    def encoder_params(self, theta: np.ndarray) -> dict:
+        """The registry parameters of this config's encoder (``nirc.encoding.encoder_params``)."""
+        return encoder_params(
+            {"encoding": self.encoding, "rate_gain": self.rate_gain, "seed": self.seed}, theta
+        )
 
 
-def normalization(ds) -> dict[str, np.ndarray]:
-    x = ds.x[: ds.train_end]
-    tau = ds.tau[: ds.train_end]
-    return {
-        "x_mean": x.mean(0),
-        "x_std": np.maximum(x.std(0), 1e-9),
-        "tau_mean": tau.mean(0),
-        "tau_std": np.maximum(tau.std(0), 1e-9),
-    }
+normalization = protocol.normalization  # the protocol's; re-exported for the model's users
 
 
 def default_theta(
@@ -143,22 +135,10 @@ def liquid_counts(
     """Spike counts [N, n] per sample; encoder and liquid restart at every episode start."""
     n = net.populations[0].size
     counts = np.zeros((len(x_norm), n))
-    starts = np.flatnonzero(np.r_[True, episode[1:] != episode[:-1]])
-    ends = np.r_[starts[1:], len(x_norm)]
-    for s, e in zip(starts, ends, strict=True):
-        encoder.reset()
-        state = net.initial_state()
-        raster = encoder.encode(x_norm[s:e])
-        spikes = net.run({"input": raster}, state)["spikes/liquid"]
+    for s, e, raster in encode_episodes(encoder, x_norm, episode):
+        spikes = net.run({"input": raster}, net.initial_state())["spikes/liquid"]
         counts[s:e] = spikes.reshape(e - s, steps, n).sum(1)
     return counts
-
-
-def readout_inputs(counts, prev_tau, norm, feat_mean, feat_std, prev_torque: bool) -> np.ndarray:
-    f = (counts - feat_mean) / feat_std
-    if not prev_torque:
-        return f
-    return np.concatenate([f, (prev_tau - norm["tau_mean"]) / norm["tau_std"]], axis=1)
 
 
 def train_lsm(ds, cfg: TrainConfig, progress: bool = True, history: dict | None = None) -> dict:
@@ -166,55 +146,35 @@ def train_lsm(ds, cfg: TrainConfig, progress: bool = True, history: dict | None 
     from tqdm import tqdm
 
     cfg.validate()
+    settings = cfg.settings()
     t0 = time.perf_counter()
-    norm = normalization(ds)
-    x_norm = (ds.x - norm["x_mean"]) / norm["x_std"]
+    norm = protocol.normalization(ds)
+    x_norm = protocol.normalized_state(ds, norm)
     dims = x_norm.shape[1]
     theta = default_theta(x_norm, ds.episode, ds.train_end, cfg.steps, cfg.theta_quantile)
-    encoder = Encoder(cfg.encoding, dims, cfg.steps, theta, cfg.rate_gain, seed=cfg.seed)
+    encoder = Encoder(cfg.encoding, dims, cfg.steps, **cfg.encoder_params(theta))
     liq = build_liquid(cfg.liquid, encoder.channels)
     net = liquid_network(liq, cfg.liquid, encoder.channels)
     counts = liquid_counts(net, encoder, x_norm, ds.episode, cfg.steps)
     t_feat = time.perf_counter() - t0
-    tr, va = _sample_mask(ds, cfg.val_fraction)
-    feat_mean = counts[tr].mean(0)
-    feat_std = np.where(counts[tr].std(0) > 1e-9, counts[tr].std(0), 1.0)
-    prev = ds.prev_tau
-    z = readout_inputs(counts, prev, norm, feat_mean, feat_std, cfg.prev_torque)
-    norm["delta_std"] = np.maximum((ds.tau[tr] - prev[tr]).std(0), 1e-12)
-    if cfg.residual:
-        y = (ds.tau - prev) / norm["delta_std"]
-    else:
-        y = (ds.tau - norm["tau_mean"]) / norm["tau_std"]
+    p = protocol.prepare(ds, readout_features(counts), cfg.prev_torque, cfg.residual, settings)
+    tr, va = p.tr, p.va
     bar = tqdm(total=cfg.epochs, desc="readout", unit="epoch", disable=not progress, leave=False)
     fit = fit_mlp(
-        z[tr],
-        y[tr],
-        z[va],
-        y[va],
+        p.z[tr],
+        p.y[tr],
+        p.z[va],
+        p.y[va],
         hidden=list(cfg.hidden),
-        epochs=int(cfg.epochs),
-        lr=cfg.readout_lr(),
-        weight_decay=cfg.weight_decay,
-        patience=int(cfg.patience),
+        residual=p.residual,
+        settings=settings,
         seed=cfg.seed,
         progress=bar,
-        zero_last=cfg.zero_init_output,
     )
     bar.close()
-    spec = ReadoutSpec(
-        fit.layers,
-        feat_mean,
-        feat_std,
-        norm["tau_mean"],
-        norm["tau_std"],
-        cfg.prev_torque,
-        cfg.residual,
-        norm["delta_std"],
-    )
-    pred_va = spec(counts[va], prev[va])
-    var = ds.tau[: ds.train_end].var(0)
-    val_nmse = ((pred_va - ds.tau[va]) ** 2).mean(0) / var
+    spec = p.spec(fit.layers)
+    val_nmse = p.val_nmse_per_joint(ds, spec(counts[va], p.prev[va]))
+    norm, feat_mean, feat_std = p.norm, p.feat_mean, p.feat_std
     state = {
         "liquid.w_in": liq.w_in,
         "liquid.w_rec": liq.w_rec,

@@ -1,12 +1,13 @@
-"""Training of the MLP readout (and of the MLP baselines, which use the same code) with torch.
+"""Training of an MLP readout with torch, through the learning protocol (``nirc.protocol``).
 
-The forward equations are those of ``nirc.readout`` (ReLU hidden layers, linear output);
-training is Adam on MSE in normalized torque units with early stopping on a validation tail.
+The forward equations are those of ``nirc.readout`` (the same function, run on tensors); the
+optimiser, learning-rate schedule, initialisation of the output layer and early stopping are the
+protocol's. The LSM's readout and the MLP baseline both train here.
 
-``zero_last`` starts the last layer at zero: the untrained network outputs 0, i.e. for the LSM's
-residual readout exactly the previous torque (persistence). The untrained state then competes in
-early stopping like any epoch, so a fit that never beats persistence on the validation tail
-returns persistence rather than whatever the first epoch reached.
+With ``settings.zero_init_output`` the last layer starts at zero: the untrained network outputs 0,
+i.e. for a residual readout exactly the previous torque (persistence). The untrained state then
+competes in early stopping like any epoch, so a fit that never beats persistence on the
+validation tail returns persistence rather than whatever the first epoch reached.
 """
 
 from __future__ import annotations
@@ -17,24 +18,23 @@ import numpy as np
 import torch
 from torch import nn
 
-
-def make_mlp(n_in: int, hidden: list[int], n_out: int) -> nn.Sequential:
-    mods: list[nn.Module] = []
-    last = n_in
-    for h in hidden:
-        mods += [nn.Linear(last, h), nn.ReLU()]
-        last = h
-    mods.append(nn.Linear(last, n_out))
-    return nn.Sequential(*mods)
+from nirc import protocol
+from nirc.readout import mlp_forward, torch_namespace
 
 
-def mlp_layers(net: nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]]:
+def make_mlp(n_in: int, hidden: list[int], n_out: int) -> nn.ModuleList:
+    """The layers (torch's default initialisation), as ``nn.Linear`` modules in order."""
+    sizes = [n_in, *hidden, n_out]
+    return nn.ModuleList(nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:], strict=True))
+
+
+def mlp_layers(net: nn.ModuleList) -> list[tuple[np.ndarray, np.ndarray]]:
     """The (W, b) list of ``nirc.readout.mlp_forward``, float64."""
-    return [
-        (m.weight.detach().double().numpy().copy(), m.bias.detach().double().numpy().copy())
-        for m in net
-        if isinstance(m, nn.Linear)
-    ]
+    return [(m.weight.detach().double().numpy().copy(), m.bias.detach().double().numpy().copy()) for m in net]
+
+
+def _forward(net: nn.ModuleList, z: torch.Tensor, ns) -> torch.Tensor:
+    return mlp_forward([(m.weight, m.bias) for m in net], z, ns)
 
 
 @dataclass
@@ -53,60 +53,60 @@ def fit_mlp(
     y_val: np.ndarray,
     *,
     hidden: list[int],
-    epochs: int = 300,
-    lr: float = 2e-3,
-    weight_decay: float = 1e-5,
-    batch: int = 256,
-    patience: int = 30,
+    residual: bool,
+    settings: protocol.Settings = protocol.DEFAULT,
+    epochs: int | None = None,
     seed: int = 0,
     progress=None,
-    zero_last: bool = False,
 ) -> FitResult:
-    """Adam on MSE; keeps the weights of the epoch with the lowest validation loss.
-
-    With ``zero_last`` the last layer starts at zero and the untrained network is a candidate
-    too (``best_epoch`` −1 when no epoch beat it).
-    """
+    """Adam on MSE (protocol settings; ``epochs`` overrides the budget); keeps the weights of the
+    epoch with the lowest validation loss (``best_epoch`` −1: the untrained network)."""
+    settings.check()
+    epochs = int(settings.epochs if epochs is None else epochs)
+    ns = torch_namespace()
     g = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)
     net = make_mlp(z_train.shape[1], list(hidden), y_train.shape[1]).double()
     zt, yt = torch.from_numpy(np.ascontiguousarray(z_train)), torch.from_numpy(np.ascontiguousarray(y_train))
     zv, yv = torch.from_numpy(np.ascontiguousarray(z_val)), torch.from_numpy(np.ascontiguousarray(y_val))
-    best = (float("inf"), 0, [p.detach().clone() for p in net.parameters()])
-    if zero_last:
+
+    def snapshot() -> list[torch.Tensor]:
+        return [p.detach().clone() for p in net.parameters()]
+
+    def val_loss(fallback: float) -> float:
+        with torch.no_grad():
+            return float(((_forward(net, zv, ns) - yv) ** 2).mean()) if len(zv) else fallback
+
+    stop = protocol.EarlyStopping(settings.patience)
+    if settings.zero_init_output:
         with torch.no_grad():
             net[-1].weight.zero_()
             net[-1].bias.zero_()
-            v0 = float(((net(zv) - yv) ** 2).mean()) if len(zv) else float((yt**2).mean())
-        best = (v0, -1, [p.detach().clone() for p in net.parameters()])
-    opt = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=weight_decay)
+        stop.update(-1, val_loss(float((yt**2).mean())), snapshot)
+    opt, sched = protocol.optimizer(net.parameters(), settings, residual, epochs)
     tl, vl = [], []
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=epochs)
     for epoch in range(epochs):
-        net.train()
         perm = torch.randperm(len(zt), generator=g)
         total = 0.0
-        for k in range(0, len(zt), batch):
-            idx = perm[k : k + batch]
+        for k in range(0, len(zt), settings.batch):
+            idx = perm[k : k + settings.batch]
             opt.zero_grad()
-            loss = ((net(zt[idx]) - yt[idx]) ** 2).mean()
+            loss = ((_forward(net, zt[idx], ns) - yt[idx]) ** 2).mean()
             loss.backward()
             opt.step()
             total += float(loss.detach()) * len(idx)
         sched.step()
-        net.eval()
-        with torch.no_grad():
-            v = float(((net(zv) - yv) ** 2).mean()) if len(zv) else total / len(zt)
+        v = val_loss(total / len(zt))
         tl.append(total / len(zt))
         vl.append(v)
-        if v < best[0]:
-            best = (v, epoch, [p.detach().clone() for p in net.parameters()])
+        done = stop.update(epoch, v, snapshot)
         if progress is not None:
             progress.set_postfix(val=f"{v:.4g}", refresh=False)
             progress.update(1)
-        if epoch - best[1] > patience:
+        if done:
             break
+    best = stop.best_state if stop.best_state is not None else snapshot()  # no finite loss at all
     with torch.no_grad():
-        for p, b in zip(net.parameters(), best[2], strict=True):
+        for p, b in zip(net.parameters(), best, strict=True):
             p.copy_(b)
-    return FitResult(mlp_layers(net), tl, vl, best[1], best[0])
+    return FitResult(mlp_layers(net), tl, vl, max(stop.best_epoch, -1), stop.best_loss)

@@ -36,23 +36,15 @@ def config_from_args(a) -> TrainConfig:
 
 def calibration_raster(model: dict, ds) -> np.ndarray:
     """The encoded start of the training data, for the compiler's calibration run."""
-    from nirc.encoding import Encoder
+    from nirc.encoding import encoder_from_config
 
     cfg = model["config"]
     norm = model["norm"]
-    T = int(cfg["steps"])
-    n = min(ds.train_end, CALIBRATION_STEPS // T)
+    n = min(ds.train_end, CALIBRATION_STEPS // int(cfg["steps"]))
     x = (ds.x[:n] - norm["x_mean"]) / norm["x_std"]
-    enc = Encoder(
-        cfg["encoding"],
-        x.shape[1],
-        T,
-        model["encoder"]["theta"],
-        cfg.get("rate_gain", 0.5),
-        cfg.get("seed", 0),
-    )
+    enc = encoder_from_config(cfg, x.shape[1], model["encoder"]["theta"])
     r = enc.encode(x)
-    return r.astype(np.uint8) if cfg["encoding"] != "direct" else r.astype(np.float32)
+    return r.astype(np.uint8) if enc.input_kind == "spikes" else r.astype(np.float32)
 
 
 def run_train_command(a) -> None:

@@ -1,18 +1,30 @@
-"""Spike encoders of DESIGN §2 (host side): normalized samples → input raster.
+"""The encoder registry of DESIGN §2 (host side): normalized samples → input raster.
 
-Every encoder has two channels per input dimension, interleaved ``[d0+, d0−, d1+, d1−, ...]``,
-and emits ``T`` raster rows per control sample. Encoders are stateful only through what the
+Every encoder is one :class:`EncoderSpec` in :data:`ENCODERS`: its name, its parameters (with
+their allowed ranges, checked once in :meth:`EncoderSpec.check`), its channel count, its
+spike-count bound per sample, and its forward written once over samples with leading stream
+dimensions ``[..., N, d] → [..., N·T, channels]``: the single-stream host encoder
+(:class:`Encoder`) and the batched executors (:class:`BatchEncoder`, used by the torch
+backend) run the same function. Adding an encoder is adding one record here.
+
+The encoders of today have two channels per input dimension, interleaved ``[d0+, d0−, d1+, d1−,
+...]``, and emit ``T`` raster rows per control sample. They are stateful only through what the
 design says carries over (delta: the previous sample; rate: the seeded generator), so feeding a
-sequence in one call or sample by sample gives the same raster.
+sequence in one call or sample by sample gives the same raster. The per-episode restart (encoder
+reset at every episode start) is :func:`episode_slices`, used by every caller that encodes a
+dataset.
 """
 
 from __future__ import annotations
 
+import copy
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
 import numpy as np
 
 from nirc.errors import NircError
-
-ENCODINGS = ("delta", "direct", "rate")
 
 
 def evenly_spread(n: np.ndarray, steps: int) -> np.ndarray:
@@ -26,7 +38,7 @@ def evenly_spread(n: np.ndarray, steps: int) -> np.ndarray:
 
 
 def delta_counts(dx: np.ndarray, theta: np.ndarray, steps: int) -> np.ndarray:
-    """Spikes per channel for changes ``dx`` [N, d]: ``n = min(floor(|Δx|/θ), T)`` on the sign's channel."""
+    """Spikes per channel for changes ``dx`` [..., d]: ``n = min(floor(|Δx|/θ), T)`` on the sign's channel."""
     n = np.minimum(np.floor(np.abs(dx) / theta), steps).astype(np.int64)
     out = np.zeros(dx.shape[:-1] + (2 * dx.shape[-1],), dtype=np.int64)
     out[..., 0::2] = np.where(dx > 0, n, 0)
@@ -34,58 +46,275 @@ def delta_counts(dx: np.ndarray, theta: np.ndarray, steps: int) -> np.ndarray:
     return out
 
 
-class Encoder:
-    """Stateful host encoder. ``encode(x)`` maps normalized samples [N, d] to a raster [N·T, 2d]."""
+def _to_rows(raster: np.ndarray) -> np.ndarray:
+    """[T, ..., N, c] → [..., N·T, c] (sample-major, as the chip sees the steps)."""
+    T = raster.shape[0]
+    r = np.moveaxis(raster, 0, -2)  # [..., N, T, c]
+    return r.reshape(r.shape[:-3] + (r.shape[-3] * T, r.shape[-1]))
 
-    def __init__(
-        self,
-        kind: str,
-        dims: int,
-        steps: int,
-        theta: np.ndarray | float = 0.1,
-        rate_gain: float = 0.5,
-        seed: int = 0,
-    ):
-        if kind not in ENCODINGS:
-            raise NircError(f"unknown encoding {kind!r}; valid: {', '.join(ENCODINGS)}")
-        if steps < 1:
-            raise NircError(f"steps per sample must be ≥ 1, got {steps}")
+
+# ---------------------------------------------------------------- parameters
+@dataclass(frozen=True)
+class Param:
+    """One encoder parameter: default, allowed range (``lo``/``hi`` inclusive unless ``open_lo``),
+    per input dimension or scalar, and what it means (for error messages and ``--help``)."""
+
+    name: str
+    default: float
+    lo: float
+    hi: float = np.inf
+    open_lo: bool = False
+    per_dim: bool = False
+    integer: bool = False
+    doc: str = ""
+
+    def range_text(self) -> str:
+        hi = "∞)" if self.hi == np.inf else f"{self.hi:g}]"
+        return f"{'(' if self.open_lo else '['}{self.lo:g}, {hi}"
+
+    def check(self, encoder: str, value: Any, dims: int) -> Any:
+        a = np.asarray(value, dtype=np.float64)
+        if self.per_dim:
+            try:
+                a = np.broadcast_to(a, (dims,)).copy()
+            except ValueError:
+                raise NircError(
+                    f"{encoder} encoder: parameter {self.name} has shape {np.shape(value)}, "
+                    f"expected a scalar or [{dims}]"
+                ) from None
+        elif a.ndim != 0:
+            raise NircError(f"{encoder} encoder: parameter {self.name} must be a scalar, got shape {a.shape}")
+        low_ok = a > self.lo if self.open_lo else a >= self.lo
+        ok = np.isfinite(a) & low_ok & (a <= self.hi)
+        if self.integer:
+            ok &= a == np.round(a)
+        if not np.all(ok):
+            bad = a[~ok].flat[0] if a.ndim else float(a)
+            kind = "an integer in " if self.integer else ""
+            raise NircError(
+                f"{encoder} encoder: parameter {self.name}{f' ({self.doc})' if self.doc else ''} = {bad:g} "
+                f"is outside the allowed range "
+                f"{kind}{self.range_text()}"
+            )
+        if self.per_dim:
+            return a
+        return int(a) if self.integer else float(a)
+
+
+# ---------------------------------------------------------------- the forms, written once
+# state: whatever the encoder carries from one call to the next (None after a reset)
+EncodeFn = Callable[[np.ndarray, dict, int, Any], tuple[np.ndarray, Any]]
+
+
+def _delta(x: np.ndarray, p: dict, steps: int, prev: np.ndarray | None) -> tuple[np.ndarray, Any]:
+    """Paper eqs. e–g: Δx_k = x_k − x_{k−1} (the first sample after a reset is sent as it is)."""
+    first = x[..., :1, :] if prev is None else prev[..., None, :]
+    dx = x - np.concatenate([first, x[..., :-1, :]], axis=-2)
+    if prev is None:
+        dx[..., 0, :] = x[..., 0, :]
+    raster = evenly_spread(delta_counts(dx, p["theta"], steps), steps)  # [T, ..., N, 2d]
+    return _to_rows(raster), x[..., -1, :].copy()
+
+
+def _direct(x: np.ndarray, p: dict, steps: int, state: Any) -> tuple[np.ndarray, Any]:
+    """The normalized value as input current, split by sign, held for the T steps."""
+    cur = np.empty(x.shape[:-1] + (2 * x.shape[-1],))
+    cur[..., 0::2], cur[..., 1::2] = np.maximum(x, 0), np.maximum(-x, 0)
+    return np.repeat(cur, steps, axis=-2), None
+
+
+def _rate(x: np.ndarray, p: dict, steps: int, rngs: list | None) -> tuple[np.ndarray, Any]:
+    """Seeded Bernoulli spikes with probability min(|x|·gain, 1) on the sign's channel; one
+    generator per stream, each seeded like a fresh single-stream encoder."""
+    lead = x.shape[:-2]
+    streams = int(np.prod(lead)) if lead else 1
+    if rngs is None:
+        rngs = [np.random.default_rng(int(p["seed"])) for _ in range(streams)]
+    xs = x.reshape((streams,) + x.shape[-2:])
+    out = []
+    for xb, rng in zip(xs, rngs, strict=True):
+        n, d = xb.shape
+        prob = np.clip(np.abs(xb) * p["rate_gain"], 0.0, 1.0)
+        fire = rng.random((n, steps, d)) < prob[:, None, :]
+        r = np.zeros((n, steps, 2 * d), dtype=np.uint8)
+        r[..., 0::2] = fire & (xb[:, None, :] > 0)
+        r[..., 1::2] = fire & (xb[:, None, :] < 0)
+        out.append(r.reshape(n * steps, 2 * d))
+    return np.stack(out).reshape(lead + out[0].shape), rngs
+
+
+@dataclass(frozen=True)
+class EncoderSpec:
+    """One encoder of the registry (see the module docstring)."""
+
+    name: str
+    params: tuple[Param, ...]
+    forward: EncodeFn
+    kind: str  # what the chip's input receives: "spikes" (0/1) or "current" (float)
+    doc: str
+    channels_per_dim: int = 2
+    spike_bound: Callable[[int, int, dict], int] = field(default=lambda dims, steps, p: 2 * dims * steps)
+
+    def channels(self, dims: int) -> int:
+        return self.channels_per_dim * int(dims)
+
+    def max_spikes_per_sample(self, dims: int, steps: int, params: Mapping[str, Any]) -> int:
+        """Upper bound of input spikes (or nonzero current entries) one sample can produce."""
+        return int(self.spike_bound(int(dims), int(steps), dict(params)))
+
+    def check(self, dims: int, params: Mapping[str, Any] | None = None) -> dict:
+        """Validated parameters (defaults filled in); an unknown or out-of-range one is a NircError."""
+        params = dict(params or {})
+        known = {q.name for q in self.params}
+        extra = sorted(set(params) - known)
+        if extra:
+            raise NircError(
+                f"{self.name} encoder: unknown parameter {extra[0]!r}; "
+                f"valid: {', '.join(sorted(known)) or 'none'}"
+            )
+        return {q.name: q.check(self.name, params.get(q.name, q.default), dims) for q in self.params}
+
+
+# delta: each dimension fires on one channel only, at most T spikes
+ENCODERS: dict[str, EncoderSpec] = {
+    "delta": EncoderSpec(
+        "delta",
+        (Param("theta", 0.1, 0.0, open_lo=True, per_dim=True, doc="change per spike θ (normalized units)"),),
+        _delta,
+        "spikes",
+        "spikes for the change of each value since the previous sample (paper eqs. e–g)",
+        spike_bound=lambda dims, steps, p: dims * steps,
+    ),
+    "direct": EncoderSpec(
+        "direct",
+        (),
+        _direct,
+        "current",
+        "the normalized value injected as input current (paper Table II)",
+        spike_bound=lambda dims, steps, p: dims * steps,  # nonzero current entries: one sign per value
+    ),
+    "rate": EncoderSpec(
+        "rate",
+        (
+            Param("rate_gain", 0.5, 0.0, open_lo=True, doc="spike probability per unit |x|"),
+            Param("seed", 0, 0, 2**63 - 1, integer=True, doc="generator seed"),
+        ),
+        _rate,
+        "spikes",
+        "seeded Bernoulli spikes with probability ∝ |value| (paper Table II)",
+        spike_bound=lambda dims, steps, p: dims * steps,
+    ),
+}
+ENCODINGS = tuple(ENCODERS)  # the names, for choices lists
+
+
+def encoder_spec(name: str) -> EncoderSpec:
+    if name not in ENCODERS:
+        raise NircError(f"unknown encoding {name!r}; valid: {', '.join(ENCODERS)}")
+    return ENCODERS[name]
+
+
+# ---------------------------------------------------------------- stateful encoders
+class Encoder:
+    """Stateful single-stream host encoder. ``encode(x)`` maps normalized samples [N, d] to a raster
+    [N·T, channels]; ``reset()`` forgets what carries over (an episode start)."""
+
+    def __init__(self, kind: str, dims: int, steps: int, **params: Any):
+        self.spec = encoder_spec(kind)
+        if int(steps) != steps or steps < 1:
+            raise NircError(f"steps per sample must be an integer ≥ 1, got {steps}")
+        if int(dims) != dims or dims < 1:
+            raise NircError(f"encoder input dimensions must be an integer ≥ 1, got {dims}")
         self.kind, self.dims, self.steps = kind, int(dims), int(steps)
-        self.theta = np.broadcast_to(np.asarray(theta, dtype=np.float64), (self.dims,)).copy()
-        if kind == "delta" and not (np.all(np.isfinite(self.theta)) and np.all(self.theta > 0)):
-            raise NircError(f"delta encoder threshold θ must be finite and > 0, got {self.theta}")
-        self.rate_gain, self.seed = float(rate_gain), int(seed)
+        self.params = self.spec.check(self.dims, params)
         self.reset()
 
     @property
     def channels(self) -> int:
-        return 2 * self.dims
+        return self.spec.channels(self.dims)
+
+    @property
+    def input_kind(self) -> str:
+        return self.spec.kind
+
+    @property
+    def theta(self) -> np.ndarray | None:
+        return self.params.get("theta")
+
+    def max_spikes_per_sample(self) -> int:
+        return self.spec.max_spikes_per_sample(self.dims, self.steps, self.params)
 
     def reset(self) -> None:
-        self._prev: np.ndarray | None = None
-        self._rng = np.random.default_rng(self.seed)
+        self._state: Any = None
+
+    def _check(self, x: np.ndarray) -> np.ndarray:
+        if x.shape[-1] != self.dims:
+            raise NircError(f"encoder expects {self.dims} input dimensions, got {x.shape[-1]}")
+        return x
 
     def encode(self, x: np.ndarray) -> np.ndarray:
-        x = np.atleast_2d(np.asarray(x, dtype=np.float64))
-        if x.shape[1] != self.dims:
-            raise NircError(f"encoder expects {self.dims} input dimensions, got {x.shape[1]}")
-        n, T = len(x), self.steps
-        if self.kind == "delta":
-            prev = np.vstack([x[:1] if self._prev is None else self._prev[None], x[:-1]])
-            dx = x - prev
-            if self._prev is None:
-                dx[0] = x[0]  # paper: the first sample is sent as it is
-            self._prev = x[-1].copy()
-            raster = evenly_spread(delta_counts(dx, self.theta, T), T)  # [T, N, 2d]
-            return raster.transpose(1, 0, 2).reshape(n * T, self.channels)
-        if self.kind == "direct":
-            cur = np.empty((n, self.channels))
-            cur[:, 0::2], cur[:, 1::2] = np.maximum(x, 0), np.maximum(-x, 0)
-            return np.repeat(cur, T, axis=0)
-        p = np.clip(np.abs(x) * self.rate_gain, 0.0, 1.0)
-        u = self._rng.random((n, T, self.dims))
-        fire = u < p[:, None, :]
-        raster = np.zeros((n, T, self.channels), dtype=np.uint8)
-        raster[..., 0::2] = fire & (x[:, None, :] > 0)
-        raster[..., 1::2] = fire & (x[:, None, :] < 0)
-        return raster.reshape(n * T, self.channels)
+        x = self._check(np.atleast_2d(np.asarray(x, dtype=np.float64)))
+        raster, self._state = self.spec.forward(x, self.params, self.steps, self._state)
+        return raster
+
+    def batch(self, streams: int) -> BatchEncoder:
+        """``streams`` independent copies of this encoder (fresh state), encoded together."""
+        return BatchEncoder(self, streams)
+
+
+class BatchEncoder(Encoder):
+    """B independent host encoders, each exactly the one a single-stream executor would use:
+    ``encode`` maps [B, N, d] → [B, N·T, channels] with the registry's forward."""
+
+    def __init__(self, proto: Encoder, streams: int):
+        self.__dict__.update(copy.deepcopy({k: v for k, v in proto.__dict__.items() if k != "_state"}))
+        self.batch_size = int(streams)
+        self.reset()
+
+    def encode(self, x: np.ndarray) -> np.ndarray:
+        x = self._check(np.asarray(x, dtype=np.float64))
+        if x.ndim != 3 or x.shape[0] != self.batch_size:
+            raise NircError(f"batched encoder expects [{self.batch_size}, N, {self.dims}], got {x.shape}")
+        raster, self._state = self.spec.forward(x, self.params, self.steps, self._state)
+        return raster
+
+
+# ---------------------------------------------------------------- construction and episodes
+def encoder_params(config: Mapping[str, Any], theta: Any = None) -> dict:
+    """The registry parameters of ``config``'s encoder, from a model config (``encoding``,
+    ``rate_gain``, ``seed``) or a host program (``encoding``, ``rate_gain``, ``encoder_seed``);
+    ``theta`` comes from the model's encoder section / the artifact's ``host/theta``."""
+    spec = encoder_spec(str(config["encoding"]))
+    known = {
+        "theta": theta,
+        "rate_gain": config.get("rate_gain"),
+        "seed": config.get("encoder_seed", config.get("seed")),
+    }
+    return {q.name: known[q.name] for q in spec.params if known.get(q.name) is not None}
+
+
+def encoder_from_config(config: Mapping[str, Any], dims: int, theta: Any = None) -> Encoder:
+    """The host encoder a model config or host program describes (see :func:`encoder_params`)."""
+    steps = config.get("steps", config.get("steps_per_sample"))
+    if steps is None:
+        raise NircError("encoder config lacks the steps per sample")
+    return Encoder(str(config["encoding"]), dims, int(steps), **encoder_params(config, theta))
+
+
+def episode_slices(episode: np.ndarray) -> Iterator[tuple[int, int]]:
+    """``(start, end)`` of each episode of consecutive equal ids: where encoder and network restart."""
+    episode = np.asarray(episode)
+    if len(episode) == 0:
+        return iter(())
+    starts = np.flatnonzero(np.r_[True, episode[1:] != episode[:-1]])
+    ends = np.r_[starts[1:], len(episode)]
+    return zip(starts.tolist(), ends.tolist(), strict=True)
+
+
+def encode_episodes(
+    encoder: Encoder, x: np.ndarray, episode: np.ndarray
+) -> Iterator[tuple[int, int, np.ndarray]]:
+    """``(start, end, raster)`` per episode, the encoder reset at each start."""
+    for s, e in episode_slices(episode):
+        encoder.reset()
+        yield s, e, encoder.encode(x[s:e])

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from nirc.encoding import encoder_spec
 from nirc.ir import Connection, Discretization, Graph, HostProgram, InputNode, OutputNode, Population
 from nirc.modelfile import load_model
 
@@ -39,7 +40,7 @@ def model_to_graph(model: dict, source: str = "") -> Graph:
     # per-neuron parameters (heterogeneous liquids) live in the state; scalars in the config
     per = {q: st.get(f"liquid.{q}", lq.get(q, 0.0)) for q in ("delta_i", "delta_v", "v_th", "bias")}
     pop = Population(LIQUID, n, **per, refractory=int(lq.get("refractory", 0)))
-    kind = "current" if cfg["encoding"] == "direct" else "spikes"
+    kind = encoder_spec(str(cfg["encoding"])).kind  # what the chip's input receives
     host = HostProgram(
         encoding=cfg["encoding"],
         dof=int(cfg["dof"]),

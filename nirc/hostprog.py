@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nirc.artifact import Artifact
-from nirc.encoding import Encoder
+from nirc.encoding import Encoder, encoder_from_config, episode_slices
 from nirc.errors import NircError
 from nirc.readout import ReadoutSpec, mlp_macs
 
@@ -61,7 +61,7 @@ def host_side(art: Artifact) -> HostSide:
     )
     theta = art.array("host/theta")
     steps = int(art.manifest["steps_per_sample"])
-    enc = Encoder(h["encoding"], len(theta), steps, theta, float(h["rate_gain"]), int(h["encoder_seed"]))
+    enc = encoder_from_config({**h, "steps": steps}, len(theta), theta)
     return HostSide(
         enc,
         spec,
@@ -168,8 +168,7 @@ class ControlSampleMixin:
         if episode.shape != (len(x),):
             raise NircError(f"episode has shape {episode.shape}, expected ({len(x)},)")
         counts = np.zeros((len(x), int(self.art.manifest["populations"][h.window]["size"])))
-        starts = np.flatnonzero(np.r_[True, episode[1:] != episode[:-1]]) if len(x) else np.zeros(0, int)
-        for s, e in zip(starts, np.r_[starts[1:], len(x)], strict=True):
+        for s, e in episode_slices(episode):
             self.reset()
             counts[s:e] = self.counts_for(x[s:e])
         self.counters.samples += len(x)

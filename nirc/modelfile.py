@@ -2,13 +2,20 @@
 
 Layout (a dict)::
 
-    format   "nirc-model"          version  MODEL_VERSION
-    config   plain dict: plant, joints, dof, dt, encoding, steps, liquid{...}, readout{...}, seed
-    state    {name: tensor}: liquid.w_in [n, channels], liquid.w_rec [n, n], liquid.positions [n, 3],
-             liquid.inhibitory [n] bool, readout.<k>.weight / readout.<k>.bias
-    norm     {x_mean, x_std, tau_mean, tau_std, feat_mean, feat_std}: tensors
-    encoder  {theta: tensor [3·dof]}
-    history  plain dict (training curves, PSO best-so-far per iteration)
+    format       "nirc-model"          version  MODEL_VERSION
+    config       plain dict: plant, joints, dof, dt, encoding, steps, rate_gain, seed, liquid{...}
+                 (``LiquidConfig``), readout{hidden, prev_torque, residual}, prev_torque, residual,
+                 and the learning protocol's settings (epochs, lr, weight_decay, patience,
+                 zero_init_output, val_fraction)
+    state        {name: tensor}: liquid.w_in [n, channels], liquid.w_rec [n, n], liquid.positions
+                 [n, 3], liquid.inhibitory [n] bool, optional liquid.delta_i / liquid.delta_v [n]
+                 (heterogeneous liquids), readout.<k>.weight [out, in] / readout.<k>.bias [out]
+    norm         {x_mean, x_std, tau_mean, tau_std, feat_mean, feat_std, delta_std}: tensors
+                 (delta_std: σ_Δ of the residual readout's output, per joint)
+    encoder      {theta: tensor [3·dof]} (delta thresholds; stored for every encoder)
+    history      plain dict (training curves, validation nMSE, PSO best-so-far per iteration)
+    calibration  optional {raster: tensor [steps, channels]}: the encoded start of the training
+                 data, for the compiler's calibration run (written by ``nirc train``)
 
 The core reads it without importing ``models`` (the frontend of the compiler).
 """

@@ -30,6 +30,7 @@ reproduces numpy up to the summation order inside matrix products (last-bit diff
 from __future__ import annotations
 
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 import onnx
@@ -37,6 +38,7 @@ from onnx import TensorProto, helper, numpy_helper
 
 from nirc.artifact import Artifact
 from nirc.errors import NircError
+from nirc.readout import ReadoutSpec
 
 ONNX_OPSET = 17  # every op used exists in opset 13+; 17 is run by onnxruntime ≥ 1.12
 ONNX_IR_VERSION = 8  # the IR version of opset 17; newer onnx writes a newer one that older runtimes refuse
@@ -277,39 +279,77 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
     return model
 
 
+class _Sym:
+    """A value of the ONNX graph under construction, with the operators ``nirc.readout`` uses:
+    running the readout's own equations on it builds the graph (one definition, no copy)."""
+
+    __array_ufunc__ = None  # numpy defers to the reflected operators below
+
+    def __init__(self, g: _Builder, name: str) -> None:
+        self.g, self.name = g, name
+
+    def _in(self, other) -> str:
+        return (
+            other.name if isinstance(other, _Sym) else self.g.const(np.ascontiguousarray(other, np.float64))
+        )
+
+    def _op(self, op: str, a, b) -> _Sym:
+        return _Sym(self.g, self.g.op(op, self._in(a), self._in(b)))
+
+    def __add__(self, o):
+        return self._op("Add", self, o)
+
+    def __radd__(self, o):
+        return self._op("Add", o, self)
+
+    def __sub__(self, o):
+        return self._op("Sub", self, o)
+
+    def __mul__(self, o):
+        return self._op("Mul", self, o)
+
+    def __rmul__(self, o):
+        return self._op("Mul", o, self)
+
+    def __truediv__(self, o):
+        return self._op("Div", self, o)
+
+    def __matmul__(self, o):
+        return self._op("MatMul", self, o)
+
+
+def _onnx_namespace(g: _Builder) -> SimpleNamespace:
+    return SimpleNamespace(
+        concat=lambda xs: _Sym(g, g.op("Concat", *(x.name for x in xs), axis=0)),
+        relu=lambda z: _Sym(g, g.op("Relu", z.name)),
+    )
+
+
 def _readout(art: Artifact, g: _Builder, host: dict, spikes: dict[str, list[str]], ax0: str) -> list:
-    """Spike-count window + normalization + MLP + residual or de-normalization (``nirc.readout``:
-    ``τ = τ_prev + z·σ_Δ`` with the residual, ``τ = z·σ_τ + μ_τ`` without)."""
+    """Spike-count window, then the readout of ``nirc.readout`` (features, normalization, MLP,
+    residual or de-normalization), built by running its equations on graph values."""
     win = host["window_population"]
     n = int(art.manifest["populations"][win]["size"])
     dof = int(host["dof"])
     counts = g.op(
         "ReduceSum", g.op("Cast", f"spikes/{win}", to=TensorProto.DOUBLE), ax0, keepdims=0, out="counts"
     )
-    z = g.op(
-        "Div",
-        g.op("Sub", counts, g.const(art.array("host/feat_mean"), hint="feat_mean")),
-        g.const(art.array("host/feat_std"), hint="feat_std"),
+    layers = [
+        (art.array(f"host/readout/{k}/weight"), art.array(f"host/readout/{k}/bias"))
+        for k in range(int(host["readout_layers"]))
+    ]
+    spec = ReadoutSpec(
+        layers,
+        art.array("host/feat_mean"),
+        art.array("host/feat_std"),
+        art.array("host/tau_mean"),
+        art.array("host/tau_std"),
+        bool(host["prev_torque"]),
+        bool(host["residual"]),
+        art.array("host/delta_std"),
     )
-    tau_mean = g.const(art.array("host/tau_mean"), hint="tau_mean")
-    tau_std = g.const(art.array("host/tau_std"), hint="tau_std")
-    if host["prev_torque"]:
-        z = g.op("Concat", z, g.op("Div", g.op("Sub", "prev_tau", tau_mean), tau_std), axis=0)
-    layers = int(host["readout_layers"])
-    for k in range(layers):
-        w = np.asarray(art.array(f"host/readout/{k}/weight"), np.float64)
-        z = g.op(
-            "Add",
-            g.op("MatMul", z, g.const(np.ascontiguousarray(w.T), hint=f"ro{k}_w")),
-            g.const(art.array(f"host/readout/{k}/bias"), hint=f"ro{k}_b"),
-        )
-        if k < layers - 1:
-            z = g.op("Relu", z)
-    if host["residual"]:  # the MLP predicts the change of torque, in units of σ_Δ
-        delta_std = g.const(art.array("host/delta_std"), hint="delta_std")
-        g.op("Add", "prev_tau", g.op("Mul", z, delta_std), out="torque")
-    else:
-        g.op("Add", g.op("Mul", z, tau_std), tau_mean, out="torque")
+    torque = spec.forward(_Sym(g, counts), _Sym(g, "prev_tau"), ns=_onnx_namespace(g))
+    g.op("Identity", torque.name, out="torque")
     return [
         helper.make_tensor_value_info("torque", TensorProto.DOUBLE, [dof]),
         helper.make_tensor_value_info("counts", TensorProto.DOUBLE, [n]),

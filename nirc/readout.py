@@ -1,28 +1,62 @@
-"""The float readout of DESIGN §2 (host side): MLP on [normalized spike counts, previous torque].
+"""The readout of DESIGN §2 (host side), written once: features → normalized input → MLP → torque.
 
-    z0 = [(counts − μ_c)/σ_c, (τ_prev − μ_τ)/σ_τ]        (τ_prev only with prev_torque on)
+    f  = readout_features(counts, prev_tau)                 today: the window population's counts
+    z0 = [(f − μ_f)/σ_f, (τ_prev − μ_τ)/σ_τ]                (τ_prev only with prev_torque on)
     z_{l+1} = relu(W_l z_l + b_l)  (linear last layer)
     τ̂ = z_L·σ_τ + μ_τ                     (direct)
     τ̂ = τ_prev + z_L·σ_Δ                   (residual: the MLP predicts the change, scaled by the
                                              training split's per-joint std of τ[k] − τ[k−1])
 
-Shared by training (through torch, same equations) and the float backends.
+The equations are written with Python operators and two namespace functions (``concat``,
+``relu``), so the same code runs on numpy arrays (host program, float backends), torch tensors
+(training, :mod:`models.readout`) and symbolic values (the ONNX export builds its graph by
+running :func:`forward` on them). The int8 program (:mod:`nirc.readout_int8`) replaces only the
+MLP; the features, normalization and output stage come from here.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 
+NUMPY = SimpleNamespace(
+    concat=lambda xs: np.concatenate(xs, axis=-1),
+    relu=lambda z: np.maximum(z, 0.0),
+)
 
-def mlp_forward(layers: list[tuple[np.ndarray, np.ndarray]], z: np.ndarray) -> np.ndarray:
-    """ReLU MLP; ``layers`` is a list of (W [out, in], b [out]); the last layer is linear."""
+
+def torch_namespace() -> SimpleNamespace:
+    """The two functions for torch tensors (torch imported only when asked)."""
+    import torch
+
+    return SimpleNamespace(concat=lambda xs: torch.cat(xs, dim=-1), relu=torch.relu)
+
+
+def readout_features(counts: Any, prev_tau: Any = None) -> Any:
+    """The readout's feature vector per sample: today the window population's spike counts.
+
+    The one place that assembles features (the skip path of the learning issue adds the input
+    channels' counts here); ``prev_tau`` is not a feature, it enters :func:`normalized_input`."""
+    return counts
+
+
+def mlp_activations(layers: list[tuple[Any, Any]], z: Any, ns: Any = NUMPY) -> list[Any]:
+    """Input of every layer and the output: [z_0, z_1, ..., z_L]. ReLU hidden layers, linear last."""
+    acts = [z]
     for k, (w, b) in enumerate(layers):
         z = z @ w.T + b
         if k < len(layers) - 1:
-            z = np.maximum(z, 0.0)
-    return z
+            z = ns.relu(z)
+        acts.append(z)
+    return acts
+
+
+def mlp_forward(layers: list[tuple[Any, Any]], z: Any, ns: Any = NUMPY) -> Any:
+    """ReLU MLP; ``layers`` is a list of (W [out, in], b [out]); the last layer is linear."""
+    return mlp_activations(layers, z, ns)[-1]
 
 
 def mlp_macs(layers: list[tuple[np.ndarray, np.ndarray]]) -> int:
@@ -43,19 +77,31 @@ class ReadoutSpec:
     residual: bool
     delta_std: np.ndarray | None = None  # σ_Δ, needed when residual
 
-    def inputs(self, counts: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
-        """The normalized readout input z0 (see module docstring)."""
-        f = (np.asarray(counts, dtype=np.float64) - self.feat_mean) / self.feat_std
+    def normalized_input(self, counts: Any, prev_tau: Any, ns: Any = NUMPY) -> Any:
+        """z0 of the module docstring."""
+        f = (readout_features(counts, prev_tau) - self.feat_mean) / self.feat_std
         if not self.prev_torque:
             return f
-        p = (np.asarray(prev_tau, dtype=np.float64) - self.tau_mean) / self.tau_std
-        return np.concatenate([f, p], axis=-1)
+        return ns.concat([f, (prev_tau - self.tau_mean) / self.tau_std])
 
-    def finish(self, out_norm: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
+    def output(self, out_norm: Any, prev_tau: Any) -> Any:
         """Residual connection and de-normalization of the last layer's output."""
         if self.residual:
-            return np.asarray(prev_tau, dtype=np.float64) + out_norm * self.delta_std
+            return prev_tau + out_norm * self.delta_std
         return out_norm * self.tau_std + self.tau_mean
 
+    def forward(self, counts: Any, prev_tau: Any, ns: Any = NUMPY, mlp: Any = None) -> Any:
+        """The whole readout; ``mlp`` (z0 → z_L) replaces the float MLP (the int8 program)."""
+        z0 = self.normalized_input(counts, prev_tau, ns)
+        out = mlp_forward(self.layers, z0, ns) if mlp is None else mlp(z0)
+        return self.output(out, prev_tau)
+
+    # numpy conveniences (float64)
+    def inputs(self, counts: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
+        return self.normalized_input(np.asarray(counts, np.float64), np.asarray(prev_tau, np.float64))
+
+    def finish(self, out_norm: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
+        return self.output(np.asarray(out_norm, np.float64), np.asarray(prev_tau, np.float64))
+
     def __call__(self, counts: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
-        return self.finish(mlp_forward(self.layers, self.inputs(counts, prev_tau)), prev_tau)
+        return self.forward(np.asarray(counts, np.float64), np.asarray(prev_tau, np.float64))

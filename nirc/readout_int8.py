@@ -15,6 +15,10 @@ layer's input → 127); requantization uses an integer multiplier ``m`` ∈ [2^3
 right shift ``k`` per output channel, as integer-only inference does. The program is plain
 arrays (:meth:`QuantReadout.to_arrays`), so it is stored in a ``.nirc`` as ``.npy`` files and
 rebuilt with :meth:`QuantReadout.from_arrays`.
+
+Only the MLP is replaced: the readout's features, normalization and output stage (residual or
+de-normalization) are those of ``nirc.readout`` (``ReadoutSpec.forward(..., mlp=...)``), and the
+float activations that set the scales come from its ``mlp_activations``.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from nirc.errors import NircError
+from nirc.readout import mlp_activations
 
 INT8_MAX = 127
 INT32_MAX = 2**31 - 1
@@ -122,17 +127,6 @@ def _requant_multiplier(real: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return m.astype(np.int64), np.clip(k, 1, 62).astype(np.int64)
 
 
-def _mlp_float(layers, z) -> list[np.ndarray]:
-    """Inputs of every layer (and the output) of the float MLP: [z_0, z_1, ..., y]."""
-    acts = [z]
-    for k, (w, b) in enumerate(layers):
-        z = z @ np.asarray(w, dtype=np.float64).T + np.asarray(b, dtype=np.float64)
-        if k < len(layers) - 1:
-            z = np.maximum(z, 0.0)
-        acts.append(z)
-    return acts
-
-
 def quantize_readout(layers: list[tuple[np.ndarray, np.ndarray]], calib_inputs: np.ndarray) -> QuantReadout:
     """Quantize a float ReLU MLP (list of (W [out, in], b [out]); last layer linear) with activation
     ranges from ``calib_inputs`` [N, in] (normalized readout inputs the float model sees)."""
@@ -144,7 +138,7 @@ def quantize_readout(layers: list[tuple[np.ndarray, np.ndarray]], calib_inputs: 
         raise NircError(f"int8 readout: calibration inputs have shape {x.shape}, expected [N ≥ 1, {n_in}]")
     if not np.all(np.isfinite(x)):
         raise NircError("int8 readout: calibration inputs contain non-finite values")
-    acts = _mlp_float(layers, x)
+    acts = mlp_activations([(np.asarray(w, np.float64), np.asarray(b, np.float64)) for w, b in layers], x)
     act_scale = []
     for a in acts[:-1]:
         peak = float(np.abs(a).max())

@@ -162,12 +162,13 @@ def progress_bar(total: int, desc: str, enabled: bool, unit: str = "sample"):
 
 def summarize(ds: Dataset, plant: Plant | None = None) -> dict:
     """Test-split nMSE of nominal RNEA, persistence and extrapolation, plus joint spans (for the summary)."""
-    from nirc import metrics
+    from nirc import metrics, protocol
 
     idx = metrics.test_indices(ds)
+    trivial = protocol.trivial_baselines(ds)
     out = {
-        "persistence": metrics.score(ds, ds.tau[idx - 1], idx)["nmse_mean"],
-        "extrapolation": metrics.score(ds, 2 * ds.tau[idx - 1] - ds.tau[idx - 2], idx)["nmse_mean"],
+        "persistence": trivial["persistence"]["nmse_mean"],
+        "extrapolation": trivial["extrapolation"]["nmse_mean"],
         "span_min_rad": float((ds.q.max(0) - ds.q.min(0)).min()),
     }
     if plant is not None:

@@ -278,7 +278,7 @@ def test_model_file_compiles_and_matches_training_features(tiny_model, icub_smal
     from backends.numpy import load
     from models.liquid import Liquid, LiquidConfig
     from models.lsm import liquid_counts, liquid_network, normalization
-    from nirc.encoding import Encoder
+    from nirc.encoding import encoder_from_config
 
     path, model = tiny_model
     _, ds = icub_small
@@ -290,7 +290,7 @@ def test_model_file_compiles_and_matches_training_features(tiny_model, icub_smal
     cfg = model["config"]
     norm = normalization(ds)
     x = (ds.x[:50] - norm["x_mean"]) / norm["x_std"]
-    enc = Encoder(cfg["encoding"], x.shape[1], cfg["steps"], model["encoder"]["theta"])
+    enc = encoder_from_config(cfg, x.shape[1], model["encoder"]["theta"])
     liq = Liquid(model["state"]["liquid.w_in"], model["state"]["liquid.w_rec"], None, None)
     net = liquid_network(liq, LiquidConfig.from_dict(cfg["liquid"]), enc.channels)
     ref = liquid_counts(net, enc, x, ds.episode[:50], cfg["steps"])

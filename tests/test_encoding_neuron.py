@@ -8,7 +8,16 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from nirc.encoding import Encoder, delta_counts, evenly_spread
+from nirc.encoding import (
+    ENCODERS,
+    ENCODINGS,
+    Encoder,
+    delta_counts,
+    encode_episodes,
+    encoder_from_config,
+    episode_slices,
+    evenly_spread,
+)
 from nirc.errors import NircError
 from nirc.neuron import LIFParams, cuba_lif_step
 
@@ -127,3 +136,70 @@ def test_unknown_encoding_is_a_user_error(kind):
 def test_bad_theta_is_a_user_error():
     with pytest.raises(NircError, match="θ"):
         Encoder("delta", 2, 5, theta=[0.1, 0.0])
+
+
+def _registry_params(name: str, dims: int) -> dict:
+    return {"theta": np.linspace(0.05, 0.2, dims)} if name == "delta" else {}
+
+
+@pytest.mark.parametrize("name", sorted(ENCODERS))
+def test_batched_form_equals_independent_single_streams(name):
+    """The registry's batched form (torch backend) gives each stream the single-stream raster."""
+    rng = np.random.default_rng(1)
+    x = rng.normal(0, 1, (3, 7, 4))  # [B, N, d]
+    proto = Encoder(name, 4, 5, **_registry_params(name, 4))
+    batch = proto.batch(3)
+    got = np.concatenate([batch.encode(x[:, :4]), batch.encode(x[:, 4:])], axis=1)  # state carries
+    for b in range(3):
+        single = Encoder(name, 4, 5, **_registry_params(name, 4))
+        np.testing.assert_array_equal(got[b], single.encode(x[b]))
+    batch.reset()
+    np.testing.assert_array_equal(batch.encode(x), got)
+
+
+@pytest.mark.parametrize("name", sorted(ENCODERS))
+def test_channels_and_spike_bound_hold(name):
+    rng = np.random.default_rng(2)
+    enc = Encoder(name, 3, 6, **_registry_params(name, 3))
+    x = rng.normal(0, 3, (50, 3))
+    r = enc.encode(x)
+    assert r.shape == (50 * 6, enc.channels) == (300, ENCODERS[name].channels(3))
+    per_sample = (r != 0).reshape(50, 6, -1).sum((1, 2))
+    assert per_sample.max() <= enc.max_spikes_per_sample()
+
+
+@pytest.mark.parametrize(
+    ("name", "params", "match"),
+    [
+        ("rate", {"rate_gain": -1.0}, r"rate_gain .*= -1 is outside the allowed range \(0, ∞\)"),
+        ("rate", {"seed": 1.5}, "seed .*integer"),
+        ("rate", {"theta": 0.1}, "unknown parameter 'theta'"),
+        ("direct", {"rate_gain": 0.5}, "unknown parameter 'rate_gain'; valid: none"),
+        ("delta", {"theta": [0.1, 0.2, 0.3]}, r"theta has shape \(3,\), expected a scalar or \[2\]"),
+    ],
+)
+def test_bad_encoder_parameters_name_parameter_value_and_range(name, params, match):
+    with pytest.raises(NircError, match=match):
+        Encoder(name, 2, 5, **params)
+
+
+def test_encoder_from_config_reads_model_and_host_configs():
+    theta = np.full(2, 0.1)
+    a = encoder_from_config({"encoding": "rate", "steps": 4, "rate_gain": 0.3, "seed": 9}, 2, theta)
+    b = encoder_from_config(
+        {"encoding": "rate", "steps_per_sample": 4, "rate_gain": 0.3, "encoder_seed": 9}, 2
+    )
+    assert a.params == b.params == {"rate_gain": 0.3, "seed": 9}
+    d = encoder_from_config({"encoding": "delta", "steps": 4}, 2, theta)
+    assert np.array_equal(d.theta, theta) and d.input_kind == "spikes"
+    assert encoder_from_config({"encoding": "direct", "steps": 4}, 2, theta).input_kind == "current"
+    assert ENCODINGS == tuple(ENCODERS) == ("delta", "direct", "rate")
+
+
+def test_episode_slices_restart_the_encoder():
+    x = np.array([[0.35, 0.0], [0.56, -0.2], [0.9, 0.1]])
+    enc = Encoder("delta", 2, 5, theta=0.1)
+    rasters = {s: r for s, _, r in encode_episodes(enc, x, np.array([0, 0, 1]))}
+    fresh = Encoder("delta", 2, 5, theta=0.1)
+    np.testing.assert_array_equal(rasters[2], fresh.encode(x[2:]))  # sent as it is after the restart
+    assert list(episode_slices(np.array([4, 4, 1, 1, 1, 4]))) == [(0, 2), (2, 5), (5, 6)]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -13,7 +15,7 @@ from models.learned_baselines import (
     mlp_baseline,
     split_train_val,
 )
-from nirc import metrics
+from nirc import metrics, protocol
 from nirc.dataset import Dataset
 from nirc.errors import NircError
 
@@ -73,14 +75,41 @@ def _mean_predictor_nmse(ds: Dataset) -> float:
     return metrics.score(ds, np.repeat(ds.tau[: ds.train_end].mean(0)[None], len(idx), 0), idx)["nmse_mean"]
 
 
-def test_split_is_the_lsm_split(icub_small):
+def test_split_is_the_protocol_split_written_out(icub_small):
+    """The split against its definition, computed here independently (not with itself)."""
     _, ds = icub_small
     tr, va = split_train_val(ds)
-    assert tr.max() < va.min() and va.max() < ds.train_end  # validation is the tail of the training split
-    assert np.all(ds.episode[tr] == ds.episode[tr - 1]) and tr.min() >= 1
-    assert len(va) == round((len(tr) + len(va)) * 0.15)
+    usable = [k for k in range(1, ds.train_end) if ds.episode[k] == ds.episode[k - 1]]
+    n_val = round(len(usable) * protocol.DEFAULT.val_fraction)
+    assert tr.tolist() == usable[:-n_val] and va.tolist() == usable[-n_val:]
+    assert protocol.DEFAULT.val_fraction == 0.25
     with pytest.raises(NircError):
         split_train_val(ds, 0.7)
+
+
+def test_lsm_and_every_learned_baseline_go_through_the_same_protocol(icub_small, monkeypatch):
+    """Each model asks nirc.protocol for its split, target and statistics, with the same settings."""
+    from models.lsm import TrainConfig, train_lsm
+
+    _, ds = icub_small
+    seen: list[tuple[str, protocol.Settings, tuple[int, int]]] = []
+    real = protocol.prepare
+
+    def spy(ds_, features, prev_torque, residual=None, settings=protocol.DEFAULT):
+        p = real(ds_, features, prev_torque, residual, settings)
+        seen.append((str(prev_torque), settings, (len(p.tr), len(p.va))))
+        return p
+
+    monkeypatch.setattr(protocol, "prepare", spy)
+    cfg = TrainConfig(epochs=2)
+    cfg.liquid.neurons = 100
+    train_lsm(ds, cfg, progress=False)
+    mlp_baseline(ds, True, epochs=2)
+    esn_baseline(ds, True, leaks=(0.3,), ridges=(1.0,))
+    lstm_baseline(ds, True, epochs=1, stride=8)
+    assert len(seen) == 4
+    assert len({s[2] for s in seen}) == 1  # one split for all
+    assert {replace(s[1], epochs=0) for s in seen} == {replace(protocol.DEFAULT, epochs=0)}
 
 
 @pytest.mark.parametrize("name", sorted(FAST))
@@ -110,12 +139,14 @@ def test_state_only_variants_learn_the_state_to_torque_map(smooth_ds, name):
 
 
 @pytest.mark.parametrize("name", sorted(FAST))
-def test_deterministic_per_seed(icub_small, name):
-    _, ds = icub_small
+def test_deterministic_per_seed(smooth_ds, name):
+    # on a set where the models learn: on the small iCub set the protocol's untrained start
+    # (persistence / the mean) often wins early stopping, and it is the same for every seed
+    ds = smooth_ds
     fn, kw = FAST[name]
-    a = fn(ds, True, seed=3, **kw).pred
-    b = fn(ds, True, seed=3, **kw).pred
-    c = fn(ds, True, seed=4, **kw).pred
+    a = fn(ds, False, seed=3, **kw).pred
+    b = fn(ds, False, seed=3, **kw).pred
+    c = fn(ds, False, seed=4, **kw).pred
     assert np.array_equal(a, b)
     assert not np.array_equal(a, c)
 

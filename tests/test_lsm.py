@@ -14,7 +14,7 @@ from models.liquid import PSO_BOUNDS, LiquidConfig, build_liquid, grid_positions
 from models.lsm import TrainConfig, default_theta, liquid_counts, liquid_network, normalization, train_lsm
 from models.readout import fit_mlp
 from nirc.dataset import Dataset
-from nirc.encoding import Encoder
+from nirc.encoding import encoder_from_config
 from nirc.errors import NircError
 from nirc.readout import ReadoutSpec
 
@@ -213,9 +213,7 @@ def _model_predict(model: dict, ds: Dataset) -> np.ndarray:
     cfg, norm, st = model["config"], model["norm"], model["state"]
     lc = LiquidConfig.from_dict(cfg["liquid"])
     x = (ds.x - norm["x_mean"]) / norm["x_std"]
-    enc = Encoder(
-        cfg["encoding"], x.shape[1], cfg["steps"], model["encoder"]["theta"], cfg["rate_gain"], cfg["seed"]
-    )
+    enc = encoder_from_config(cfg, x.shape[1], model["encoder"]["theta"])
     liq = build_liquid(lc, enc.channels)
     assert np.array_equal(liq.w_in, st["liquid.w_in"]) and np.array_equal(liq.w_rec, st["liquid.w_rec"])
     counts = liquid_counts(liquid_network(liq, lc, enc.channels), enc, x, ds.episode, cfg["steps"])
@@ -294,7 +292,7 @@ def test_residual_readout_starts_at_persistence():
     rng = np.random.default_rng(0)
     z = rng.standard_normal((200, 5))
     y = rng.standard_normal((200, 2))  # unpredictable target
-    fit = fit_mlp(z[:150], y[:150], z[150:], y[150:] * 0, hidden=[8], epochs=5, seed=0, zero_last=True)
+    fit = fit_mlp(z[:150], y[:150], z[150:], y[150:] * 0, hidden=[8], residual=True, epochs=5, seed=0)
     assert fit.best_epoch == -1
     assert all(np.all(w == 0) for w in fit.layers[-1])
 

@@ -17,7 +17,6 @@ states; ``reset()`` zeroes both.
 
 from __future__ import annotations
 
-import copy
 import os
 from dataclasses import dataclass
 
@@ -25,7 +24,7 @@ import numpy as np
 import torch
 
 from nirc.artifact import Artifact
-from nirc.encoding import Encoder, delta_counts, evenly_spread
+from nirc.encoding import BatchEncoder
 from nirc.energy import Counters
 from nirc.errors import NircError
 from nirc.hostprog import ControlSampleMixin, HostSide, check_raster, fanout, hop_costs, host_side
@@ -79,43 +78,6 @@ def _free_bytes(device: torch.device) -> int:
         return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
     except (ValueError, OSError, AttributeError):
         return 8 * 2**30
-
-
-class _BatchEncoder:
-    """B independent host encoders, each exactly the one a single-stream executor would use.
-
-    Delta is vectorized over streams (its only state is the previous sample; it uses the same
-    ``delta_counts``/``evenly_spread`` as ``nirc.encoding.Encoder``); direct is stateless;
-    rate keeps one seeded generator per stream (same seed for every stream, as B fresh
-    single-stream executors would have).
-    """
-
-    def __init__(self, proto: Encoder, batch: int):
-        self.proto, self.batch = proto, batch
-        self.reset()
-
-    def reset(self) -> None:
-        self._prev: np.ndarray | None = None
-        fresh = copy.deepcopy(self.proto)
-        fresh.reset()
-        self._rate = [copy.deepcopy(fresh) for _ in range(self.batch)] if self.proto.kind == "rate" else []
-
-    def encode(self, x: np.ndarray) -> np.ndarray:
-        """Normalized samples [B, N, d] → raster [B, N·T, 2d]."""
-        B, N, d = x.shape
-        T, e = self.proto.steps, self.proto
-        if e.kind == "delta":
-            first = x[:, :1] if self._prev is None else self._prev[:, None]
-            prev = np.concatenate([first, x[:, :-1]], axis=1)
-            dx = x - prev
-            if self._prev is None:
-                dx[:, 0] = x[:, 0]  # the first sample after reset is sent as it is (nirc.encoding)
-            self._prev = x[:, -1].copy()
-            raster = evenly_spread(delta_counts(dx, e.theta, T), T)  # [T, B, N, 2d]
-            return raster.transpose(1, 2, 0, 3).reshape(B, N * T, 2 * d)
-        if e.kind == "direct":
-            return e.encode(x.reshape(B * N, d)).reshape(B, N * T, 2 * d)
-        return np.stack([enc.encode(x[b]) for b, enc in enumerate(self._rate)])
 
 
 class TorchExecutor(ControlSampleMixin):
@@ -221,7 +183,7 @@ class TorchExecutor(ControlSampleMixin):
         """Zero the neuron state of the single stream and of the batch (and their encoders)."""
         self.state = self._initial_state(1)
         self.batch_state: _State | None = None  # created by the first batched call, with its B
-        self._batch_encoder: _BatchEncoder | None = None
+        self._batch_encoder: BatchEncoder | None = None
         if self.host is not None:
             self.host.encoder.reset()
 
@@ -421,8 +383,8 @@ class TorchExecutor(ControlSampleMixin):
         B, N = x.shape[:2]
         self._check_memory(B, N * h.steps)
         st = self._batch_state(B)
-        if self._batch_encoder is None or self._batch_encoder.batch != B:
-            self._batch_encoder = _BatchEncoder(h.encoder, B)
+        if self._batch_encoder is None or self._batch_encoder.batch_size != B:
+            self._batch_encoder = h.encoder.batch(B)  # the registry's batched form
         raster = self._batch_encoder.encode((x - h.x_mean) / h.x_std)
         name = self._single_input()[0]
         with torch.inference_mode():

@@ -22,49 +22,25 @@ LAVA_REFERENCE_STEPS_PER_S = (
 INPUT_RATE = 0.1
 
 
-def synthetic_liquid_graph(neurons: int, channels: int = 42, seed: int = 0, target_fanin: float = 12.0):
-    """A liquid of the design's kind for benchmarking: grid positions, E/I split, connection
-    probability C·exp(−D/λ) drawn row by row (sparse) so that 10,000 neurons fit in memory."""
-    import scipy.sparse as sp
-
-    from models.liquid import LiquidConfig, grid_positions
+def synthetic_liquid_graph(neurons: int, channels: int = 42, seed: int = 0):
+    """The default liquid of ``models.liquid`` (its construction and statistics), resized to
+    ``neurons``, as a graph with ``channels`` input channels; no host program."""
+    from models.liquid import LiquidConfig, build_liquid
     from nirc.ir import Connection, Discretization, Graph, InputNode, OutputNode, Population
 
     cfg = LiquidConfig(neurons=neurons, seed=seed)
-    rng = np.random.default_rng(seed)
-    pos = grid_positions(neurons)
-    inhib = rng.random(neurons) < cfg.inhibitory_fraction
-    rows, cols, vals = [], [], []
-    c = {(False, False): cfg.c_ee, (False, True): cfg.c_ei, (True, False): cfg.c_ie, (True, True): cfg.c_ii}
-    mag = {(False, False): cfg.w_ee, (False, True): cfg.w_ei, (True, False): cfg.w_ie, (True, True): cfg.w_ii}
-    cmat = np.array([[c[(a, b)] for b in (False, True)] for a in (False, True)])  # [pre_inh, post_inh]
-    wmat = np.array([[mag[(a, b)] for b in (False, True)] for a in (False, True)])
-    chunk = 512
-    for s in range(0, neurons, chunk):
-        post = np.arange(s, min(neurons, s + chunk))
-        d = np.linalg.norm(pos[post][:, None, :] - pos[None, :, :], axis=-1)
-        prob = np.clip(
-            cmat[inhib[None, :].astype(int), inhib[post][:, None].astype(int)] * np.exp(-d / cfg.lam), 0, 1
-        )
-        r, k = np.nonzero(rng.random(prob.shape) < prob)
-        w = wmat[inhib[k].astype(int), inhib[post[r]].astype(int)] * rng.uniform(0.5, 1.5, len(r))
-        rows.append(post[r])
-        cols.append(k)
-        vals.append(np.where(inhib[k], -w, w))
-    w_rec = sp.csr_matrix(
-        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(neurons, neurons)
-    ).toarray()
-    w_in = (
-        ((rng.random((neurons, channels)) < cfg.p_input) & ~inhib[:, None])
-        * cfg.w_in
-        * rng.uniform(0.5, 1.5, (neurons, channels))
-    )
+    liq = build_liquid(cfg, channels)
+    lif = cfg.lif_params(liq)
     return Graph(
         inputs={"input": InputNode("input", channels)},
-        populations={"liquid": Population("liquid", neurons, cfg.delta_i, cfg.delta_v, cfg.v_th, cfg.bias)},
+        populations={
+            "liquid": Population(
+                "liquid", neurons, lif.delta_i, lif.delta_v, lif.v_th, lif.bias, lif.refractory
+            )
+        },
         connections={
-            "input_to_liquid": Connection("input_to_liquid", "input", "liquid", w_in),
-            "liquid_to_liquid": Connection("liquid_to_liquid", "liquid", "liquid", w_rec),
+            "input_to_liquid": Connection("input_to_liquid", "input", "liquid", liq.w_in),
+            "liquid_to_liquid": Connection("liquid_to_liquid", "liquid", "liquid", liq.w_rec),
         },
         outputs={"counts": OutputNode("counts", "liquid")},
         discretization=Discretization(dt=1e-3, steps_per_sample=10),
@@ -136,7 +112,7 @@ def feature_throughput(samples: int = 2000) -> dict:
     cfg = TrainConfig()
     rng = np.random.default_rng(0)
     x = np.cumsum(rng.normal(0, 0.05, (samples, 21)), axis=0)
-    enc = Encoder("delta", 21, cfg.steps, np.full(21, 0.01))
+    enc = Encoder(cfg.encoding, 21, cfg.steps, **cfg.encoder_params(np.full(21, 0.01)))
     liq = build_liquid(cfg.liquid, enc.channels)
     net = liquid_network(liq, cfg.liquid, enc.channels)
     t0 = time.perf_counter()

@@ -468,11 +468,15 @@ def readout_calibration_inputs(graph: Graph, ctx: CompileContext, seed: int = 0)
     samples = spikes.shape[0] // T
     if samples == 0:
         return None
+    from nirc.readout import ReadoutSpec
+
     counts = spikes[: samples * T].reshape(samples, T, -1).sum(1)
-    z = (counts - np.asarray(h.feat_mean)) / np.asarray(h.feat_std)
-    if h.prev_torque:
-        z = np.concatenate([z, np.random.default_rng(seed).standard_normal((samples, int(h.dof)))], axis=1)
-    return z
+    spec = ReadoutSpec(
+        h.layers, h.feat_mean, h.feat_std, h.tau_mean, h.tau_std, h.prev_torque, h.residual, h.delta_std
+    )
+    tau_mean, tau_std = np.asarray(h.tau_mean, np.float64), np.asarray(h.tau_std, np.float64)
+    prev = tau_mean + tau_std * np.random.default_rng(seed).standard_normal((samples, int(h.dof)))
+    return spec.inputs(counts, prev)  # the readout's own normalization (nirc.readout)
 
 
 class Quantize:
