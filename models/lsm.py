@@ -40,7 +40,7 @@ import numpy as np
 from models.liquid import Liquid, LiquidConfig, build_liquid
 from models.readout import fit_mlp
 from nirc import protocol
-from nirc.encoding import Encoder, encode_episodes, encoder_params, encoder_spec
+from nirc.encoding import Encoder, encode_episodes, encoder_from_config, encoder_params, encoder_spec
 from nirc.errors import NircError
 from nirc.floatsim import FloatConnection, FloatNetwork, FloatPopulation
 from nirc.readout import readout_features
@@ -139,6 +139,20 @@ def liquid_counts(
         spikes = net.run({"input": raster}, net.initial_state())["spikes/liquid"]
         counts[s:e] = spikes.reshape(e - s, steps, n).sum(1)
     return counts
+
+
+CALIBRATION_STEPS = 2000  # chip steps of the compiler's calibration run
+
+
+def calibration_raster(model: dict, ds) -> np.ndarray:
+    """The encoded start of the training data, for the compiler's calibration run."""
+    cfg = model["config"]
+    norm = model["norm"]
+    n = min(ds.train_end, CALIBRATION_STEPS // int(cfg["steps"]))
+    x = (ds.x[:n] - norm["x_mean"]) / norm["x_std"]
+    enc = encoder_from_config(cfg, x.shape[1], model["encoder"]["theta"])
+    r = enc.encode(x)
+    return r.astype(np.uint8) if enc.input_kind == "spikes" else r.astype(np.float32)
 
 
 def train_lsm(ds, cfg: TrainConfig, progress: bool = True, history: dict | None = None) -> dict:

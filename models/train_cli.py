@@ -5,15 +5,11 @@ from __future__ import annotations
 import sys
 from dataclasses import replace
 
-import numpy as np
-
 from models.liquid import LiquidConfig
-from models.lsm import TrainConfig, train_lsm
+from models.lsm import TrainConfig, calibration_raster, train_lsm
 from nirc.dataset import load_dataset
 from nirc.errors import NircError
 from nirc.modelfile import save_model
-
-CALIBRATION_STEPS = 2000
 
 
 def config_from_args(a) -> TrainConfig:
@@ -32,19 +28,6 @@ def config_from_args(a) -> TrainConfig:
     if a.search and a.neurons is not None:
         raise NircError("--neurons conflicts with --search pso (the search chooses the liquid size)")
     return cfg
-
-
-def calibration_raster(model: dict, ds) -> np.ndarray:
-    """The encoded start of the training data, for the compiler's calibration run."""
-    from nirc.encoding import encoder_from_config
-
-    cfg = model["config"]
-    norm = model["norm"]
-    n = min(ds.train_end, CALIBRATION_STEPS // int(cfg["steps"]))
-    x = (ds.x[:n] - norm["x_mean"]) / norm["x_std"]
-    enc = encoder_from_config(cfg, x.shape[1], model["encoder"]["theta"])
-    r = enc.encode(x)
-    return r.astype(np.uint8) if enc.input_kind == "spikes" else r.astype(np.float32)
 
 
 def run_train_command(a) -> None:

@@ -26,8 +26,7 @@ def icub_small(tmp_path_factory):
 def tiny_model(icub_small, tmp_path_factory):
     """A 48-neuron LSM trained for a few epochs on ``icub_small``; returns (path, model dict)."""
     from models.liquid import LiquidConfig
-    from models.lsm import TrainConfig, train_lsm
-    from models.train_cli import calibration_raster
+    from models.lsm import TrainConfig, calibration_raster, train_lsm
     from nirc.modelfile import save_model
 
     _, ds = icub_small

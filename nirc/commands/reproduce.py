@@ -4,14 +4,17 @@
    MLP, PC-ESN and LSTM baselines with and without it, persistence, linear extrapolation and the
    nominal rigid-body model, per joint and mean test nMSE, on simulated iCub and Baxter and on the
    real recordings (real Baxter, SARCOS) kept in ``nirc.dataset.shared_datasets_dir()``.
-2. Encoding table (paper Table II): delta vs direct vs rate, LSM test nMSE, simulated plants.
+2. Encoding table (paper Table II): each encoder of the registry, LSM test nMSE, simulated plants.
 3. PSO curve (paper Fig. 9): best validation nMSE per iteration for several particle counts.
 
-Every number in the report is measured in this run; the verdicts (does the LSM beat the best
-trivial baseline, which model is best) are computed from them. ``--quick`` shrinks everything
-(datasets, liquids, epochs, swarm) to finish in a few minutes; the default uses the plants'
-default dataset sizes and the training defaults, and takes long. Front-door code: it sees every
-package, importing them inside the functions so that ``nirc --help`` stays instant.
+This module is the command and the report writer: it loads the datasets, runs the pure
+experiment functions of ``models.experiments`` (the plant's nominal rigid-body model passed in),
+draws ``models.figures`` and writes the report, in which the learning protocol is described
+once, by ``nirc.protocol.describe()``. Every number in the report is measured in this run; the
+verdicts are computed from them. ``--quick`` shrinks everything (datasets, liquids, epochs,
+swarm) to finish in a few minutes; the default uses the plants' default dataset sizes and the
+training defaults, and takes long. The CLI imports this module inside its command function, so
+``nirc --help`` stays instant.
 """
 
 from __future__ import annotations
@@ -21,100 +24,34 @@ import math
 import os
 import sys
 import time
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from nirc.atomic import atomic_write, atomic_write_text
-from nirc.dataset import BAXTER_MAT, SARCOS_MAT, Dataset, load_dataset, shared_datasets_dir
+from models.experiments import (
+    DATASETS,
+    LSM_PREV,
+    ROWS,
+    SIM_PLANTS,
+    Plan,
+    accuracy_rows,
+    dataset_info,
+    encoding_table,
+    plan_for,
+    pso_curves,
+    verdict,
+)
+from nirc import protocol
+from nirc.atomic import atomic_write_text
+from nirc.dataset import BAXTER_MAT, SARCOS_MAT, load_dataset, shared_datasets_dir
+from nirc.encoding import ENCODINGS
 from nirc.errors import NircError
 from nirc.jsonutil import plain
 
-if TYPE_CHECKING:  # the packages above the core are imported inside the commands (fast `nirc --help`)
-    from matplotlib.axes import Axes
-    from matplotlib.figure import Figure
-
-    from models.lsm import TrainConfig
-
-SIM_PLANTS = ("icub", "baxter")
-ENCODINGS = ("delta", "direct", "rate")
-
-# Row names of the accuracy table, in display order. The tests look for exactly these names.
-LSM_PREV = "LSM (prev torque)"
-LSM_NOPREV = "LSM (no prev torque)"
-ROWS = (
-    LSM_PREV,
-    LSM_NOPREV,
-    "MLP (prev torque)",
-    "MLP (no prev torque)",
-    "PC-ESN (prev torque)",
-    "PC-ESN (no prev torque)",
-    "LSTM (prev torque)",
-    "LSTM (no prev torque)",
-    "persistence",
-    "extrapolation",
-    "nominal RNEA",
-)
-TRIVIAL = ("persistence", "extrapolation")
-
-DATASETS = {  # key -> (title, kind)
-    "icub": ("Simulated iCub", "sim"),
-    "baxter": ("Simulated Baxter", "sim"),
-    "baxter_real": ("Real Baxter recordings", "real"),
-    "sarcos": ("SARCOS", "real"),
-}
 REAL_FILES = {"baxter_real": BAXTER_MAT, "sarcos": SARCOS_MAT}
 
-
-@dataclass(frozen=True)
-class Plan:
-    """Sizes of one reproduction run (``--quick`` or full)."""
-
-    quick: bool
-    sim_samples: int | None  # None: the plant's default dataset size (iCub 7,958, the paper's)
-    lsm_neurons: int | None  # None: TrainConfig's default liquid
-    lsm_epochs: int | None  # None: TrainConfig's default
-    mlp_epochs: int
-    lstm_epochs: int
-    lstm_stride: int
-    pso_particles: tuple[int, ...]
-    pso_iterations: int
-    pso_epochs: int | None
-    pso_neurons: tuple[int, int] | None  # PSO range of n; None: the paper's [100, 512]
-
-
-def plan_for(quick: bool) -> Plan:
-    """The run sizes: tiny everything for ``--quick``, the paper's sizes otherwise."""
-    if quick:
-        return Plan(
-            quick=True,
-            sim_samples=1500,
-            lsm_neurons=100,
-            lsm_epochs=25,
-            mlp_epochs=40,
-            lstm_epochs=4,
-            lstm_stride=1,
-            pso_particles=(2, 3),
-            pso_iterations=2,
-            pso_epochs=10,
-            pso_neurons=(100, 110),
-        )
-    return Plan(
-        quick=False,
-        sim_samples=None,
-        lsm_neurons=None,
-        lsm_epochs=None,
-        mlp_epochs=300,
-        lstm_epochs=8,
-        lstm_stride=1,
-        pso_particles=(4, 8, 12),
-        pso_iterations=8,
-        pso_epochs=None,
-        pso_neurons=None,
-    )
+__all__ = ["DATASETS", "LSM_PREV", "ROWS", "SIM_PLANTS", "run_reproduce", "run_reproduce_command"]
 
 
 class Progress:
@@ -137,23 +74,6 @@ class Progress:
 
 
 # ---------------------------------------------------------------- datasets
-def dataset_info(ds: Dataset) -> dict:
-    """What the report says about a dataset: source, sizes, split, joints."""
-    from nirc.metrics import test_indices
-
-    return {
-        "plant": ds.plant,
-        "source": ds.meta.get("source", ""),
-        "samples": ds.n,
-        "train_end": ds.train_end,
-        "test_samples": int(len(test_indices(ds))),
-        "dof": ds.dof,
-        "joints": ds.joints,
-        "episodes": int(len(ds.episode_starts())),
-        "dt": ds.dt,
-    }
-
-
 def load_datasets(plants: tuple[str, ...], plan: Plan, seed: int, log: Progress) -> dict[str, dict]:
     """``{key: {"ds": Dataset} | {"reason": why not}}`` for every dataset of the report, in order."""
     from runtime.collect import collect_dataset
@@ -181,320 +101,6 @@ def load_datasets(plants: tuple[str, ...], plan: Plan, seed: int, log: Progress)
             continue
         out[key] = {"ds": ds}
     return out
-
-
-# ---------------------------------------------------------------- models
-def lsm_config(
-    plan: Plan, seed: int, prev_torque: bool = True, encoding: str = "delta", epochs: int | None = None
-) -> TrainConfig:
-    """TrainConfig of the run: the training defaults, sized by the plan (liquid size, epochs)."""
-    from models.lsm import TrainConfig
-
-    base = TrainConfig()
-    liquid = replace(base.liquid, seed=seed)
-    if plan.lsm_neurons is not None:
-        liquid = replace(liquid, neurons=plan.lsm_neurons)
-    cfg = replace(
-        base,
-        encoding=encoding,
-        liquid=liquid,
-        seed=seed,
-        prev_torque=prev_torque,
-        residual=base.residual and prev_torque,
-    )
-    ep = epochs if epochs is not None else plan.lsm_epochs
-    return replace(cfg, epochs=ep) if ep is not None else cfg
-
-
-def score_lsm(ds: Dataset, cfg: TrainConfig, progress: bool = True) -> dict:
-    """Train the LSM, compile it for the numpy reference target and score it with ``nirc eval``'s code.
-
-    Going through the compiler scores exactly what would be deployed (encoder, liquid, readout).
-    """
-    from models.lsm import train_lsm
-    from models.train_cli import calibration_raster
-    from nirc.commands.evaluate import evaluate
-    from nirc.compiler import compile_graph
-    from nirc.frontend import model_to_graph
-
-    model = train_lsm(ds, cfg, progress=progress)
-    art = compile_graph(model_to_graph(model), "numpy", calibration_raster=calibration_raster(model, ds))
-    r = evaluate(art, ds)
-    h = model["history"]
-    return {
-        "nmse": r["nmse"],
-        "nmse_mean": r["nmse_mean"],
-        "train_seconds": float(h["train_seconds"]),
-        "val_nmse_mean": float(h["val_nmse_mean"]),
-        "spikes_per_sample": float(r["spikes_per_sample"]),
-        "config": {
-            "encoding": cfg.encoding,
-            "neurons": cfg.liquid.neurons,
-            "steps": cfg.steps,
-            "epochs": cfg.epochs,
-            "prev_torque": cfg.prev_torque,
-            "residual": cfg.residual,
-            "best_epoch": h.get("best_epoch"),
-            "seed": cfg.seed,
-        },
-    }
-
-
-def _learned(fn: Callable, ds: Dataset, **kw: Any) -> dict:
-    """Run one learned baseline and flatten its result into a table row."""
-    r = fn(ds, **kw)
-    s = r.score(ds)
-    return {**s, "train_seconds": r.train_seconds, "val_nmse_mean": r.val_nmse_mean, "config": r.config}
-
-
-def accuracy_rows(ds: Dataset, plan: Plan, seed: int, log: Progress, name: str) -> dict[str, dict]:
-    """Every row of the accuracy table on one dataset: ``{row: {"nmse", "nmse_mean", ...} | {"reason"}}``."""
-    from models.baselines import baseline_table
-    from models.learned_baselines import esn_baseline, lstm_baseline, mlp_baseline
-    from nirc.commands.evaluate import nominal_rnea_for
-
-    jobs: list[tuple[str, Callable[[], dict]]] = [
-        (LSM_PREV, lambda: score_lsm(ds, lsm_config(plan, seed, True))),
-        (LSM_NOPREV, lambda: score_lsm(ds, lsm_config(plan, seed, False))),
-    ]
-    for pt in (True, False):
-        sfx = "prev torque" if pt else "no prev torque"
-        jobs += [
-            (
-                f"MLP ({sfx})",
-                lambda pt=pt: _learned(mlp_baseline, ds, prev_torque=pt, epochs=plan.mlp_epochs, seed=seed),
-            ),
-            (f"PC-ESN ({sfx})", lambda pt=pt: _learned(esn_baseline, ds, prev_torque=pt, seed=seed)),
-            (
-                f"LSTM ({sfx})",
-                lambda pt=pt: _learned(
-                    lstm_baseline,
-                    ds,
-                    prev_torque=pt,
-                    epochs=plan.lstm_epochs,
-                    stride=plan.lstm_stride,
-                    seed=seed,
-                ),
-            ),
-        ]
-    rows: dict[str, dict] = {}
-    for row, job in jobs:
-        try:
-            rows[row] = job()
-        except NircError as e:  # reported in the table, never dropped silently
-            rows[row] = {"reason": f"failed: {e}"}
-        r = rows[row]
-        log.step(
-            f"{name}: {row}: "
-            + (
-                f"test nMSE {r['nmse_mean']:.5f} ({r['train_seconds']:.1f} s)"
-                if "nmse_mean" in r
-                else r["reason"]
-            )
-        )
-    rnea = nominal_rnea_for(ds)
-    base = baseline_table(ds, rnea)
-    rows["persistence"] = base["persistence"]
-    rows["extrapolation"] = base["extrapolation"]
-    rows["nominal RNEA"] = base.get("nominal_rnea") or {
-        "reason": "not available: no nominal robot model for this recording"
-    }
-    log.step(
-        f"{name}: baselines: persistence {base['persistence']['nmse_mean']:.5f}, extrapolation "
-        f"{base['extrapolation']['nmse_mean']:.5f}"
-        + (f", nominal RNEA {base['nominal_rnea']['nmse_mean']:.5f}" if "nominal_rnea" in base else "")
-    )
-    return {r: rows[r] for r in ROWS}
-
-
-def verdict(rows: dict[str, dict]) -> dict:
-    """Measured verdicts: does the LSM beat the best trivial baseline; which row is best overall."""
-    scored = {k: v["nmse_mean"] for k, v in rows.items() if "nmse_mean" in v}
-    trivial = min(TRIVIAL, key=lambda k: scored[k])
-    out: dict[str, Any] = {"best_trivial": trivial, "best_trivial_nmse": scored[trivial]}
-    if LSM_PREV in scored:
-        out["lsm_nmse"] = scored[LSM_PREV]
-        out["lsm_beats_best_trivial"] = bool(scored[LSM_PREV] < scored[trivial])
-        t = scored[trivial]
-        out["lsm_ratio_to_best_trivial"] = scored[LSM_PREV] / t if t > 0 else math.inf
-    best = min(scored, key=lambda k: scored[k])
-    out["best_overall"], out["best_overall_nmse"] = best, scored[best]
-    learned = [k for k in scored if k not in (*TRIVIAL, "nominal RNEA")]
-    if learned:
-        bl = min(learned, key=lambda k: scored[k])
-        out["best_learned"], out["best_learned_nmse"] = bl, scored[bl]
-    return out
-
-
-def encoding_table(
-    datasets: dict[str, dict], accuracy: dict[str, dict], plan: Plan, seed: int, log: Progress
-) -> dict[str, dict]:
-    """``{plant: {encoding: {"prev torque": row, "no prev torque": row}}}``.
-
-    The delta rows are the accuracy table's LSM rows (same config and seed, so the same model).
-    """
-    out: dict[str, dict] = {}
-    for key in SIM_PLANTS:
-        if "ds" not in datasets[key]:
-            continue
-        ds = datasets[key]["ds"]
-        out[key] = {}
-        for enc in ENCODINGS:
-            out[key][enc] = {}
-            for pt, row in ((True, LSM_PREV), (False, LSM_NOPREV)):
-                sfx = "prev torque" if pt else "no prev torque"
-                if enc == "delta":
-                    out[key][enc][sfx] = accuracy[key]["rows"][row]  # same config and seed: the same model
-                    continue
-                try:
-                    out[key][enc][sfx] = score_lsm(ds, lsm_config(plan, seed, pt, enc))
-                except NircError as e:
-                    out[key][enc][sfx] = {"reason": f"failed: {e}"}
-                r = out[key][enc][sfx]
-                log.step(
-                    f"{key}: {enc} encoding, {sfx}: "
-                    + (f"test nMSE {r['nmse_mean']:.5f}" if "nmse_mean" in r else r["reason"])
-                )
-    return out
-
-
-def pso_curves(ds: Dataset, key: str, plan: Plan, seed: int, log: Progress) -> dict:
-    """One PSO search per particle count on ``ds``: best validation nMSE so far per iteration."""
-    from models.pso import pso_search
-
-    base = lsm_config(plan, seed, True, "delta", epochs=plan.pso_epochs)
-    bounds = {"neurons": plan.pso_neurons} if plan.pso_neurons else None
-    runs = []
-    for n in plan.pso_particles:
-        workers = max(1, min(n, os.cpu_count() or 1))
-        _, hist = pso_search(
-            ds,
-            base,
-            particles=n,
-            iterations=plan.pso_iterations,
-            workers=workers,
-            seed=seed,
-            bounds=bounds,
-            progress=True,
-        )
-        runs.append(
-            {
-                "particles": n,
-                "iterations": plan.pso_iterations,
-                "best_so_far": list(hist["best_so_far"]),
-                "best_cost": hist["best_cost"],
-                "best_liquid": hist["best_liquid"],
-                "seconds": hist["seconds"],
-                "workers": workers,
-            }
-        )
-        log.step(
-            f"{key}: PSO with {n} particles × {plan.pso_iterations} iterations: best validation nMSE "
-            f"{hist['best_cost']:.5f} ({hist['seconds']:.1f} s)"
-        )
-    return {
-        "dataset": key,
-        "epochs": base.epochs,
-        "neurons_range": list(plan.pso_neurons or (100, 512)),
-        "runs": runs,
-    }
-
-
-# ---------------------------------------------------------------- figures (matplotlib, no pyplot state)
-def _save_png(fig: Figure, path: Path) -> None:
-    atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110, bbox_inches="tight"))
-
-
-def _figure(w: float, h: float) -> tuple[Figure, Axes]:
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(w, h))  # a bare Figure renders with Agg; pyplot's global state stays untouched
-    return fig, fig.subplots()
-
-
-def plot_accuracy(title: str, joints: list[str], rows: dict[str, dict], path: Path) -> None:
-    """Grouped bars (paper Figs. 6, 7): one group per joint plus the mean, one bar per model; log scale."""
-    names = [k for k in ROWS if "nmse_mean" in rows[k]]
-    groups = [*joints, "mean"]
-    fig, ax = _figure(max(9.0, 1.3 * len(groups)), 4.8)
-    width = 0.85 / max(1, len(names))
-    from matplotlib import colormaps
-
-    cmap = colormaps["tab20"]
-    x = np.arange(len(groups))
-    for i, n in enumerate(names):
-        vals = [*rows[n]["nmse"], rows[n]["nmse_mean"]]
-        # one colour per model across all figures; the LSM bars outlined
-        ax.bar(
-            x - 0.425 + (i + 0.5) * width,
-            np.maximum(vals, 1e-12),
-            width,
-            label=n,
-            color=cmap(ROWS.index(n)),
-            edgecolor="black" if n.startswith("LSM") else "none",
-            linewidth=0.6,
-        )
-    ax.set_yscale("log")  # nMSE spans orders of magnitude between persistence and state-only models
-    ax.set_xticks(x, groups, rotation=30, ha="right", fontsize=8)
-    ax.set_ylabel("test nMSE (log)")
-    ax.set_title(f"Accuracy: {title}")
-    ax.grid(axis="y", which="both", alpha=0.3)
-    ax.legend(fontsize=7, ncol=2, loc="upper left", bbox_to_anchor=(1.0, 1.0))
-    _save_png(fig, path)
-
-
-def plot_summary(accuracy: dict[str, dict], path: Path) -> None:
-    """Mean nMSE of every model on every available dataset (one group per dataset)."""
-    keys = [k for k in accuracy if "rows" in accuracy[k]]
-    fig, ax = _figure(max(8.0, 2.6 * len(keys)), 4.6)
-    width = 0.85 / len(ROWS)
-    from matplotlib import colormaps
-
-    cmap = colormaps["tab20"]
-    x = np.arange(len(keys))
-    for i, n in enumerate(ROWS):
-        vals = [accuracy[k]["rows"][n].get("nmse_mean", np.nan) for k in keys]
-        ax.bar(x - 0.425 + (i + 0.5) * width, vals, width, label=n, color=cmap(i))
-    ax.set_yscale("log")
-    ax.set_xticks(x, [DATASETS[k][0] for k in keys], fontsize=8)
-    ax.set_ylabel("mean test nMSE (log)")
-    ax.set_title("Mean test nMSE per dataset (missing bar: not available)")
-    ax.grid(axis="y", which="both", alpha=0.3)
-    ax.legend(fontsize=7, ncol=1, loc="upper left", bbox_to_anchor=(1.0, 1.0))
-    _save_png(fig, path)
-
-
-def plot_encoding(enc: dict[str, dict], path: Path) -> None:
-    """LSM test nMSE per encoding (paper Table II), with and without the previous torque."""
-    groups = [(p, sfx) for p in enc for sfx in ("prev torque", "no prev torque")]
-    fig, ax = _figure(max(7.0, 1.8 * len(groups)), 4.2)
-    width = 0.8 / len(ENCODINGS)
-    x = np.arange(len(groups))
-    for i, e in enumerate(ENCODINGS):
-        vals = [enc[p][e][sfx].get("nmse_mean", np.nan) for p, sfx in groups]
-        ax.bar(x - 0.4 + (i + 0.5) * width, vals, width, label=e)
-    ax.set_yscale("log")
-    ax.set_xticks(x, [f"{DATASETS[p][0]}\n{sfx}" for p, sfx in groups], fontsize=8)
-    ax.set_ylabel("LSM test nMSE (log)")
-    ax.set_title("Spike encoding")
-    ax.grid(axis="y", which="both", alpha=0.3)
-    ax.legend()
-    _save_png(fig, path)
-
-
-def plot_pso(pso: dict, path: Path) -> None:
-    """Best validation nMSE so far per iteration, one line per particle count (paper Fig. 9)."""
-    fig, ax = _figure(6.4, 4.2)
-    for r in pso["runs"]:
-        it = np.arange(1, len(r["best_so_far"]) + 1)
-        ax.plot(it, r["best_so_far"], marker="o", label=f"{r['particles']} particles")
-    ax.set_xlabel("PSO iteration")
-    ax.set_ylabel("best validation nMSE so far")
-    ax.set_title(f"PSO search of the liquid ({DATASETS[pso['dataset']][0]})")
-    ax.xaxis.get_major_locator().set_params(integer=True)
-    ax.grid(alpha=0.3)
-    ax.legend()
-    _save_png(fig, path)
 
 
 # ---------------------------------------------------------------- report
@@ -533,8 +139,8 @@ MODEL_NOTES = [
     "readout.",
     "- LSTM: one layer, 64 hidden units, truncated BPTT on 32-sample windows, prediction from the "
     "window ending at each sample; best epoch on the validation tail.",
-    "- All learned models use the LSM's split: training samples before `train_end`, the last 15 % "
-    "of them for validation; inputs normalized with training-split statistics.",
+    "- All learned models (LSM, MLP, PC-ESN, LSTM) are trained and validated by the same "
+    "protocol code (`nirc.protocol`), described below.",
 ]
 
 
@@ -574,11 +180,11 @@ def accuracy_markdown(entry: dict) -> list[str]:
 def _encoding_markdown(enc: dict) -> list[str]:
     """Table II: one row per (plant, readout variant), one column per encoding."""
     L = [
-        "LSM test nMSE (mean over joints) with delta, direct and rate encoding; same liquid, seed "
+        f"LSM test nMSE (mean over joints) with {', '.join(ENCODINGS)} encoding; same liquid, seed "
         "and readout otherwise.",
         "",
-        "| dataset | readout | delta | direct | rate | best |",
-        "|---|---|---|---|---|---|",
+        "| dataset | readout | " + " | ".join(ENCODINGS) + " | best |",
+        "|---|---|" + "---|" * len(ENCODINGS) + "---|",
     ]
     for p, by_enc in enc.items():
         for sfx in ("prev torque", "no prev torque"):
@@ -651,6 +257,7 @@ def report_markdown(res: dict) -> str:
     else:
         L.append("Not run: no simulated dataset in this run.")
     L += ["", "## Models, as run", "", *MODEL_NOTES]
+    L += ["", "## Learning protocol (`nirc.protocol`)", "", *res["protocol"]]
     return "\n".join(L) + "\n"
 
 
@@ -683,6 +290,9 @@ def run_reproduce(
 
 
 def _run(out: Path, plants: tuple[str, ...], plan: Plan, seed: int) -> dict:
+    from models.figures import plot_accuracy, plot_encoding, plot_pso, plot_summary
+    from nirc.commands.evaluate import nominal_rnea_for
+
     real_present = sum((shared_datasets_dir() / f).is_file() for f in REAL_FILES.values())
     n_sets = len(plants) + real_present
     total = (
@@ -703,20 +313,20 @@ def _run(out: Path, plants: tuple[str, ...], plan: Plan, seed: int) -> dict:
             accuracy[key] = {"reason": d["reason"]}
             continue
         ds = d["ds"]
-        rows = accuracy_rows(ds, plan, seed, log, key)
+        rows = accuracy_rows(ds, plan, seed, log.step, key, rnea=nominal_rnea_for(ds))
         fig = f"accuracy_{key}.png"
         plot_accuracy(DATASETS[key][0], ds.joints, rows, out / fig)
         accuracy[key] = {"info": dataset_info(ds), "rows": rows, "verdict": verdict(rows), "figure": fig}
     plot_summary(accuracy, out / "accuracy_summary.png")
 
-    enc = encoding_table(datasets, accuracy, plan, seed, log)
+    enc = encoding_table(datasets, accuracy, plan, seed, log.step)
     if enc:
         plot_encoding(enc, out / "encoding.png")
 
     pso: dict = {}
     first = next((k for k in SIM_PLANTS if "ds" in datasets[k]), None)
     if first is not None:
-        pso = pso_curves(datasets[first]["ds"], first, plan, seed, log)
+        pso = pso_curves(datasets[first]["ds"], first, plan, seed, log.step)
         pso["figure"] = "pso.png"
         plot_pso(pso, out / "pso.png")
 
@@ -731,6 +341,7 @@ def _run(out: Path, plants: tuple[str, ...], plan: Plan, seed: int) -> dict:
         "encoding": enc,
         "encoding_figure": "encoding.png" if enc else None,
         "pso": pso,
+        "protocol": protocol.describe(),
         "seconds": log.elapsed(),
     }
     atomic_write_text(out / "results.json", json.dumps(plain(res), indent=2) + "\n")

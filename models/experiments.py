@@ -1,0 +1,330 @@
+"""The paper's experiments as pure functions (library code): accuracy table, encoding table, PSO
+curves, and their measured verdicts. ``nirc reproduce`` (``nirc.commands.reproduce``) loads the
+datasets, calls these, draws the figures (``models.figures``) and writes the report.
+
+Every learned model here is trained and validated through the learning protocol
+(``nirc.protocol``); the nominal rigid-body model belongs to the plant (``runtime``), so the
+caller passes it in as a callable (``rnea(q, qd, qdd) -> tau``, or None where the dataset has no
+robot model). ``log`` is a callable that receives one progress line per finished step.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any
+
+from models.baselines import Rnea, baseline_table
+from models.learned_baselines import esn_baseline, lstm_baseline, mlp_baseline
+from models.lsm import TrainConfig, calibration_raster, train_lsm
+from nirc import metrics, protocol
+from nirc.dataset import Dataset
+from nirc.encoding import ENCODINGS
+from nirc.errors import NircError
+
+Log = Callable[[str], None]
+
+SIM_PLANTS = ("icub", "baxter")
+
+# Row names of the accuracy table, in display order. The tests look for exactly these names.
+LSM_PREV = "LSM (prev torque)"
+LSM_NOPREV = "LSM (no prev torque)"
+ROWS = (
+    LSM_PREV,
+    LSM_NOPREV,
+    "MLP (prev torque)",
+    "MLP (no prev torque)",
+    "PC-ESN (prev torque)",
+    "PC-ESN (no prev torque)",
+    "LSTM (prev torque)",
+    "LSTM (no prev torque)",
+    "persistence",
+    "extrapolation",
+    "nominal RNEA",
+)
+TRIVIAL = protocol.TRIVIAL
+
+DATASETS = {  # key -> (title, kind)
+    "icub": ("Simulated iCub", "sim"),
+    "baxter": ("Simulated Baxter", "sim"),
+    "baxter_real": ("Real Baxter recordings", "real"),
+    "sarcos": ("SARCOS", "real"),
+}
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Sizes of one reproduction run (``--quick`` or full)."""
+
+    quick: bool
+    sim_samples: int | None  # None: the plant's default dataset size (iCub 7,958, the paper's)
+    lsm_neurons: int | None  # None: TrainConfig's default liquid
+    lsm_epochs: int | None  # None: TrainConfig's default
+    mlp_epochs: int
+    lstm_epochs: int
+    lstm_stride: int
+    pso_particles: tuple[int, ...]
+    pso_iterations: int
+    pso_epochs: int | None
+    pso_neurons: tuple[int, int] | None  # PSO range of n; None: the paper's [100, 512]
+
+
+def plan_for(quick: bool) -> Plan:
+    """The run sizes: tiny everything for ``--quick``, the paper's sizes otherwise."""
+    if quick:
+        return Plan(
+            quick=True,
+            sim_samples=1500,
+            lsm_neurons=100,
+            lsm_epochs=25,
+            mlp_epochs=40,
+            lstm_epochs=4,
+            lstm_stride=1,
+            pso_particles=(2, 3),
+            pso_iterations=2,
+            pso_epochs=10,
+            pso_neurons=(100, 110),
+        )
+    return Plan(
+        quick=False,
+        sim_samples=None,
+        lsm_neurons=None,
+        lsm_epochs=None,
+        mlp_epochs=300,
+        lstm_epochs=8,
+        lstm_stride=1,
+        pso_particles=(4, 8, 12),
+        pso_iterations=8,
+        pso_epochs=None,
+        pso_neurons=None,
+    )
+
+
+def dataset_info(ds: Dataset) -> dict:
+    """What the report says about a dataset: source, sizes, split, joints."""
+    return {
+        "plant": ds.plant,
+        "source": ds.meta.get("source", ""),
+        "samples": ds.n,
+        "train_end": ds.train_end,
+        "test_samples": int(len(metrics.test_indices(ds))),
+        "dof": ds.dof,
+        "joints": ds.joints,
+        "episodes": int(len(ds.episode_starts())),
+        "dt": ds.dt,
+    }
+
+
+def lsm_config(
+    plan: Plan, seed: int, prev_torque: bool = True, encoding: str = "delta", epochs: int | None = None
+) -> TrainConfig:
+    """TrainConfig of the run: the training defaults, sized by the plan (liquid size, epochs)."""
+    base = TrainConfig()
+    liquid = replace(base.liquid, seed=seed)
+    if plan.lsm_neurons is not None:
+        liquid = replace(liquid, neurons=plan.lsm_neurons)
+    cfg = replace(
+        base,
+        encoding=encoding,
+        liquid=liquid,
+        seed=seed,
+        prev_torque=prev_torque,
+        residual=base.residual and prev_torque,
+    )
+    ep = epochs if epochs is not None else plan.lsm_epochs
+    return replace(cfg, epochs=ep) if ep is not None else cfg
+
+
+def score_lsm(ds: Dataset, cfg: TrainConfig, progress: bool = True) -> dict:
+    """Train the LSM, compile it for the numpy reference target and score its teacher-forced
+    predictions on the test split (what ``nirc eval`` does): the deployed encoder, liquid and
+    readout, not the training-side copy."""
+    from backends.registry import load_executor
+    from nirc.compiler import compile_graph
+    from nirc.frontend import model_to_graph
+
+    model = train_lsm(ds, cfg, progress=progress)
+    art = compile_graph(model_to_graph(model), "numpy", calibration_raster=calibration_raster(model, ds))
+    ex = load_executor(art)
+    pred = ex.run_dataset(ds.x, ds.prev_tau, ds.episode)
+    idx = metrics.test_indices(ds)
+    r = metrics.score(ds, pred[idx], idx)
+    h = model["history"]
+    return {
+        "nmse": r["nmse"],
+        "nmse_mean": r["nmse_mean"],
+        "train_seconds": float(h["train_seconds"]),
+        "val_nmse_mean": float(h["val_nmse_mean"]),
+        "spikes_per_sample": ex.counters.spikes / max(1, ex.counters.samples),
+        "config": {
+            "encoding": cfg.encoding,
+            "neurons": cfg.liquid.neurons,
+            "steps": cfg.steps,
+            "epochs": cfg.epochs,
+            "prev_torque": cfg.prev_torque,
+            "residual": cfg.residual,
+            "best_epoch": h.get("best_epoch"),
+            "seed": cfg.seed,
+        },
+    }
+
+
+def _learned(fn: Callable, ds: Dataset, **kw: Any) -> dict:
+    """Run one learned baseline and flatten its result into a table row."""
+    r = fn(ds, **kw)
+    s = r.score(ds)
+    return {**s, "train_seconds": r.train_seconds, "val_nmse_mean": r.val_nmse_mean, "config": r.config}
+
+
+def accuracy_rows(
+    ds: Dataset, plan: Plan, seed: int, log: Log, name: str, rnea: Rnea | None = None
+) -> dict[str, dict]:
+    """Every row of the accuracy table on one dataset: ``{row: {"nmse", "nmse_mean", ...} | {"reason"}}``.
+
+    ``rnea``: the plant's nominal rigid-body model, or None (the row then says it is not available)."""
+    jobs: list[tuple[str, Callable[[], dict]]] = [
+        (LSM_PREV, lambda: score_lsm(ds, lsm_config(plan, seed, True))),
+        (LSM_NOPREV, lambda: score_lsm(ds, lsm_config(plan, seed, False))),
+    ]
+    for pt in (True, False):
+        sfx = "prev torque" if pt else "no prev torque"
+        jobs += [
+            (
+                f"MLP ({sfx})",
+                lambda pt=pt: _learned(mlp_baseline, ds, prev_torque=pt, epochs=plan.mlp_epochs, seed=seed),
+            ),
+            (f"PC-ESN ({sfx})", lambda pt=pt: _learned(esn_baseline, ds, prev_torque=pt, seed=seed)),
+            (
+                f"LSTM ({sfx})",
+                lambda pt=pt: _learned(
+                    lstm_baseline,
+                    ds,
+                    prev_torque=pt,
+                    epochs=plan.lstm_epochs,
+                    stride=plan.lstm_stride,
+                    seed=seed,
+                ),
+            ),
+        ]
+    rows: dict[str, dict] = {}
+    for row, job in jobs:
+        try:
+            rows[row] = job()
+        except NircError as e:  # reported in the table, never dropped silently
+            rows[row] = {"reason": f"failed: {e}"}
+        r = rows[row]
+        log(
+            f"{name}: {row}: "
+            + (
+                f"test nMSE {r['nmse_mean']:.5f} ({r['train_seconds']:.1f} s)"
+                if "nmse_mean" in r
+                else r["reason"]
+            )
+        )
+    base = baseline_table(ds, rnea)
+    rows["persistence"] = base["persistence"]
+    rows["extrapolation"] = base["extrapolation"]
+    rows["nominal RNEA"] = base.get("nominal_rnea") or {
+        "reason": "not available: no nominal robot model for this recording"
+    }
+    log(
+        f"{name}: baselines: persistence {base['persistence']['nmse_mean']:.5f}, extrapolation "
+        f"{base['extrapolation']['nmse_mean']:.5f}"
+        + (f", nominal RNEA {base['nominal_rnea']['nmse_mean']:.5f}" if "nominal_rnea" in base else "")
+    )
+    return {r: rows[r] for r in ROWS}
+
+
+def verdict(rows: dict[str, dict]) -> dict:
+    """Measured verdicts: does the LSM beat the best trivial baseline; which row is best overall."""
+    scored = {k: v["nmse_mean"] for k, v in rows.items() if "nmse_mean" in v}
+    trivial = protocol.best_trivial(scored)
+    out: dict[str, Any] = {"best_trivial": trivial, "best_trivial_nmse": scored[trivial]}
+    if LSM_PREV in scored:
+        out["lsm_nmse"] = scored[LSM_PREV]
+        out["lsm_beats_best_trivial"] = bool(scored[LSM_PREV] < scored[trivial])
+        t = scored[trivial]
+        out["lsm_ratio_to_best_trivial"] = scored[LSM_PREV] / t if t > 0 else math.inf
+    best = min(scored, key=lambda k: scored[k])
+    out["best_overall"], out["best_overall_nmse"] = best, scored[best]
+    learned = [k for k in scored if k not in (*TRIVIAL, "nominal RNEA")]
+    if learned:
+        bl = min(learned, key=lambda k: scored[k])
+        out["best_learned"], out["best_learned_nmse"] = bl, scored[bl]
+    return out
+
+
+def encoding_table(
+    datasets: dict[str, dict], accuracy: dict[str, dict], plan: Plan, seed: int, log: Log
+) -> dict[str, dict]:
+    """``{plant: {encoding: {"prev torque": row, "no prev torque": row}}}``.
+
+    The delta rows are the accuracy table's LSM rows (same config and seed, so the same model).
+    """
+    out: dict[str, dict] = {}
+    for key in SIM_PLANTS:
+        if "ds" not in datasets[key]:
+            continue
+        ds = datasets[key]["ds"]
+        out[key] = {}
+        for enc in ENCODINGS:
+            out[key][enc] = {}
+            for pt, row in ((True, LSM_PREV), (False, LSM_NOPREV)):
+                sfx = "prev torque" if pt else "no prev torque"
+                if enc == "delta":
+                    out[key][enc][sfx] = accuracy[key]["rows"][row]  # same config and seed: the same model
+                    continue
+                try:
+                    out[key][enc][sfx] = score_lsm(ds, lsm_config(plan, seed, pt, enc))
+                except NircError as e:
+                    out[key][enc][sfx] = {"reason": f"failed: {e}"}
+                r = out[key][enc][sfx]
+                log(
+                    f"{key}: {enc} encoding, {sfx}: "
+                    + (f"test nMSE {r['nmse_mean']:.5f}" if "nmse_mean" in r else r["reason"])
+                )
+    return out
+
+
+def pso_curves(ds: Dataset, key: str, plan: Plan, seed: int, log: Log) -> dict:
+    """One PSO search per particle count on ``ds``: best validation nMSE so far per iteration."""
+    from models.pso import pso_search
+
+    base = lsm_config(plan, seed, True, "delta", epochs=plan.pso_epochs)
+    bounds = {"neurons": plan.pso_neurons} if plan.pso_neurons else None
+    runs = []
+    for n in plan.pso_particles:
+        workers = max(1, min(n, os.cpu_count() or 1))
+        _, hist = pso_search(
+            ds,
+            base,
+            particles=n,
+            iterations=plan.pso_iterations,
+            workers=workers,
+            seed=seed,
+            bounds=bounds,
+            progress=True,
+        )
+        runs.append(
+            {
+                "particles": n,
+                "iterations": plan.pso_iterations,
+                "best_so_far": list(hist["best_so_far"]),
+                "best_cost": hist["best_cost"],
+                "best_liquid": hist["best_liquid"],
+                "seconds": hist["seconds"],
+                "workers": workers,
+            }
+        )
+        log(
+            f"{key}: PSO with {n} particles × {plan.pso_iterations} iterations: best validation nMSE "
+            f"{hist['best_cost']:.5f} ({hist['seconds']:.1f} s)"
+        )
+    return {
+        "dataset": key,
+        "epochs": base.epochs,
+        "neurons_range": list(plan.pso_neurons or (100, 512)),
+        "runs": runs,
+    }
