@@ -104,9 +104,6 @@ class TrainConfig:
         )
 
 
-normalization = protocol.normalization  # the protocol's; re-exported for the model's users
-
-
 def default_theta(
     x_norm: np.ndarray, episode: np.ndarray, train_end: int, steps: int, quantile: float
 ) -> np.ndarray:

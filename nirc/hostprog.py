@@ -45,20 +45,7 @@ def host_side(art: Artifact) -> HostSide:
             f"{art.path}: artifact has no host program (compiled from a bare .nir graph?); "
             "it can run rasters (`nirc sim`) but not control samples"
         )
-    layers = [
-        (art.array(f"host/readout/{k}/weight"), art.array(f"host/readout/{k}/bias"))
-        for k in range(int(h["readout_layers"]))
-    ]
-    spec = ReadoutSpec(
-        layers,
-        art.array("host/feat_mean"),
-        art.array("host/feat_std"),
-        art.array("host/tau_mean"),
-        art.array("host/tau_std"),
-        bool(h["prev_torque"]),
-        bool(h["residual"]),
-        art.array("host/delta_std"),
-    )
+    spec = ReadoutSpec.from_host(h, lambda name: art.array(f"host/{name}"))
     theta = art.array("host/theta")
     steps = int(art.manifest["steps_per_sample"])
     enc = encoder_from_config({**h, "steps": steps}, len(theta), theta)
@@ -70,7 +57,7 @@ def host_side(art: Artifact) -> HostSide:
         int(h["dof"]),
         steps,
         h["window_population"],
-        mlp_macs(layers),
+        mlp_macs(spec.layers),
     )
 
 

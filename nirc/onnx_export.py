@@ -334,20 +334,7 @@ def _readout(art: Artifact, g: _Builder, host: dict, spikes: dict[str, list[str]
     counts = g.op(
         "ReduceSum", g.op("Cast", f"spikes/{win}", to=TensorProto.DOUBLE), ax0, keepdims=0, out="counts"
     )
-    layers = [
-        (art.array(f"host/readout/{k}/weight"), art.array(f"host/readout/{k}/bias"))
-        for k in range(int(host["readout_layers"]))
-    ]
-    spec = ReadoutSpec(
-        layers,
-        art.array("host/feat_mean"),
-        art.array("host/feat_std"),
-        art.array("host/tau_mean"),
-        art.array("host/tau_std"),
-        bool(host["prev_torque"]),
-        bool(host["residual"]),
-        art.array("host/delta_std"),
-    )
+    spec = ReadoutSpec.from_host(host, lambda name: art.array(f"host/{name}"))
     torque = spec.forward(_Sym(g, counts), _Sym(g, "prev_tau"), ns=_onnx_namespace(g))
     g.op("Identity", torque.name, out="torque")
     return [

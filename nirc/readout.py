@@ -16,6 +16,7 @@ MLP; the features, normalization and output stage come from here.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from types import SimpleNamespace
 from typing import Any
@@ -95,6 +96,25 @@ class ReadoutSpec:
         z0 = self.normalized_input(counts, prev_tau, ns)
         out = mlp_forward(self.layers, z0, ns) if mlp is None else mlp(z0)
         return self.output(out, prev_tau)
+
+    @classmethod
+    def from_host(cls, host: dict, array: Callable[[str], np.ndarray]) -> ReadoutSpec:
+        """The readout an artifact's host program stores: ``host`` is the manifest's host section,
+        ``array(name)`` returns the artifact array ``host/<name>``."""
+        layers = [
+            (array(f"readout/{k}/weight"), array(f"readout/{k}/bias"))
+            for k in range(int(host["readout_layers"]))
+        ]
+        return cls(
+            layers,
+            array("feat_mean"),
+            array("feat_std"),
+            array("tau_mean"),
+            array("tau_std"),
+            bool(host["prev_torque"]),
+            bool(host["residual"]),
+            array("delta_std"),
+        )
 
     # numpy conveniences (float64)
     def inputs(self, counts: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:

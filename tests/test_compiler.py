@@ -277,8 +277,9 @@ def test_model_file_compiles_and_matches_training_features(tiny_model, icub_smal
     """The compiled numpy artifact reproduces the features the readout was trained on."""
     from backends.numpy import load
     from models.liquid import Liquid, LiquidConfig
-    from models.lsm import liquid_counts, liquid_network, normalization
+    from models.lsm import liquid_counts, liquid_network
     from nirc.encoding import encoder_from_config
+    from nirc.protocol import normalization
 
     path, model = tiny_model
     _, ds = icub_small

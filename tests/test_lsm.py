@@ -11,11 +11,12 @@ import pytest
 import torch
 
 from models.liquid import PSO_BOUNDS, LiquidConfig, build_liquid, grid_positions
-from models.lsm import TrainConfig, default_theta, liquid_counts, liquid_network, normalization, train_lsm
+from models.lsm import TrainConfig, default_theta, liquid_counts, liquid_network, train_lsm
 from models.readout import fit_mlp
 from nirc.dataset import Dataset
 from nirc.encoding import encoder_from_config
 from nirc.errors import NircError
+from nirc.protocol import normalization
 from nirc.readout import ReadoutSpec
 
 
