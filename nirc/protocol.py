@@ -179,7 +179,8 @@ def prepare(
     residual: bool | None = None,
     settings: Settings = DEFAULT,
 ) -> Prepared:
-    """Split, normalise ``features`` [N, m] and the previous torque, and build the target."""
+    """Split, normalise ``features`` [N, m] (assembled: :func:`nirc.readout.readout_features`, or
+    the normalised state for a baseline) and the previous torque, and build the target."""
     settings.check()
     residual = prev_torque if residual is None else bool(residual)
     if residual and not prev_torque:
@@ -207,7 +208,7 @@ def prepare(
         train_var=np.maximum(ds.tau[: ds.train_end].var(0), 1e-18),
         settings=settings,
     )
-    p.z = p.spec([]).inputs(features, prev)
+    p.z = p.spec([]).normalized_input(np.asarray(features, np.float64), prev)
     return p
 
 

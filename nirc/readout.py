@@ -1,6 +1,6 @@
 """The readout of DESIGN §2 (host side), written once: features → normalized input → MLP → torque.
 
-    f  = readout_features(counts, prev_tau)                 today: the window population's counts
+    f  = readout_features(counts)                           today: the window population's counts
     z0 = [(f − μ_f)/σ_f, (τ_prev − μ_τ)/σ_τ]                (τ_prev only with prev_torque on)
     z_{l+1} = relu(W_l z_l + b_l)  (linear last layer)
     τ̂ = z_L·σ_τ + μ_τ                     (direct)
@@ -36,11 +36,12 @@ def torch_namespace() -> SimpleNamespace:
     return SimpleNamespace(concat=lambda xs: torch.cat(xs, dim=-1), relu=torch.relu)
 
 
-def readout_features(counts: Any, prev_tau: Any = None) -> Any:
+def readout_features(counts: Any) -> Any:
     """The readout's feature vector per sample: today the window population's spike counts.
 
     The one place that assembles features (the skip path of the learning issue adds the input
-    channels' counts here); ``prev_tau`` is not a feature, it enters :func:`normalized_input`."""
+    channels' counts here); the previous torque is not a feature, it joins in
+    :meth:`ReadoutSpec.normalized_input`."""
     return counts
 
 
@@ -78,9 +79,9 @@ class ReadoutSpec:
     residual: bool
     delta_std: np.ndarray | None = None  # σ_Δ, needed when residual
 
-    def normalized_input(self, counts: Any, prev_tau: Any, ns: Any = NUMPY) -> Any:
-        """z0 of the module docstring."""
-        f = (readout_features(counts, prev_tau) - self.feat_mean) / self.feat_std
+    def normalized_input(self, features: Any, prev_tau: Any, ns: Any = NUMPY) -> Any:
+        """z0 of the module docstring, from assembled features (:func:`readout_features`)."""
+        f = (features - self.feat_mean) / self.feat_std
         if not self.prev_torque:
             return f
         return ns.concat([f, (prev_tau - self.tau_mean) / self.tau_std])
@@ -93,7 +94,7 @@ class ReadoutSpec:
 
     def forward(self, counts: Any, prev_tau: Any, ns: Any = NUMPY, mlp: Any = None) -> Any:
         """The whole readout; ``mlp`` (z0 → z_L) replaces the float MLP (the int8 program)."""
-        z0 = self.normalized_input(counts, prev_tau, ns)
+        z0 = self.normalized_input(readout_features(counts), prev_tau, ns)
         out = mlp_forward(self.layers, z0, ns) if mlp is None else mlp(z0)
         return self.output(out, prev_tau)
 
@@ -118,7 +119,9 @@ class ReadoutSpec:
 
     # numpy conveniences (float64)
     def inputs(self, counts: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
-        return self.normalized_input(np.asarray(counts, np.float64), np.asarray(prev_tau, np.float64))
+        """z0 from spike counts (features assembled here)."""
+        prev = np.asarray(prev_tau, np.float64)
+        return self.normalized_input(readout_features(np.asarray(counts, np.float64)), prev)
 
     def finish(self, out_norm: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
         return self.output(np.asarray(out_norm, np.float64), np.asarray(prev_tau, np.float64))
