@@ -29,6 +29,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from nirc.errors import NircError
+from nirc.loihi1 import MIN_DECAY_I
 from nirc.neuron import LIFParams
 
 # Paper Table I: the search ranges, also the validity bounds of a liquid config.
@@ -40,8 +41,6 @@ PSO_BOUNDS = {
     "c_ie": (0.2, 1.5),
     "c_ii": (0.1, 0.7),
 }
-
-MIN_DECAY = 1.0 / 4096  # the smallest decay the fixed-point cores represent (du = 0)
 
 
 @dataclass
@@ -98,7 +97,7 @@ class LiquidConfig:
             r = getattr(self, k)
             if r is None:
                 continue
-            if len(r) != 2 or not (MIN_DECAY <= r[0] <= r[1] <= 1):
+            if len(r) != 2 or not (MIN_DECAY_I <= r[0] <= r[1] <= 1):
                 raise NircError(f"liquid: {k} must be (lo, hi) with 1/4096 ≤ lo ≤ hi ≤ 1, got {r}")
         if self.v_th <= 0:
             raise NircError(f"liquid: v_th must be > 0, got {self.v_th}")

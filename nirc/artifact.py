@@ -31,21 +31,39 @@ import numpy as np
 from nirc.atomic import atomic_write
 from nirc.errors import NircError
 from nirc.jsonutil import plain
+from nirc.loihi1 import EXP_RANGE, INT_POP_RANGES, WEIGHT_MANT_BOUNDS
 
 ARTIFACT_FORMAT = "nirc-artifact"
 ARTIFACT_VERSION = 1
 TARGETS = ("fixedpoint", "numpy", "torch", "onnx")
 FLOAT_POP_PARAMS = ("delta_i", "delta_v", "v_th", "bias")
-INT_POP_PARAMS = ("du", "dv", "vth", "bias_mant", "bias_exp")
-INT_RANGES = {
-    "du": (0, 4095),
-    "dv": (0, 4095),
-    "vth": (0, 2**17 - 1),
-    "bias_mant": (-4096, 4095),
-    "bias_exp": (0, 7),
-}
+INT_POP_PARAMS = tuple(INT_POP_RANGES)
+
 MAX_MEMBERS = 100_000
 MAX_UNCOMPRESSED = 4 * 2**30
+
+
+def population_key(pop: str, quantity: str) -> str:
+    """Member name (without ``.npy``) of a population array, e.g. ``populations/liquid/du``."""
+    return f"populations/{pop}/{quantity}"
+
+
+def connection_key(conn: str, quantity: str) -> str:
+    """Member name (without ``.npy``) of a connection array: weight, src, dst, exp or bias."""
+    return f"connections/{conn}/{quantity}"
+
+
+@dataclass(frozen=True)
+class ConnectionRecord:
+    """One connection of an artifact: weight [dst, src] (float, or integer mantissas on fixed
+    point), source and destination names, exponent (fixed point only) and optional bias [dst]."""
+
+    name: str
+    src: str
+    dst: str
+    weight: np.ndarray
+    exp: int | None
+    bias: np.ndarray | None
 
 
 @dataclass
@@ -73,6 +91,37 @@ class Artifact:
 
     def connection_names(self) -> list[str]:
         return list(self.manifest["connections"])
+
+    def population_array(self, pop: str, quantity: str) -> np.ndarray:
+        """A population's stored parameter (``du``, ``delta_i``, ``core``, ...); NircError if absent."""
+        return self.array(population_key(pop, quantity))
+
+    def population_array_or_none(self, pop: str, quantity: str) -> np.ndarray | None:
+        return self.arrays.get(population_key(pop, quantity))
+
+    def population_size(self, pop: str) -> int:
+        return int(self.manifest["populations"][pop]["size"])
+
+    def source_size(self, name: str) -> int:
+        """Channels of an input or neurons of a population."""
+        m = self.manifest
+        return int(m["inputs"][name]["size"] if name in m["inputs"] else m["populations"][name]["size"])
+
+    def connection(self, conn: str) -> ConnectionRecord:
+        """The typed record of connection ``conn``."""
+        e = self.arrays.get(connection_key(conn, "exp"))
+        return ConnectionRecord(
+            conn,
+            self.string(connection_key(conn, "src")),
+            self.string(connection_key(conn, "dst")),
+            self.array(connection_key(conn, "weight")),
+            None if e is None else int(e),
+            self.arrays.get(connection_key(conn, "bias")),
+        )
+
+    def connections(self) -> list[ConnectionRecord]:
+        """Every connection, in manifest order."""
+        return [self.connection(c) for c in self.connection_names()]
 
 
 def string_array(s: str) -> np.ndarray:
@@ -180,7 +229,7 @@ def validate_artifact(art: Artifact) -> None:
     for name, pop in m["populations"].items():
         n = sizes[name] = int(pop["size"])
         for q in INT_POP_PARAMS if fixed else FLOAT_POP_PARAMS:
-            a = art.arrays.get(f"populations/{name}/{q}")
+            a = art.arrays.get(population_key(name, q))
             if a is None:
                 problems.append(f"population {name}: missing {q}")
                 continue
@@ -191,7 +240,7 @@ def validate_artifact(art: Artifact) -> None:
                 if a.dtype.kind not in "iu":
                     problems.append(f"population {name}: {q} must be integer, got {a.dtype}")
                     continue
-                lo, hi = INT_RANGES[q]
+                lo, hi = INT_POP_RANGES[q]
                 if a.size and (a.min() < lo or a.max() > hi):
                     problems.append(
                         f"population {name}: {q} range [{a.min()}, {a.max()}] exceeds [{lo}, {hi}]"
@@ -199,10 +248,10 @@ def validate_artifact(art: Artifact) -> None:
             elif a.dtype.kind != "f" or not np.all(np.isfinite(a)):
                 problems.append(f"population {name}: {q} must be finite float")
     for name in m["connections"]:
-        base = f"connections/{name}"
         try:
-            w = art.arrays[f"{base}/weight"]
-            src, dst = str(art.arrays[f"{base}/src"]), str(art.arrays[f"{base}/dst"])
+            w = art.arrays[connection_key(name, "weight")]
+            src = str(art.arrays[connection_key(name, "src")])
+            dst = str(art.arrays[connection_key(name, "dst")])
         except KeyError as e:
             problems.append(f"connection {name}: missing {e.args[0]}.npy")
             continue
@@ -215,18 +264,20 @@ def validate_artifact(art: Artifact) -> None:
             )
             continue
         if fixed:
-            e = art.arrays.get(f"{base}/exp")
+            e = art.arrays.get(connection_key(name, "exp"))
             if w.dtype.kind not in "iu":
                 problems.append(f"connection {name}: weight mantissas must be integer, got {w.dtype}")
-            elif w.size and (w.min() < -256 or w.max() > 255):
+            elif w.size and (w.min() < WEIGHT_MANT_BOUNDS[0] or w.max() > WEIGHT_MANT_BOUNDS[1]):
+                lo, hi = WEIGHT_MANT_BOUNDS
                 problems.append(
-                    f"connection {name}: weight mantissa range [{w.min()}, {w.max()}] exceeds [-256, 255]"
+                    f"connection {name}: weight mantissa range [{w.min()}, {w.max()}] exceeds [{lo}, {hi}]"
                 )
-            if e is None or e.shape != () or not (-8 <= int(e) <= 7):
-                problems.append(f"connection {name}: exponent must be a scalar in [-8, 7], got {e}")
+            if e is None or e.shape != () or not (EXP_RANGE[0] <= int(e) <= EXP_RANGE[1]):
+                lo, hi = EXP_RANGE
+                problems.append(f"connection {name}: exponent must be a scalar in [{lo}, {hi}], got {e}")
         elif w.dtype.kind != "f" or not np.all(np.isfinite(w)):
             problems.append(f"connection {name}: weight must be finite float")
-        b = art.arrays.get(f"{base}/bias")
+        b = art.arrays.get(connection_key(name, "bias"))
         if b is not None and b.shape != (sizes[dst],):
             problems.append(f"connection {name}: bias shape {b.shape}, expected ({sizes[dst]},)")
     if problems:

@@ -41,22 +41,23 @@ import scipy.sparse as sp
 
 from nirc.energy import Counters
 from nirc.errors import NircError
-
-DECAY_SHIFT = 12
-DECAY_UNITY = 1 << DECAY_SHIFT  # 4096
-ACT_SHIFT = 6  # a[t] << 6 into the current
-VTH_SHIFT = 6  # vth << 6 is the voltage threshold
-U_WRAP = 1 << 23  # u wraps at ±2^23 (24-bit register)
-V_LIMIT = (1 << 23) - 1  # v saturates at ±(2^23 − 1)
-
-DU_RANGE = (0, 4095)
-DV_RANGE = (0, 4095)
-VTH_RANGE = (0, (1 << 17) - 1)
-BIAS_MANT_RANGE = (-4096, 4095)
-BIAS_EXP_RANGE = (0, 7)
-EXP_RANGE = (-8, 7)
-# weight mantissa ranges per sign mode (Loihi 1: 8-bit weights; mixed sign loses the lowest bit)
-WEIGHT_RANGES = {"mixed": (-256, 254), "excitatory": (0, 255), "inhibitory": (-255, 0)}
+from nirc.loihi1 import (
+    ACT_SHIFT,
+    BIAS_EXP_RANGE,
+    BIAS_MANT_RANGE,
+    DECAY_SHIFT,
+    DECAY_UNITY,
+    DU_RANGE,
+    DV_RANGE,
+    EXP_RANGE,
+    U_MODULUS,
+    U_WRAP,
+    V_LIMIT,
+    VTH_RANGE,
+    VTH_SHIFT,
+    WEIGHT_RANGES,
+    sign_mode,
+)
 
 # float32 sums of integers are exact below 2^24; beyond that the simulator uses float64
 _F32_EXACT = 1 << 24
@@ -83,17 +84,6 @@ def _int_vector(owner: str, name: str, value, size: int, lo: int, hi: int) -> np
         many = f" ({v.size} of {size} values)" if v.size > 1 else ""
         raise NircError(f"{owner}: {name} ({int(v[0])}) out of the range [{lo}, {hi}]{many}")
     return a
-
-
-def sign_mode(weight: np.ndarray, bias: np.ndarray | None = None) -> str:
-    """'mixed', 'excitatory' or 'inhibitory' from the signs of a connection's mantissas (and bias)."""
-    w = weight.data if sp.issparse(weight) else np.asarray(weight)
-    vals = [w] if bias is None else [w, np.asarray(bias)]
-    has_pos = any(bool(np.any(x > 0)) for x in vals)
-    has_neg = any(bool(np.any(x < 0)) for x in vals)
-    if has_pos and has_neg:
-        return "mixed"
-    return "inhibitory" if has_neg else "excitatory"
 
 
 @dataclass(frozen=True)
@@ -322,7 +312,7 @@ def cuba_int_step(
     """
     x = _round_toward_zero_shift(u * (DECAY_UNITY - (pop.du + 1)), DECAY_SHIFT) + (a << ACT_SHIFT)
     up, down = x > U_WRAP, x <= -U_WRAP
-    u = np.where(up, x - 2 * U_WRAP, np.where(down, x + 2 * U_WRAP, x))
+    u = np.where(up, x - U_MODULUS, np.where(down, x + U_MODULUS, x))
     y = _round_toward_zero_shift(v * (DECAY_UNITY - pop.dv), DECAY_SHIFT) + u + pop.bias
     free = refr <= 0  # not refractory
     clipped = (np.abs(y) > V_LIMIT) & free
@@ -802,7 +792,7 @@ class FixedPointCore:
                 k = int(up.sum() + down.sum())
                 if k:
                     wraps += k
-                    shift = (down.astype(np.float64) - up) * (2.0 * U_WRAP)
+                    shift = (down.astype(np.float64) - up) * float(U_MODULUS)
                     u += shift
                     v += shift
                 over = absolute(v) > V_LIMIT

@@ -36,18 +36,21 @@ import numpy as np
 
 from nirc.errors import NircError
 from nirc.ir import Graph
+from nirc.loihi1 import (
+    ACT_SHIFT,
+    BIAS_EXP_MAX,
+    BIAS_MANT_RANGE,
+    DECAY_UNITY,
+    EXP_RANGE,
+    MIN_DECAY_I,
+    U_WRAP,
+    V_LIMIT,
+    VTH_MAX,
+    VTH_SHIFT,
+    WEIGHT_RANGES,
+    sign_mode,
+)
 from nirc.passes.base import CompileContext
-
-DECAY_UNITY = 4096
-U_LIMIT = 2**23  # u wraps beyond ±2^23
-V_LIMIT = 2**23 - 1  # v saturates at ±(2^23 − 1)
-VTH_MAX = 2**17 - 1
-BIAS_MANT_RANGE = (-4096, 4095)
-BIAS_EXP_MAX = 7
-EXP_RANGE = (-8, 7)
-WEIGHT_RANGES = {"mixed": (-256, 254), "excitatory": (0, 255), "inhibitory": (-255, 0)}
-ACT_SHIFT = 6  # a << 6 enters the current
-VTH_SHIFT = 6
 
 # a decay rounded by more than this (relative) earns a warning
 DECAY_WARN = 0.01
@@ -120,16 +123,6 @@ def _rel_rms(approx: np.ndarray, exact: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(approx - exact))) / norm)
 
 
-def sign_mode(weight: np.ndarray, bias: np.ndarray | None = None) -> str:
-    """'mixed', 'excitatory' or 'inhibitory' from the signs of the (float or integer) values."""
-    vals = [np.asarray(weight)] + ([] if bias is None else [np.asarray(bias)])
-    pos = any(bool(np.any(v > 0)) for v in vals)
-    neg = any(bool(np.any(v < 0)) for v in vals)
-    if pos and neg:
-        return "mixed"
-    return "inhibitory" if neg else "excitatory"
-
-
 def _calibration_entry(calibration: Mapping[str, Any], pop: str) -> tuple[float, float, int]:
     """(max |i|, max |v|, spike count) of a population's float calibration run."""
     if pop not in calibration:
@@ -162,7 +155,7 @@ def quantize_decays(
 ) -> tuple[np.ndarray, np.ndarray, dict[str, dict[str, float]]]:
     """``du = round(4096·δ_i) − 1``, ``dv = round(4096·δ_v)`` with their range checks."""
     owner = f"population {name}"
-    lo_i = 1.0 / DECAY_UNITY
+    lo_i = MIN_DECAY_I
     bad = ~((delta_i >= lo_i * (1 - 1e-9)) & (delta_i <= 1 + 1e-12))
     if bad.any():
         raise NircError(
@@ -294,7 +287,7 @@ def choose_scale(
     constraint set it."""
     limits: dict[str, float] = {}
     if max_abs_i > 0:
-        limits["u range (calibration max |i|)"] = U_LIMIT / (headroom * max_abs_i)
+        limits["u range (calibration max |i|)"] = U_WRAP / (headroom * max_abs_i)
     v_extent = max(max_abs_v, float(theta.max(initial=0.0)))
     if v_extent > 0:
         limits["v range (calibration max |v|)"] = V_LIMIT / (headroom * v_extent)

@@ -14,6 +14,7 @@ import numpy as np
 
 from nirc.errors import DesignRuleError
 from nirc.ir import Graph
+from nirc.loihi1 import MIN_DECAY_I, VTH_MAX
 from nirc.passes.base import CompileContext
 
 Check = Callable[[Graph, CompileContext], list[str]]
@@ -39,7 +40,7 @@ def check_decays(g: Graph, ctx: CompileContext) -> list[str]:
     for p in g.populations.values():
         for q in ("delta_i", "delta_v"):
             a = getattr(p, q)
-            lo, hi = (1 / 4096, 1.0) if q == "delta_i" and ctx.target == "fixedpoint" else (0.0, 1.0)
+            lo, hi = (MIN_DECAY_I, 1.0) if q == "delta_i" and ctx.target == "fixedpoint" else (0.0, 1.0)
             bad = (a < lo) | (a > hi) if lo > 0 else (a < 0) | (a > hi)
             if np.any(bad):
                 out.append(
@@ -53,7 +54,9 @@ def check_thresholds(g: Graph, ctx: CompileContext) -> list[str]:
     out = []
     for p in g.populations.values():
         if np.any(p.v_th <= 0) and ctx.target == "fixedpoint":
-            out.append(f"{p.name}: v_th = {p.v_th.min():.6g} must be > 0 on fixed point (vth ∈ [0, 2^17−1])")
+            out.append(
+                f"{p.name}: v_th = {p.v_th.min():.6g} must be > 0 on fixed point (vth ∈ [0, {VTH_MAX}])"
+            )
     return out
 
 
