@@ -11,8 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nirc.artifact import Artifact
+from nirc.artifact import Artifact, population_key
 from nirc.encoding import Encoder
+from nirc.energy.events import EventCounter, Synapses, hops_per_spike, mesh_positions
 from nirc.errors import NircError
 from nirc.readout import ReadoutSpec, mlp_macs
 
@@ -74,45 +75,33 @@ def host_side(art: Artifact) -> HostSide:
     )
 
 
-def fanout(art: Artifact, src: str) -> np.ndarray:
-    """Synaptic operations per spike of each neuron/channel of ``src`` (nonzero outgoing weights)."""
-    size = (
-        art.manifest["inputs"][src]["size"]
-        if src in art.manifest["inputs"]
-        else art.manifest["populations"][src]["size"]
-    )
-    f = np.zeros(size, dtype=np.int64)
-    for c in art.connection_names():
-        if art.string(f"connections/{c}/src") == src:
-            f += np.count_nonzero(art.array(f"connections/{c}/weight"), axis=0)
-    return f
+def event_counter(art: Artifact, to_backend=None) -> EventCounter:
+    """The event counter (DESIGN §4, ``nirc.energy.events``) of an artifact's network: its
+    connectivity, and the mesh hops of its partition when it was partitioned."""
+    m = art.manifest
+    synapses = [Synapses.of(c.src, c.dst, c.weight, c.bias) for c in art.connections()]
+    cores = {
+        p: art.arrays[population_key(p, "core")]
+        for p in art.population_names()
+        if population_key(p, "core") in art.arrays
+    }
+    hops = None
+    info = m.get("cores") or {}
+    if cores and info:
+        n_cores = int(max(int(np.max(ids, initial=-1)) for ids in cores.values())) + 1
+        pos = info.get("positions")
+        positions = np.asarray(pos, dtype=np.int64).reshape(-1, 2) if pos else mesh_positions(max(n_cores, 1))
+        hops = hops_per_spike(synapses, cores, positions)
+    sizes = {n: int(i["size"]) for n, i in m["inputs"].items()}
+    pops = {p: int(i["size"]) for p, i in m["populations"].items()}
+    return EventCounter(sizes, pops, synapses, hops, to_backend)
 
 
-def hop_costs(art: Artifact, src: str) -> tuple[np.ndarray, np.ndarray]:
-    """Mesh hops (east-west, north-south) per spike of each neuron of population ``src``: one
-    message to every distinct other core holding one of its targets."""
-    n = art.manifest["populations"][src]["size"]
-    ew, ns = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
-    cores = art.manifest.get("cores")
-    core_key = f"populations/{src}/core"
-    if not cores or core_key not in art.arrays:
-        return ew, ns
-    pos = np.asarray(cores["positions"], dtype=np.int64)
-    src_core = art.arrays[core_key]
-    for c in art.connection_names():
-        if art.string(f"connections/{c}/src") != src:
-            continue
-        dst = art.string(f"connections/{c}/dst")
-        dst_core = art.arrays.get(f"populations/{dst}/core")
-        if dst_core is None:
-            continue
-        nz = art.array(f"connections/{c}/weight") != 0
-        for j in range(n):
-            t = np.unique(dst_core[nz[:, j]])
-            t = t[t != src_core[j]]
-            ew[j] += np.abs(pos[t, 0] - pos[src_core[j], 0]).sum()
-            ns[j] += np.abs(pos[t, 1] - pos[src_core[j], 1]).sum()
-    return ew, ns
+def reset_per_sample(art: Artifact) -> bool:
+    """The artifact's recorded choice: zero the neuron state at every control sample (True) or let
+    it carry over from sample to sample (False, the default; DESIGN §2 "Features"). The encoder
+    keeps its memory either way (delta still sees the previous sample); every target honours it."""
+    return bool((art.manifest.get("host") or {}).get("reset_per_sample", False))
 
 
 def check_raster(raster: np.ndarray, width: int, kind: str, where: str) -> np.ndarray:
@@ -134,9 +123,26 @@ class ControlSampleMixin:
     """``step`` and ``run_dataset`` of the executor interface, written once.
 
     The executor provides ``art``, ``host`` (a :class:`HostSide` or None), ``counters``,
-    ``reset()`` and ``counts_for(x_raw) -> [N, n]`` (the spiking part); it may override
-    ``readout`` and ``macs_per_sample`` (fixed point runs the int8 program).
+    ``reset()``, ``reset_state()`` (the neuron state only), ``reset_per_sample`` (see
+    :func:`reset_per_sample`) and ``window_counts(raster) -> [N, n]`` (the spiking part over the
+    encoded raster of N samples); it may override ``readout`` and ``macs_per_sample`` (fixed
+    point runs the int8 program).
     """
+
+    def counts_for(self, x_raw: np.ndarray) -> np.ndarray:
+        """Spike counts [N, n] of the window for N consecutive raw samples. The state carries over
+        from sample to sample, or restarts at each one where the artifact says ``reset_per_sample``
+        (the encoder keeps its memory either way)."""
+        h = self._need_host()
+        raster = h.encode(x_raw)
+        if not self.reset_per_sample:
+            return self.window_counts(raster)
+        rows = []
+        for k in range(len(raster) // h.steps):
+            self.reset_state()
+            rows.append(self.window_counts(raster[k * h.steps : (k + 1) * h.steps]))
+        n = int(self.art.manifest["populations"][h.window]["size"])
+        return np.concatenate(rows) if rows else np.zeros((0, n))
 
     def _need_host(self) -> HostSide:
         if self.host is None:

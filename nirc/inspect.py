@@ -9,6 +9,7 @@ import numpy as np
 
 from nirc.artifact import Artifact
 from nirc.energy import load_profile
+from nirc.energy.events import fan_out
 
 
 def estimated_energy_per_step(art: Artifact) -> dict[str, float] | None:
@@ -22,12 +23,10 @@ def estimated_energy_per_step(art: Artifact) -> dict[str, float] | None:
     steps = cal["steps"]
     neurons = sum(int(p["size"]) for p in art.manifest["populations"].values())
     spikes = sum(p["spikes"] for p in cal["populations"].values()) / steps * T
-    fan = {}
-    for c in art.connection_names():
-        src = art.string(f"connections/{c}/src")
-        fan[src] = fan.get(src, 0) + np.count_nonzero(art.array(f"connections/{c}/weight")) / max(
-            1, art.array(f"connections/{c}/weight").shape[1]
-        )
+    fan: dict[str, float] = {}  # mean fan-out per source
+    for c in art.connections():
+        mean = float(np.mean(fan_out(c.weight))) if c.weight.shape[1] else 0.0
+        fan[c.src] = fan.get(c.src, 0.0) + mean
     synops = sum(spikes * fan.get(p, 0) / max(1, len(cal["populations"])) for p in cal["populations"])
     hops = rep.get("place", {}).get("hops_per_step", 0.0) * T
     host = art.manifest.get("host") or {}
@@ -49,17 +48,15 @@ def inspect_dict(art: Artifact) -> dict[str, Any]:
     chip = m.get("chip") or {}
     core_rows = []
     for name in art.population_names():
-        key = f"populations/{name}/core"
-        if key in art.arrays:
-            ids, counts = np.unique(art.arrays[key], return_counts=True)
+        core = art.population_array_or_none(name, "core")
+        if core is not None:
+            ids, counts = np.unique(core, return_counts=True)
             for c, k in zip(ids.tolist(), counts.tolist(), strict=True):
                 pos = cores.get("positions", [[0, 0]])[c] if cores.get("positions") else [0, 0]
                 syn = 0
-                for cn in art.connection_names():
-                    if art.string(f"connections/{cn}/dst") == name:
-                        syn += int(
-                            np.count_nonzero(art.array(f"connections/{cn}/weight")[art.arrays[key] == c])
-                        )
+                for conn in art.connections():
+                    if conn.dst == name:
+                        syn += int(np.count_nonzero(conn.weight[core == c]))
                 row = {"core": c, "population": name, "neurons": k, "mesh_xy": pos, "synapses": syn}
                 if chip:
                     row["neuron_utilization"] = k / chip["max_neurons_per_core"]
@@ -78,7 +75,7 @@ def inspect_dict(art: Artifact) -> dict[str, Any]:
         "inputs": m["inputs"],
         "populations": m["populations"],
         "connections": {
-            c: {**v, "nonzero": int(np.count_nonzero(art.array(f"connections/{c}/weight")))}
+            c: {**v, "nonzero": int(np.count_nonzero(art.connection(c).weight))}
             for c, v in m["connections"].items()
         },
         "cores": {"count": cores.get("count"), "mesh": cores.get("mesh"), "map": core_rows},

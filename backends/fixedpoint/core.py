@@ -40,6 +40,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from nirc.energy import Counters
+from nirc.energy.events import EventCounter, Synapses, fan_out, hops_per_spike, mesh_positions
 from nirc.errors import NircError
 from nirc.loihi1 import (
     ACT_SHIFT,
@@ -198,9 +199,7 @@ class IntConnection:
 
     def fan_out(self) -> np.ndarray:
         """Nonzero weights per source (column): the synaptic operations one spike of it causes."""
-        if sp.issparse(self.weight):
-            return np.bincount(self.weight.indices, minlength=self.weight.shape[1]).astype(np.int64)
-        return np.count_nonzero(self.weight, axis=0).astype(np.int64)
+        return fan_out(self.weight)
 
     def fan_in(self) -> np.ndarray:
         """Nonzero weights per destination (row)."""
@@ -289,17 +288,19 @@ def dendrite_accumulate(
 @dataclass
 class PopState:
     """State of one population between steps; ``pending`` is a[t+1], the accumulated synaptic input
-    (after the exponent shifts) that arrives at the next step."""
+    (after the exponent shifts) that arrives at the next step, and ``incoming`` (bool) whether a
+    synaptic event arrives at the next step (the active-update rule of ``nirc.energy.events``)."""
 
     u: np.ndarray
     v: np.ndarray
     refr: np.ndarray  # remaining refractory steps
     pending: np.ndarray
+    incoming: np.ndarray | None = None  # None: nothing in flight
 
     @classmethod
     def zeros(cls, n: int) -> PopState:
         z = np.zeros(n, dtype=np.int64)
-        return cls(z.copy(), z.copy(), z.copy(), z.copy())
+        return cls(z.copy(), z.copy(), z.copy(), z.copy(), np.zeros(n, dtype=bool))
 
 
 def cuba_int_step(
@@ -333,8 +334,9 @@ def network_step(
     Each population integrates ``a[t] = state[P].pending`` (sent at t−1); then every connection
     accumulates this step's source spikes (or the input rows ``inputs[name]`` presented now) into
     the destination's new ``pending``. Returns the new state, the spikes per population and the
-    step's counters (synops are counted when a spike is sent, its fan-out = nonzero weights in its
-    column; neuron updates are active when a[t] ≠ 0 or the neuron spiked).
+    step's counters (the rule of ``nirc.energy.events``: synops are counted when an event is sent,
+    every always-on bias channel every step; an update is active when an event arrives or the
+    neuron spikes).
     """
     ev = Counters(steps=1)
     new: dict[str, PopState] = {}
@@ -342,12 +344,13 @@ def network_step(
     for name, pop in net.populations.items():
         st = state[name]
         u, v, s, refr, wraps, clips = cuba_int_step(st.u, st.v, st.refr, st.pending, pop)
-        new[name] = PopState(u, v, refr, np.zeros(pop.size, dtype=np.int64))
+        new[name] = PopState(u, v, refr, np.zeros(pop.size, dtype=np.int64), np.zeros(pop.size, dtype=bool))
         spikes[name] = s
         ev.wraps += wraps
         ev.clips += clips
         ev.spikes += int(s.sum())
-        active = int(np.count_nonzero((st.pending != 0) | s))
+        got = np.zeros(pop.size, dtype=bool) if st.incoming is None else st.incoming
+        active = int(np.count_nonzero(got | s))
         ev.updates_active += active
         ev.updates_inactive += pop.size - active
     for name in net.inputs:
@@ -355,22 +358,18 @@ def network_step(
     for c in net.connections.values():
         src = np.asarray(inputs[c.src]) if c.src in net.inputs else spikes[c.src]
         new[c.dst].pending += dendrite_accumulate(c.weight, c.exp, src, c.bias)
-        ev.synops += int(c.fan_out() @ (np.asarray(src) != 0))
+        sent = (np.asarray(src) != 0).astype(np.int64)
+        ev.synops += int(c.fan_out() @ sent)
+        new[c.dst].incoming |= np.asarray((c.weight != 0) @ sent).ravel() > 0
         if c.bias is not None:
             ev.synops += int(np.count_nonzero(c.bias))
+            new[c.dst].incoming |= c.bias != 0
     return new, spikes, ev
 
 
 # ---------------------------------------------------------------------------------------------
 # Fast simulator
 # ---------------------------------------------------------------------------------------------
-
-
-def default_core_positions(n_cores: int) -> np.ndarray:
-    """Row-major placement of core ids on the smallest square-ish mesh: [n_cores, 2] (x, y)."""
-    width = max(1, int(np.ceil(np.sqrt(n_cores))))
-    ids = np.arange(n_cores)
-    return np.stack([ids % width, ids // width], axis=1).astype(np.int64)
 
 
 class _Recurrent:
@@ -526,20 +525,9 @@ class FixedPointCore:
 
     # ----- counting and partition ---------------------------------------------------------------
     def _setup_counting(self, cores, core_positions) -> None:
+        """The core map and the event counter of ``nirc.energy.events`` (hops from the map)."""
         net = self.net
         n = net.n_neurons
-        # synaptic fan-out per source neuron / input channel (all connections from that source)
-        self._fan_out: dict[str, np.ndarray] = {}
-        self._bias_synops_per_step = 0
-        self._nonzero: dict[str, sp.csr_matrix] = {}  # 0/1 pattern of each connection's weights
-        for c in net.connections.values():
-            w = c.weight if sp.issparse(c.weight) else sp.csr_matrix(c.weight)
-            ones = np.ones_like(w.data, dtype=np.float64)
-            self._nonzero[c.name] = sp.csr_matrix((ones, w.indices, w.indptr), shape=w.shape)
-            f = c.fan_out()
-            self._fan_out[c.src] = self._fan_out.get(c.src, 0) + f
-            if c.bias is not None:
-                self._bias_synops_per_step += int(np.count_nonzero(c.bias))
         cores = dict(cores or {})
         core_of = np.zeros(n, dtype=np.int64)
         for p in net.populations:
@@ -564,7 +552,7 @@ class FixedPointCore:
             raise NircError("core ids must be ≥ 0")
         n_cores = int(max(ids.max(initial=-1) for ids in all_ids)) + 1
         if core_positions is None:
-            pos = default_core_positions(max(n_cores, 1))
+            pos = mesh_positions(max(n_cores, 1))
         else:
             pos = np.asarray(core_positions, dtype=np.int64).reshape(-1, 2)
             if pos.shape[0] < n_cores:
@@ -572,33 +560,14 @@ class FixedPointCore:
         self.core_of = core_of
         self.n_cores = max(n_cores, 1)
         self.core_positions = pos
-        # hops per spike of each source: over distinct destination cores ≠ own core, |Δx| and |Δy|
-        self._hops: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-        src_cores = {p: core_of[net.slice(p)] for p in net.populations} | input_cores
-        for src, own in src_cores.items():
-            reach = None  # [n_cores, n_src] bool: source j has a synapse on core k
-            for c in net.connections.values():
-                if c.src != src:
-                    continue
-                nz = self._nonzero[c.name]
-                dst_core = core_of[net.slice(c.dst)]
-                onehot = sp.csr_matrix(
-                    (np.ones(dst_core.size), (dst_core, np.arange(dst_core.size))),
-                    shape=(self.n_cores, dst_core.size),
-                )
-                r = (onehot @ nz) != 0
-                reach = r if reach is None else (reach + r) != 0
-            if reach is None:
-                continue
-            reach = sp.coo_matrix(reach)
-            dx = np.abs(pos[reach.row, 0] - pos[own[reach.col], 0])
-            dy = np.abs(pos[reach.row, 1] - pos[own[reach.col], 1])
-            m = own.size
-            self._hops[src] = (
-                np.bincount(reach.col, weights=dx, minlength=m).astype(np.int64),
-                np.bincount(reach.col, weights=dy, minlength=m).astype(np.int64),
-            )
-        # synops per destination neuron, for per-core totals: incoming nonzero pattern per connection
+        synapses = [Synapses.of(c.src, c.dst, c.weight, c.bias) for c in net.connections.values()]
+        placed = {p: core_of[net.slice(p)] for p in net.populations} | input_cores
+        self.events = EventCounter(
+            net.inputs,
+            {p: q.size for p, q in net.populations.items()},
+            synapses,
+            hops_per_spike(synapses, placed, pos),
+        )
         self._per_neuron = {k: np.zeros(n, dtype=np.int64) for k in ("spikes", "synops_in", "active")}
 
     def reset(self) -> None:
@@ -607,6 +576,11 @@ class FixedPointCore:
         self._x = np.zeros((2, n))  # rows: u, v
         self._refr = np.zeros(n)
         self._pending = np.zeros(n)  # ×64 units: a[t+1] << 6
+        # every source's row of the last step and the steps since reset, for the event counter
+        self._last = {k: np.zeros(m, dtype=bool) for k, m in self.net.inputs.items()} | {
+            p: np.zeros(q.size, dtype=bool) for p, q in self.net.populations.items()
+        }
+        self._t = 0
 
     def reset_counters(self) -> None:
         self.counters = Counters()
@@ -734,36 +708,20 @@ class FixedPointCore:
 
         wraps, clips = self._loop(A, steps, spikes, uv)
 
-        # counters, vectorized over the chunk
-        fired = np.count_nonzero(spikes, axis=0)
-        active = np.count_nonzero((A[:steps] != 0) | spikes, axis=0)
-        pn = self._per_neuron
-        pn["spikes"] += fired
-        pn["active"] += active
-        c.steps += steps
-        c.spikes += int(fired.sum())
-        c.updates_active += int(active.sum())
-        c.updates_inactive += steps * n - int(active.sum())
+        # counters (nirc.energy.events), vectorized over the chunk
         c.wraps += wraps
         c.clips += clips
-        c.synops += self._bias_synops_per_step * steps
-        counts: dict[str, np.ndarray] = {p: fired[net.slice(p)] for p in net.populations}
+        pops = {p: spikes[:, net.slice(p)] for p in net.populations}
+        per = self.events.count(c, rasters, pops, self._last, self._t, per_neuron=True)
+        pn = self._per_neuron
+        for p in net.populations:
+            sl = net.slice(p)
+            for k in pn:
+                pn[k][sl] += per[k][p]
+            self._last[p] = pops[p][-1].copy()
         for name, r in rasters.items():
-            counts[name] = np.count_nonzero(r, axis=0)
-            c.input_spikes += int(counts[name].sum())
-        for src, cnt in counts.items():
-            if src in self._fan_out:
-                c.synops += int(cnt @ self._fan_out[src])
-            if src in self._hops:
-                ew, ns = self._hops[src]
-                c.hops_ew += int(cnt @ ew)
-                c.hops_ns += int(cnt @ ns)
-        for conn in net.connections.values():
-            nz = self._nonzero[conn.name]
-            incoming = nz @ counts[conn.src].astype(np.float64)
-            pn["synops_in"][net.slice(conn.dst)] += np.rint(incoming).astype(np.int64)
-            if conn.bias is not None:
-                pn["synops_in"][net.slice(conn.dst)] += (conn.bias != 0) * steps
+            self._last[name] = r[-1] != 0
+        self._t += steps
         self._pending = A[steps].copy()
 
     def _loop(self, A: np.ndarray, steps: int, spikes: np.ndarray, uv: np.ndarray | None) -> tuple[int, int]:

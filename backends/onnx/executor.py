@@ -6,9 +6,8 @@ between calls, as the explicit state tensors of the program. Rasters whose lengt
 multiple of T finish with ``model_step.onnx`` (one step per call), so ``run_raster`` accepts
 any length, like every executor.
 
-Event counts (DESIGN §4) are computed on the host from the spikes the program returns, with the
-counting rules of the numpy reference: a neuron update is active when a spike arrived over a
-nonzero synapse, a connection bias arrived, or the neuron spiked.
+Event counts (DESIGN §4) are computed on the host from the spikes the program returns, by the
+one counter of every target (``nirc.energy.events``).
 """
 
 from __future__ import annotations
@@ -20,7 +19,7 @@ import numpy as np
 from nirc.artifact import Artifact
 from nirc.energy import Counters
 from nirc.errors import NircError
-from nirc.hostprog import HostSide, check_raster, fanout, hop_costs, host_side
+from nirc.hostprog import HostSide, check_raster, event_counter, host_side, reset_per_sample
 from nirc.onnx_export import FLOAT_TARGETS, SAMPLE_MODEL, STEP_MODEL, attach_onnx, initial_state
 
 _OPT_LEVELS = ("disable", "basic", "extended", "all")
@@ -72,20 +71,8 @@ class OnnxExecutor:
         self._sample_in = {i.name for i in self._sample.get_inputs()}
         self._sample_out = [o.name for o in self._sample.get_outputs()]
         self._step_out = [o.name for o in self._step1.get_outputs()]
-        self._fanout = {s: fanout(art, s) for s in [*self.inputs, *self.populations]}
-        self._hops = {p: hop_costs(art, p) for p in self.populations}
-        # per connection: (src, dst, nonzero-synapse mask [dst, src] as float, bias-nonzero mask or None)
-        self._conns = []
-        for c in art.connection_names():
-            b = art.arrays.get(f"connections/{c}/bias")
-            self._conns.append(
-                (
-                    art.string(f"connections/{c}/src"),
-                    art.string(f"connections/{c}/dst"),
-                    (art.array(f"connections/{c}/weight") != 0).astype(np.float64),
-                    None if b is None else np.asarray(b) != 0,
-                )
-            )
+        self.events = event_counter(art)
+        self.reset_per_sample = reset_per_sample(art)
         self.counters = Counters()
         self.reset()
 
@@ -99,6 +86,11 @@ class OnnxExecutor:
 
     def reset_counters(self) -> None:
         self.counters = Counters()
+
+    def reset_state(self) -> None:
+        """Zero the neuron state only (the encoder keeps its memory): a per-sample reset."""
+        self.state = initial_state(self.art)
+        self.t = 0
 
     # -- program calls ---------------------------------------------------------------------------
     def _call(
@@ -145,31 +137,9 @@ class OnnxExecutor:
         t0: int,
     ) -> None:
         """Event counts of one run (DESIGN §4), from its input rows, its spikes and the state before it."""
-        c = self.counters
-        steps = len(next(iter(rasters.values())))
-        c.steps += steps
-        for n, r in rasters.items():
-            per = np.asarray(r != 0, dtype=np.int64).sum(0)
-            c.input_spikes += int(per.sum())
-            c.synops += int(per @ self._fanout[n])
-        received = {p: np.zeros((steps, n), dtype=bool) for p, n in self.populations.items()}
-        seq = {**{n: (r != 0) for n, r in rasters.items()}, **spikes}
-        for src, dst, mask, bias_nz in self._conns:
-            # what each connection delivered at step t: its source's row of step t−1
-            prev = np.vstack([np.asarray(last.get(src, np.zeros(mask.shape[1])) != 0)[None], seq[src][:-1]])
-            received[dst] |= (prev.astype(np.float64) @ mask.T) > 0
-            if bias_nz is not None:
-                received[dst] |= ((t0 + np.arange(steps)) >= 1)[:, None] & bias_nz[None]
-        for p, size in self.populations.items():
-            per = spikes[p].sum(0).astype(np.int64)
-            c.spikes += int(per.sum())
-            c.synops += int(per @ self._fanout[p])
-            ew, ns = self._hops[p]
-            c.hops_ew += int(per @ ew)
-            c.hops_ns += int(per @ ns)
-            active = int((received[p] | spikes[p]).sum())
-            c.updates_active += active
-            c.updates_inactive += steps * size - active
+        sizes = {**self.inputs, **self.populations}
+        last = {k: last.get(k, np.zeros(n)) for k, n in sizes.items()}
+        self.events.count(self.counters, rasters, spikes, last, t0)
 
     def _last(self) -> dict[str, np.ndarray]:
         return {k[5:]: v.copy() for k, v in self.state.items() if k.startswith("last/")}
@@ -210,19 +180,26 @@ class OnnxExecutor:
             raise NircError(f"previous torque has shape {prev_tau.shape}, expected ({len(x_raw)}, {h.dof})")
         raster = h.encode(x_raw)
         name = next(iter(self.inputs))
-        last, t0 = self._last(), self.t
         T = self.steps
         tau = np.zeros((len(x_raw), h.dof))
         counts = np.zeros((len(x_raw), self.populations[h.window]))
-        spikes: dict[str, list[np.ndarray]] = {p: [] for p in self.populations}
-        for k in range(len(x_raw)):
-            res = self._call(self._sample, self._sample_out, {name: raster[k * T : (k + 1) * T]}, prev_tau[k])
-            tau[k], counts[k] = res["torque"], res["counts"]
-            for p in self.populations:
-                spikes[p].append(res[f"spikes/{p}"])
-        self.t += len(raster)
-        if len(x_raw):
-            self._count({name: raster}, {p: np.concatenate(s) for p, s in spikes.items()}, last, t0)
+        # one counted run: the whole call, or each sample where the state restarts per sample
+        runs = [(k, k + 1) for k in range(len(x_raw))] if self.reset_per_sample else [(0, len(x_raw))]
+        for a, b in runs if len(x_raw) else []:
+            if self.reset_per_sample:
+                self.reset_state()
+            last, t0 = self._last(), self.t
+            spikes: dict[str, list[np.ndarray]] = {p: [] for p in self.populations}
+            for k in range(a, b):
+                rows = {name: raster[k * T : (k + 1) * T]}
+                res = self._call(self._sample, self._sample_out, rows, prev_tau[k])
+                tau[k], counts[k] = res["torque"], res["counts"]
+                for p in self.populations:
+                    spikes[p].append(res[f"spikes/{p}"])
+            self.t += (b - a) * T
+            self._count(
+                {name: raster[a * T : b * T]}, {p: np.concatenate(s) for p, s in spikes.items()}, last, t0
+            )
         if readout:
             self.counters.samples += len(x_raw)
             self.counters.host_macs += h.macs_per_sample * len(x_raw)

@@ -1,9 +1,9 @@
 """torch target: the float network of DESIGN §2 on torch tensors, batched over independent streams.
 
-Same equations as the numpy reference (``nirc.neuron.cuba_lif_step`` on tensors, the one-step
-delay and connection-bias rules of ``nirc.floatsim``), the host side of ``nirc.hostprog``
-(encoder, window, readout in float64 numpy), and the same event counts (DESIGN §4). What it
-adds:
+The same code as the numpy reference: ``nirc.floatsim.input_drive`` and
+``nirc.floatsim.network_step`` (hence ``nirc.neuron.cuba_lif_step``) on tensors, the host side of
+``nirc.hostprog`` (encoder, window, readout in float64 numpy), and the event counts of
+``nirc.energy.events`` (DESIGN §4). What it adds:
 
 * float32 by default (``load(art, dtype="float64")`` for the reference precision);
 * the GPU when one is present (``device="cuda"`` if ``torch.cuda.is_available()``, else cpu);
@@ -28,30 +28,25 @@ from nirc.artifact import Artifact
 from nirc.encoding import Encoder, delta_counts, evenly_spread
 from nirc.energy import Counters
 from nirc.errors import NircError
-from nirc.hostprog import ControlSampleMixin, HostSide, check_raster, fanout, hop_costs, host_side
-from nirc.neuron import LIFParams, cuba_lif_step
+from nirc.floatsim import FloatPopulation, Projection, as_float, input_drive, network_step
+from nirc.hostprog import (
+    ControlSampleMixin,
+    HostSide,
+    check_raster,
+    event_counter,
+    host_side,
+    reset_per_sample,
+)
+from nirc.neuron import LIFParams
 
 FLOAT_TARGETS = ("numpy", "torch", "onnx")  # float artifacts: the same parameters whichever float target
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 MEMORY_FRACTION = 0.7  # share of the free memory one call may plan to use (the rest: allocator slack, others)
 
 
-@dataclass
-class _Pop:
-    name: str
-    size: int
-    params: LIFParams  # tensors on the device
-
-
-@dataclass
-class _Conn:
-    name: str
-    src: str
-    dst: str
-    wt: torch.Tensor  # weight transposed, [src, dst]: rows of spikes @ wt
-    mask_t: torch.Tensor | None  # (weight != 0) transposed, for counting active updates
-    bias: torch.Tensor | None  # [dst]
-    bias_nz: torch.Tensor | None  # bias != 0, bool [dst]
+def _projection(wt: torch.Tensor):
+    """``rows @ Wᵀ`` with the transposed weight on the device."""
+    return lambda x: x @ wt
 
 
 @dataclass
@@ -155,8 +150,9 @@ class TorchExecutor(ControlSampleMixin):
         self.conns = [self._conn(c) for c in art.connection_names()]
         self.recurrent = [c for c in self.conns if c.src not in self.inputs]
         self.host: HostSide | None = host_side(art) if m.get("host") else None
-        self._fanout = {s: fanout(art, s) for s in [*self.inputs, *art.population_names()]}
-        self._hops = {p: hop_costs(art, p) for p in art.population_names()}
+        self.reset_per_sample = reset_per_sample(art)
+        # 0/1 patterns are exact in float32 sums up to 2^24 presynaptic sources
+        self.events = event_counter(art, to_backend=self._t) if self.count_events else None
         self.counters = Counters()
         self.reset()
 
@@ -167,31 +163,15 @@ class TorchExecutor(ControlSampleMixin):
             a = a.copy()
         return torch.as_tensor(a, dtype=dtype or self.dtype, device=self.device)
 
-    def _pop(self, name: str, info: dict) -> _Pop:
-        b = f"populations/{name}"
-        params = LIFParams(
-            self._t(self.art.array(f"{b}/delta_i")),
-            self._t(self.art.array(f"{b}/delta_v")),
-            self._t(self.art.array(f"{b}/v_th")),
-            self._t(self.art.array(f"{b}/bias")),
-            int(info["refractory"]),
-        )
-        return _Pop(name, int(info["size"]), params)
+    def _pop(self, name: str, info: dict) -> FloatPopulation:
+        q = ("delta_i", "delta_v", "v_th", "bias")
+        params = LIFParams(*(self._t(self.art.population_array(name, k)) for k in q), int(info["refractory"]))
+        return FloatPopulation(name, int(info["size"]), params)
 
-    def _conn(self, c: str) -> _Conn:
-        w = self.art.array(f"connections/{c}/weight")
-        b = self.art.arrays.get(f"connections/{c}/bias")
-        # (w != 0) is 0/1: exact in float32 sums up to 2^24 presynaptic sources
-        mask = self._t((w != 0).T.astype(np.float64)) if self.count_events else None
-        return _Conn(
-            c,
-            self.art.string(f"connections/{c}/src"),
-            self.art.string(f"connections/{c}/dst"),
-            self._t(np.ascontiguousarray(w.T)),
-            mask,
-            None if b is None else self._t(b),
-            None if b is None else self._t(np.asarray(b) != 0, torch.bool),
-        )
+    def _conn(self, name: str) -> Projection:
+        c = self.art.connection(name)
+        wt = self._t(np.ascontiguousarray(c.weight.T))
+        return Projection(name, c.src, c.dst, _projection(wt), None if c.bias is None else self._t(c.bias))
 
     def _initial_state(self, batch: int) -> _State:
         z = {p.name: torch.zeros(batch, p.size, dtype=self.dtype, device=self.device) for p in self.pops}
@@ -269,85 +249,31 @@ class TorchExecutor(ControlSampleMixin):
 
     # -- the network -----------------------------------------------------------------------------
     def _run(self, st: _State, x: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """Advance ``st`` over the rows of every input ([B, steps, C] tensors); spikes bool [B, steps, n].
-
-        Mirrors ``nirc.floatsim.FloatNetwork.run`` operation by operation (order of additions
-        included), so float64 reproduces the numpy reference up to the summation order inside
-        matrix products."""
+        """Advance ``st`` over the rows of every input ([B, steps, C] tensors) with
+        ``nirc.floatsim.network_step``; spikes bool [B, steps, n]."""
         B, steps = st.batch, next(iter(x.values())).shape[1]
         out = {p.name: torch.zeros(B, steps, p.size, dtype=torch.bool, device=self.device) for p in self.pops}
         if steps == 0:  # nothing runs, nothing is counted (as the numpy reference)
             return out
-        last_before = dict(st.last) if self.count_events else {}
-        t0 = st.t
-        # input-driven currents for all steps at once: row t holds W·x[t−1] (one-step delay)
-        drive = {
-            p.name: torch.zeros(B, steps, p.size, dtype=self.dtype, device=self.device) for p in self.pops
-        }
-        tsteps = torch.arange(t0, t0 + steps, device=self.device)
-        prev_in = {n: torch.cat([st.last[n][:, None], r[:, :-1]], dim=1) for n, r in x.items()}
-        for c in self.conns:
-            if c.src in self.inputs:
-                drive[c.dst] += prev_in[c.src] @ c.wt
-            if c.bias is not None:
-                drive[c.dst] += (tsteps >= 1)[None, :, None] * c.bias[None, None]
+        last_before, t0 = dict(st.last), st.t
+        drive = input_drive(self.conns, x, st.last, t0)
         prev = {p.name: st.last[p.name] for p in self.pops}
+        i, v, refr = st.i, st.v, st.refr
         for t in range(steps):
-            new = {}
+            i, v, refr, s = network_step(
+                self.pops, self.recurrent, i, v, refr, prev, {k: d[:, t] for k, d in drive.items()}
+            )
             for p in self.pops:
-                a = drive[p.name][:, t]
-                for c in self.recurrent:
-                    if c.dst == p.name:
-                        a = a + prev[c.src] @ c.wt
-                i, v, s, r = cuba_lif_step(st.i[p.name], st.v[p.name], st.refr[p.name], a, p.params)
-                st.i[p.name], st.v[p.name], st.refr[p.name] = i, v, r
-                new[p.name] = s.to(self.dtype)
-                out[p.name][:, t] = s
-            prev = new
+                out[p.name][:, t] = s[p.name]
+            prev = {k: as_float(b, i[k]) for k, b in s.items()}
+        st.i, st.v, st.refr = dict(i), dict(v), dict(refr)
         for n, r in x.items():
             st.last[n] = r[:, -1]
         st.last.update(prev)
         st.t += steps
-        if self.count_events:
-            self._count(x, out, last_before, t0, B)
+        if self.events is not None:
+            self.events.count(self.counters, x, out, last_before, t0)
         return out
-
-    def _count(
-        self,
-        x: dict[str, torch.Tensor],
-        out: dict[str, torch.Tensor],
-        last: dict[str, torch.Tensor],
-        t0: int,
-        B: int,
-    ) -> None:
-        """Event counts (DESIGN §4) with the numpy reference's rules, summed over the B streams."""
-        c = self.counters
-        steps = next(iter(x.values())).shape[1]
-        c.steps += B * steps
-        for n, r in x.items():
-            per = (r != 0).sum((0, 1)).cpu().numpy().astype(np.int64)
-            c.input_spikes += int(per.sum())
-            c.synops += int(per @ self._fanout[n])
-        seq = {**{n: (r != 0) for n, r in x.items()}, **out}
-        received = {
-            p.name: torch.zeros(B, steps, p.size, dtype=torch.bool, device=self.device) for p in self.pops
-        }
-        tsteps = torch.arange(t0, t0 + steps, device=self.device)
-        for k in self.conns:
-            prev = torch.cat([(last[k.src] != 0)[:, None], seq[k.src][:, :-1]], dim=1).to(self.dtype)
-            received[k.dst] |= (prev @ k.mask_t) > 0
-            if k.bias_nz is not None:
-                received[k.dst] |= (tsteps >= 1)[None, :, None] & k.bias_nz[None, None]
-        for p in self.pops:
-            per = out[p.name].sum((0, 1)).cpu().numpy().astype(np.int64)
-            c.spikes += int(per.sum())
-            c.synops += int(per @ self._fanout[p.name])
-            ew, ns = self._hops[p.name]
-            c.hops_ew += int(per @ ew)
-            c.hops_ns += int(per @ ns)
-            active = int((received[p.name] | out[p.name]).sum().item())
-            c.updates_active += active
-            c.updates_inactive += B * steps * p.size - active
 
     # -- inputs ----------------------------------------------------------------------------------
     def _single_input(self) -> tuple[str, int, str]:
@@ -388,11 +314,15 @@ class TorchExecutor(ControlSampleMixin):
             out = self._run(self.state, {name: self._t(r)[None]})
         return {f"spikes/{p}": s[0].cpu().numpy() for p, s in out.items()}
 
-    def counts_for(self, x_raw: np.ndarray) -> np.ndarray:
-        """Spike counts [N, n] for N consecutive samples of the single stream (state carries over)."""
+    def window_counts(self, raster: np.ndarray) -> np.ndarray:
+        """Spike counts [N, n] of the window over the encoded raster of N samples (single stream)."""
         h = self._need_host()
-        spikes = self.run_raster(h.encode(x_raw))[f"spikes/{h.window}"]
+        spikes = self.run_raster(raster)[f"spikes/{h.window}"]
         return spikes.reshape(-1, h.steps, spikes.shape[1]).sum(1)
+
+    def reset_state(self) -> None:
+        """Zero the single stream's neuron state (its encoder keeps its memory)."""
+        self.state = self._initial_state(1)
 
     # -- batched calls -----------------------------------------------------------------------------
     def run_batch(self, rasters, to_numpy: bool = True) -> dict:
@@ -423,10 +353,17 @@ class TorchExecutor(ControlSampleMixin):
         st = self._batch_state(B)
         if self._batch_encoder is None or self._batch_encoder.batch != B:
             self._batch_encoder = _BatchEncoder(h.encoder, B)
-        raster = self._batch_encoder.encode((x - h.x_mean) / h.x_std)
+        raster = self._t(self._batch_encoder.encode((x - h.x_mean) / h.x_std))
         name = self._single_input()[0]
         with torch.inference_mode():
-            spikes = self._run(st, {name: self._t(raster)})[h.window]
+            if self.reset_per_sample:  # every stream restarts at every sample (encoders keep memory)
+                spikes = []
+                for k in range(N):
+                    st = self.batch_state = self._initial_state(B)
+                    spikes.append(self._run(st, {name: raster[:, k * h.steps : (k + 1) * h.steps]})[h.window])
+                spikes = torch.cat(spikes, dim=1)
+            else:
+                spikes = self._run(st, {name: raster})[h.window]
             counts = spikes.reshape(B, N, h.steps, -1).sum(2)
         return counts.cpu().numpy().astype(np.float64)
 

@@ -12,11 +12,10 @@ adjacent); hops are Manhattan distances, east-west and north-south counted apart
 
 from __future__ import annotations
 
-import math
-
 import networkx as nx
 import numpy as np
 
+from nirc.energy.events import Synapses, hops_per_spike, mesh_positions
 from nirc.ir import Graph
 from nirc.passes.base import CompileContext
 
@@ -126,32 +125,16 @@ def max_output_axons(core: np.ndarray, weights: list[np.ndarray]) -> int:
     return int(sum(output_axons_per_core(core, core, w) for w in weights).max(initial=0))
 
 
-def mesh_positions(count: int) -> np.ndarray:
-    width = max(1, math.ceil(math.sqrt(count)))
-    return np.array([[c % width, c // width] for c in range(count)], dtype=np.int64)
-
-
-def hop_matrix(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """East-west and north-south hop counts between every pair of cores."""
-    return (np.abs(pos[:, None, 0] - pos[None, :, 0]), np.abs(pos[:, None, 1] - pos[None, :, 1]))
-
-
 def spike_hops(g: Graph, src: str, spike_counts: np.ndarray, pos: np.ndarray) -> tuple[int, int]:
-    """Hops for ``spike_counts`` spikes of population ``src``: each spike travels once to every
-    distinct other core holding one of its targets."""
-    ew, ns = hop_matrix(pos)
-    tot_ew = tot_ns = 0
-    p = g.populations[src]
-    for c in g.connections.values():
-        if c.src != src:
-            continue
-        dst_core = g.populations[c.dst].core
-        for j in np.flatnonzero(spike_counts):
-            targets = np.unique(dst_core[c.weight[:, j] != 0])
-            targets = targets[targets != p.core[j]]
-            tot_ew += int(spike_counts[j] * ew[p.core[j], targets].sum())
-            tot_ns += int(spike_counts[j] * ns[p.core[j], targets].sum())
-    return tot_ew, tot_ns
+    """Hops for ``spike_counts`` spikes of population ``src`` (the rule of ``nirc.energy.events``:
+    each spike travels once to every distinct other core holding one of its targets)."""
+    synapses = [Synapses.of(c.src, c.dst, c.weight) for c in g.connections.values() if c.src == src]
+    cores = {p.name: p.core for p in g.populations.values() if p.core is not None}
+    hops = hops_per_spike(synapses, cores, pos).get(src)
+    if hops is None:
+        return 0, 0
+    counts = np.asarray(spike_counts, dtype=np.int64)
+    return int(counts @ hops[0]), int(counts @ hops[1])
 
 
 class Place:

@@ -1,0 +1,268 @@
+"""The events every target counts (DESIGN §4), defined once: fan-out, mesh layout, hops, and the
+counting rule, over numpy arrays or torch tensors.
+
+The rule (it depends only on spikes and connectivity, so two targets that produce the same
+spikes count the same events)::
+
+    synaptic ops at step t   = Σ over every source that fires at t × its fan-out
+                               (fan-out = its nonzero synapses, over all its connections)
+                               sources: population spikes of step t, input channels presented at
+                               t (nonzero rows), and every always-on bias channel at every step:
+                               a connection bias is an input axon that spikes every step
+    neuron update at step t  = active if the neuron RECEIVES a synaptic event at t (a nonzero
+                               synapse whose source fired at t−1; a nonzero bias channel from
+                               t ≥ 1, t counted from the last state reset) or spikes at t;
+                               inactive otherwise
+    spikes                   = population spikes;  input_spikes = nonzero input entries
+    mesh hops per spike      = for each distinct destination core other than the source's own
+                               core, |Δx| east-west and |Δy| north-south (the spike is sent once
+                               per core, :func:`hops_per_spike`)
+
+Every backend builds one :class:`EventCounter` from its network's connectivity and calls
+:meth:`EventCounter.count` with the spikes of a run; none counts events itself.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from nirc.energy import Counters
+
+Array = Any  # numpy.ndarray or torch.Tensor
+
+# above this many entries (and below this density) the nonzero pattern is kept as CSR
+SPARSE_MIN_ENTRIES = 1 << 22
+SPARSE_MAX_DENSITY = 0.1
+
+
+def nonzero_pattern(weight: np.ndarray | sp.spmatrix) -> sp.csr_matrix:
+    """0/1 float64 CSR pattern [dst, src] of a connection's nonzero synapses."""
+    w = sp.csr_matrix(weight)
+    w.eliminate_zeros()
+    return sp.csr_matrix((np.ones_like(w.data, dtype=np.float64), w.indices, w.indptr), shape=w.shape)
+
+
+def fan_out(weight: np.ndarray | sp.spmatrix) -> np.ndarray:
+    """Nonzero synapses per source (column) of a [dst, src] weight: the synaptic operations one
+    spike of that source causes over this connection (int64 [src])."""
+    if sp.issparse(weight):
+        w = sp.csr_matrix(weight)
+        w.eliminate_zeros()
+        return np.bincount(w.indices, minlength=w.shape[1]).astype(np.int64)
+    return np.count_nonzero(np.asarray(weight), axis=0).astype(np.int64)
+
+
+def mesh_positions(count: int) -> np.ndarray:
+    """Row-major placement of core ids 0…count−1 on the smallest square-ish mesh: [count, 2] (x, y)."""
+    width = max(1, math.ceil(math.sqrt(count)))
+    ids = np.arange(count)
+    return np.stack([ids % width, ids // width], axis=1).astype(np.int64)
+
+
+@dataclass(frozen=True)
+class Synapses:
+    """The connectivity of one connection that counting needs: nonzero pattern [dst, src] and the
+    nonzero always-on bias channels (bool [dst], or None)."""
+
+    src: str
+    dst: str
+    nonzero: sp.csr_matrix
+    bias: np.ndarray | None = None
+
+    @classmethod
+    def of(cls, src: str, dst: str, weight, bias: np.ndarray | None = None) -> Synapses:
+        b = None if bias is None else np.asarray(bias) != 0
+        return cls(src, dst, nonzero_pattern(weight), None if b is None or not b.any() else b)
+
+    @property
+    def bias_channels(self) -> int:
+        """Always-on channels of this connection: synaptic operations sent at every step."""
+        return 0 if self.bias is None else int(self.bias.sum())
+
+
+def hops_per_spike(
+    synapses: list[Synapses], cores: Mapping[str, np.ndarray], positions: np.ndarray
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Mesh hops (east-west, north-south) per spike of every neuron/channel of each source that has
+    core ids in ``cores``: one message to every distinct other core holding one of its targets
+    (destinations without core ids cost nothing)."""
+    pos = np.asarray(positions, dtype=np.int64).reshape(-1, 2)
+    n_cores = pos.shape[0]
+    out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    for src in {s.src for s in synapses}:
+        if src not in cores:
+            continue
+        own = np.asarray(cores[src]).astype(np.int64).reshape(-1)
+        reach = None  # [n_cores, n_src]: source j has a synapse on core k
+        for s in synapses:
+            if s.src != src or s.dst not in cores:
+                continue
+            dst_core = np.asarray(cores[s.dst]).astype(np.int64).reshape(-1)
+            onehot = sp.csr_matrix(
+                (np.ones(dst_core.size), (dst_core, np.arange(dst_core.size))), shape=(n_cores, dst_core.size)
+            )
+            r = (onehot @ s.nonzero) != 0
+            reach = r if reach is None else (reach + r) != 0
+        if reach is None:
+            continue
+        reach = sp.coo_matrix(reach)
+        dx = np.abs(pos[reach.row, 0] - pos[own[reach.col], 0])
+        dy = np.abs(pos[reach.row, 1] - pos[own[reach.col], 1])
+        out[src] = (
+            np.bincount(reach.col, weights=dx, minlength=own.size).astype(np.int64),
+            np.bincount(reach.col, weights=dy, minlength=own.size).astype(np.int64),
+        )
+    return out
+
+
+def _is_torch(x: Array) -> bool:
+    return type(x).__module__.startswith("torch")
+
+
+def _to_numpy(x: Array) -> np.ndarray:
+    return x.cpu().numpy() if _is_torch(x) else np.asarray(x)
+
+
+def _per_channel(x: Array) -> np.ndarray:
+    """Sum of a bool [..., steps, n] over every axis but the last, as int64 numpy."""
+    axes = tuple(range(x.ndim - 1))
+    if _is_torch(x):
+        return x.sum(dim=axes).cpu().numpy().astype(np.int64) if axes else x.cpu().numpy().astype(np.int64)
+    return np.asarray(x).sum(axis=axes).astype(np.int64)
+
+
+def _shifted(last: Array, seq: Array) -> Array:
+    """Rows delivered at each step: the source's row of the previous step, [..., steps, n]."""
+    if _is_torch(seq):
+        torch = sys.modules["torch"]
+        return torch.cat([last.unsqueeze(-2), seq[..., :-1, :]], dim=-2)
+    return np.concatenate([np.asarray(last)[..., None, :], seq[..., :-1, :]], axis=-2)
+
+
+class EventCounter:
+    """Counts the events of DESIGN §4 (module docstring) for one network.
+
+    ``inputs`` and ``populations`` map names to sizes; ``synapses`` is the connectivity;
+    ``hops`` the per-spike mesh hops of each source (:func:`hops_per_spike`; none: no hops);
+    ``to_backend`` converts a numpy pattern into the array type the spikes will have (a torch
+    tensor on the executor's device), identity for numpy.
+    """
+
+    def __init__(
+        self,
+        inputs: Mapping[str, int],
+        populations: Mapping[str, int],
+        synapses: list[Synapses],
+        hops: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
+        to_backend=None,
+    ):
+        self.inputs = {k: int(v) for k, v in inputs.items()}
+        self.populations = {k: int(v) for k, v in populations.items()}
+        self.synapses = list(synapses)
+        sizes = {**self.inputs, **self.populations}
+        self.fan_out = {s: np.zeros(n, dtype=np.int64) for s, n in sizes.items()}
+        for s in self.synapses:
+            self.fan_out[s.src] = self.fan_out[s.src] + np.bincount(
+                s.nonzero.indices, minlength=s.nonzero.shape[1]
+            ).astype(np.int64)
+        self.bias_synops_per_step = sum(s.bias_channels for s in self.synapses)
+        self.hops = dict(hops or {})
+        self._to_backend = to_backend
+        # the pattern in the form the delivery product needs, per connection
+        self._deliver: list[Any] = []
+        self._bias_nz: list[Any] = [
+            None if s.bias is None else (s.bias if to_backend is None else to_backend(s.bias * 1.0) > 0)
+            for s in self.synapses
+        ]
+        for s in self.synapses:
+            m = s.nonzero
+            if to_backend is not None:
+                self._deliver.append(to_backend(m.T.toarray()))  # [src, dst]
+            elif (
+                m.shape[0] * m.shape[1] > SPARSE_MIN_ENTRIES
+                and m.nnz < SPARSE_MAX_DENSITY * m.shape[0] * m.shape[1]
+            ):
+                self._deliver.append(m)  # CSR [dst, src]
+            else:
+                self._deliver.append(np.ascontiguousarray(m.T.toarray()))  # [src, dst]
+
+    def _received(self, k: int, prev: Array) -> Array:
+        """Whether each destination neuron got a nonzero synapse's event: prev [..., steps, n_src]."""
+        d = self._deliver[k]
+        if sp.issparse(d):
+            flat = prev.reshape(-1, prev.shape[-1]).astype(np.float64)
+            got = (d @ flat.T).T
+            return (got > 0).reshape(*prev.shape[:-1], d.shape[0])
+        if _is_torch(prev):
+            return (prev.to(d.dtype) @ d) > 0
+        return (prev.astype(np.float64) @ d) > 0
+
+    def count(
+        self,
+        counters: Counters,
+        inputs: Mapping[str, Array],
+        spikes: Mapping[str, Array],
+        last: Mapping[str, Array],
+        t0: int,
+        per_neuron: bool = False,
+    ) -> dict[str, dict[str, np.ndarray]] | None:
+        """Add the events of one run to ``counters``.
+
+        ``inputs[name]``: the rows presented, [..., steps, size] (any leading batch axes);
+        ``spikes[P]``: bool [..., steps, size]; ``last[S]``: every source's row of the step before
+        the run ([..., size]; zeros after a reset); ``t0``: steps run since the last reset before
+        this run. With ``per_neuron``, returns ``{"spikes"|"active"|"synops_in": {P: int64 [size]}}``
+        (synops at the destination neuron, for per-core totals)."""
+        seq = {n: r != 0 for n, r in inputs.items()} | dict(spikes)
+        any_seq = next(iter(seq.values()), None)
+        if any_seq is None:
+            return None
+        steps = int(any_seq.shape[-2])
+        streams = int(np.prod(any_seq.shape[:-2])) if any_seq.ndim > 2 else 1
+        if steps == 0:
+            return None
+        c = counters
+        c.steps += streams * steps
+        counts = {name: _per_channel(x) for name, x in seq.items()}
+        for n in inputs:
+            c.input_spikes += int(counts[n].sum())
+        for p in self.populations:
+            c.spikes += int(counts[p].sum())
+        for src, cnt in counts.items():
+            c.synops += int(cnt @ self.fan_out[src])
+            if src in self.hops:
+                ew, ns = self.hops[src]
+                c.hops_ew += int(cnt @ ew)
+                c.hops_ns += int(cnt @ ns)
+        c.synops += self.bias_synops_per_step * steps * streams
+        active = {p: (s.clone() if _is_torch(s) else np.array(s, dtype=bool)) for p, s in spikes.items()}
+        first_bias_step = 1 if t0 < 1 else 0  # a bias channel's first event arrives at step 1
+        for k, s in enumerate(self.synapses):
+            prev = _shifted(last[s.src] != 0, seq[s.src])
+            active[s.dst] |= self._received(k, prev)
+            if s.bias is not None:
+                active[s.dst][..., first_bias_step:, :] |= self._bias_nz[k]
+        per_active = {p: _per_channel(a) for p, a in active.items()}
+        for p, size in self.populations.items():
+            n_active = int(per_active[p].sum())
+            c.updates_active += n_active
+            c.updates_inactive += streams * steps * size - n_active
+        if not per_neuron:
+            return None
+        synops_in = {p: np.zeros(n, dtype=np.int64) for p, n in self.populations.items()}
+        for s in self.synapses:
+            synops_in[s.dst] += np.rint(s.nonzero @ counts[s.src].astype(np.float64)).astype(np.int64)
+            if s.bias is not None:
+                synops_in[s.dst] += s.bias * (steps * streams)
+        return {
+            "spikes": {p: counts[p] for p in self.populations},
+            "active": per_active,
+            "synops_in": synops_in,
+        }
