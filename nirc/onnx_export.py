@@ -57,18 +57,13 @@ class StateEntry:
 
 
 def _uses_bias(art: Artifact) -> bool:
-    return any(f"connections/{c}/bias" in art.arrays for c in art.connection_names())
+    return any(c.bias is not None for c in art.connections())
 
 
 def _sources(art: Artifact) -> list[str]:
     """Sources whose previous-step spikes some connection reads, in manifest order (inputs first)."""
-    used = {art.string(f"connections/{c}/src") for c in art.connection_names()}
+    used = {c.src for c in art.connections()}
     return [s for s in [*art.manifest["inputs"], *art.population_names()] if s in used]
-
-
-def _size(art: Artifact, name: str) -> int:
-    m = art.manifest
-    return int(m["inputs"][name]["size"] if name in m["inputs"] else m["populations"][name]["size"])
 
 
 def state_spec(art: Artifact) -> list[StateEntry]:
@@ -79,7 +74,7 @@ def state_spec(art: Artifact) -> list[StateEntry]:
         out += [StateEntry(f"i/{p}", "float64", (n,)), StateEntry(f"v/{p}", "float64", (n,))]
         if int(info["refractory"]) > 0:
             out.append(StateEntry(f"refr/{p}", "int64", (n,)))
-    out += [StateEntry(f"last/{s}", "float64", (_size(art, s),)) for s in _sources(art)]
+    out += [StateEntry(f"last/{s}", "float64", (art.source_size(s),)) for s in _sources(art)]
     if _uses_bias(art):
         out.append(StateEntry("t", "int64", ()))
     return out
@@ -165,9 +160,9 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
     def acc(cur: str | None, term: str) -> str:
         return term if cur is None else g.op("Add", cur, term)
 
-    for c in art.connection_names():
-        src, dst = art.string(f"connections/{c}/src"), art.string(f"connections/{c}/dst")
-        w = np.asarray(art.array(f"connections/{c}/weight"), dtype=np.float64)
+    for conn in art.connections():
+        c, src, dst = conn.name, conn.src, conn.dst
+        w = np.asarray(conn.weight, dtype=np.float64)
         if src in m["inputs"]:
             last = g.op("Unsqueeze", state[f"last/{src}"], ax0)
             if T > 1:
@@ -182,7 +177,7 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
         else:
             # spikes [src] @ Wᵀ [src, dst]: onnxruntime's double MatMul is ~4x faster this way than W @ s
             recurrent.append((c, src, dst, g.const(np.ascontiguousarray(w.T), hint=f"w_{c}")))
-        b = art.arrays.get(f"connections/{c}/bias")
+        b = conn.bias
         if b is not None:
             tk = g.op("Add", state["t"], g.const(np.arange(T), "int64", "k"))
             on = g.op(
@@ -195,12 +190,15 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
 
     params = {}
     for p, info in m["populations"].items():
-        base = f"populations/{p}"
+
+        def q(name: str, p=p) -> np.ndarray:
+            return np.asarray(art.population_array(p, name), np.float64)
+
         params[p] = {
-            "keep_i": g.const(1.0 - np.asarray(art.array(f"{base}/delta_i"), np.float64), hint=f"keep_i_{p}"),
-            "keep_v": g.const(1.0 - np.asarray(art.array(f"{base}/delta_v"), np.float64), hint=f"keep_v_{p}"),
-            "v_th": g.const(art.array(f"{base}/v_th"), hint=f"vth_{p}"),
-            "bias": g.const(art.array(f"{base}/bias"), hint=f"bias_{p}"),
+            "keep_i": g.const(1.0 - q("delta_i"), hint=f"keep_i_{p}"),
+            "keep_v": g.const(1.0 - q("delta_v"), hint=f"keep_v_{p}"),
+            "v_th": g.const(art.population_array(p, "v_th"), hint=f"vth_{p}"),
+            "bias": g.const(art.population_array(p, "bias"), hint=f"bias_{p}"),
             "r": int(info["refractory"]),
         }
     i_cur = {p: state[f"i/{p}"] for p in pops}

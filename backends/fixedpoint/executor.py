@@ -12,10 +12,10 @@ import scipy.sparse as sp
 
 from backends.fixedpoint.core import FixedPointCore, IntConnection, IntNetwork, IntPopulation
 from backends.fixedpoint.readout import QuantReadout, run_readout
-from nirc.artifact import Artifact
+from nirc.artifact import INT_POP_PARAMS, Artifact
 from nirc.energy import Counters
 from nirc.errors import NircError
-from nirc.hostprog import ControlSampleMixin, check_raster, host_side
+from nirc.hostprog import ControlSampleMixin, check_raster, host_side, reset_per_sample
 from nirc.readout import mlp_forward
 
 READOUT_PREFIX = "host/readout_int8/"
@@ -34,34 +34,23 @@ def int_network(art: Artifact) -> IntNetwork:
             )
     pops = []
     for name, p in m["populations"].items():
-        b = f"populations/{name}"
-        params = [art.array(f"{b}/{q}") for q in ("du", "dv", "vth", "bias_mant", "bias_exp")]
+        params = [art.population_array(name, q) for q in INT_POP_PARAMS]
         pops.append(IntPopulation(name, int(p["size"]), *params, int(p.get("refractory", 0))))
     conns = []
-    for name in m["connections"]:
-        b = f"connections/{name}"
-        w = art.array(f"{b}/weight")
-        if w.size > _SPARSE_ENTRIES:
-            w = sp.csr_matrix(w)
-        conns.append(
-            IntConnection(
-                name,
-                art.string(f"{b}/src"),
-                art.string(f"{b}/dst"),
-                w,
-                int(art.array(f"{b}/exp")),
-                art.arrays.get(f"{b}/bias"),
-            )
-        )
+    for c in art.connections():
+        w = sp.csr_matrix(c.weight) if c.weight.size > _SPARSE_ENTRIES else c.weight
+        if c.exp is None:
+            raise NircError(f"{art.path}: connection {c.name} lacks its exponent (exp.npy)")
+        conns.append(IntConnection(c.name, c.src, c.dst, w, c.exp, c.bias))
     return IntNetwork({n: int(i["size"]) for n, i in m["inputs"].items()}, pops, conns)
 
 
 def core_map(art: Artifact) -> tuple[dict[str, np.ndarray] | None, np.ndarray | None]:
     """Core id per neuron and the cores' mesh positions, when the artifact was partitioned."""
     cores = {
-        p: art.arrays[f"populations/{p}/core"]
+        p: art.population_array(p, "core")
         for p in art.population_names()
-        if f"populations/{p}/core" in art.arrays
+        if art.population_array_or_none(p, "core") is not None
     }
     info = art.manifest.get("cores") or {}
     pos = np.asarray(info["positions"], dtype=np.int64).reshape(-1, 2) if info.get("positions") else None
@@ -99,8 +88,7 @@ class FixedPointExecutor(ControlSampleMixin):
         self.core = FixedPointCore(self.net, cores=cores, core_positions=positions, sparse=sparse)
         self.inputs = dict(self.net.inputs)
         self.host = host_side(art) if art.manifest.get("host") else None
-        host_manifest = art.manifest.get("host") or {}
-        self.reset_per_sample = bool(host_manifest.get("reset_per_sample", False))
+        self.reset_per_sample = reset_per_sample(art)
         self.quant_readout = int8_readout(art) if self.host is not None and readout != "float" else None
         if readout == "int8" and self.quant_readout is None:
             raise NircError(
@@ -143,21 +131,15 @@ class FixedPointExecutor(ControlSampleMixin):
         return self.core.run({name: r}, record_uv=record_uv)
 
     # ----- the host part ------------------------------------------------------------------------
-    def counts_for(self, x_raw: np.ndarray) -> np.ndarray:
-        """Spike counts [N, n] of the window population for N consecutive samples."""
+    def window_counts(self, raster: np.ndarray) -> np.ndarray:
+        """Spike counts [N, n] of the window population over the encoded raster of N samples."""
         h = self._need_host()
-        x_raw = np.atleast_2d(np.asarray(x_raw, dtype=np.float64))
-        if self.reset_per_sample:
-            rows = []
-            for x in x_raw:
-                self.core.reset()  # the liquid restarts; the encoder keeps its previous sample
-                rows.append(self._counts(h, x[None]))
-            return np.concatenate(rows) if rows else np.zeros((0, self.net.populations[h.window].size))
-        return self._counts(h, x_raw)
-
-    def _counts(self, h, x_raw: np.ndarray) -> np.ndarray:
-        spikes = self.run_raster(h.encode(x_raw), record_uv=False)[f"spikes/{h.window}"]
+        spikes = self.run_raster(raster, record_uv=False)[f"spikes/{h.window}"]
         return spikes.reshape(-1, h.steps, spikes.shape[1]).sum(1)
+
+    def reset_state(self) -> None:
+        """Zero the neuron state only (the encoder keeps its memory): a per-sample reset."""
+        self.core.reset()
 
     def readout(self, counts: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
         """Counts [N, n] and previous torque [N, dof] → torque [N, dof] (int8 or float MLP)."""

@@ -9,7 +9,16 @@ from __future__ import annotations
 import numpy as np
 
 from nirc import __version__
-from nirc.artifact import ARTIFACT_FORMAT, ARTIFACT_VERSION, Artifact, content_hash, string_array
+from nirc.artifact import (
+    ARTIFACT_FORMAT,
+    ARTIFACT_VERSION,
+    FLOAT_POP_PARAMS,
+    Artifact,
+    connection_key,
+    content_hash,
+    population_key,
+    string_array,
+)
 from nirc.ir import Graph
 from nirc.jsonutil import plain as jsonable
 from nirc.passes.base import CompileContext
@@ -25,19 +34,20 @@ def lower(g: Graph, ctx: CompileContext) -> Artifact:
     arrays: dict[str, np.ndarray] = {}
     conns = sorted(g.connections.values(), key=lambda c: (c.src not in g.inputs, c.name))
     for c in conns:
-        base = f"connections/{c.name}"
-        arrays[f"{base}/src"], arrays[f"{base}/dst"] = string_array(c.src), string_array(c.dst)
+        arrays[connection_key(c.name, "src")], arrays[connection_key(c.name, "dst")] = (
+            string_array(c.src),
+            string_array(c.dst),
+        )
         if fixed:
-            arrays[f"{base}/weight"] = np.asarray(c.mantissa, dtype=np.int16)
-            arrays[f"{base}/exp"] = np.array(int(c.exp), dtype=np.int8)
+            arrays[connection_key(c.name, "weight")] = np.asarray(c.mantissa, dtype=np.int16)
+            arrays[connection_key(c.name, "exp")] = np.array(int(c.exp), dtype=np.int8)
             if c.bias_mantissa is not None:
-                arrays[f"{base}/bias"] = np.asarray(c.bias_mantissa, dtype=np.int32)
+                arrays[connection_key(c.name, "bias")] = np.asarray(c.bias_mantissa, dtype=np.int32)
         else:
-            arrays[f"{base}/weight"] = c.weight
+            arrays[connection_key(c.name, "weight")] = c.weight
             if c.bias is not None:
-                arrays[f"{base}/bias"] = c.bias
+                arrays[connection_key(c.name, "bias")] = c.bias
     for p in g.populations.values():
-        base = f"populations/{p.name}"
         if fixed:
             for q, dt in (
                 ("du", np.int16),
@@ -46,12 +56,12 @@ def lower(g: Graph, ctx: CompileContext) -> Artifact:
                 ("bias_mant", np.int16),
                 ("bias_exp", np.int8),
             ):
-                arrays[f"{base}/{q}"] = _scalar_or_vec(np.asarray(p.quant[q]).astype(dt))
+                arrays[population_key(p.name, q)] = _scalar_or_vec(np.asarray(p.quant[q]).astype(dt))
         else:
-            for q in ("delta_i", "delta_v", "v_th", "bias"):
-                arrays[f"{base}/{q}"] = _scalar_or_vec(getattr(p, q))
+            for q in FLOAT_POP_PARAMS:
+                arrays[population_key(p.name, q)] = _scalar_or_vec(getattr(p, q))
         if p.core is not None:
-            arrays[f"{base}/core"] = p.core.astype(np.int32)
+            arrays[population_key(p.name, "core")] = p.core.astype(np.int32)
     host_manifest = None
     if g.host is not None:
         h = g.host
