@@ -12,7 +12,6 @@ import pytest
 from backend_helper import compiler, rich_graph
 
 from backends.numpy.executor import float_network
-from nirc.floatsim import FloatState
 from nirc.onnx_export import build_onnx, state_spec
 
 _art = compiler(rich_graph)

@@ -712,7 +712,9 @@ class FixedPointCore:
         c.wraps += wraps
         c.clips += clips
         pops = {p: spikes[:, net.slice(p)] for p in net.populations}
-        per = self.events.count(c, rasters, pops, self._last, self._t, per_neuron=True)
+        got = A[:steps] != 0  # a[t] ≠ 0 only where an event arrived: the counter need not test these
+        known = {p: got[:, net.slice(p)] for p in net.populations}
+        per = self.events.count(c, rasters, pops, self._last, self._t, per_neuron=True, known=known)
         pn = self._per_neuron
         for p in net.populations:
             sl = net.slice(p)

@@ -40,6 +40,10 @@ Array = Any  # numpy.ndarray or torch.Tensor
 # above this many entries (and below this density) the nonzero pattern is kept as CSR
 SPARSE_MIN_ENTRIES = 1 << 22
 SPARSE_MAX_DENSITY = 0.1
+# below this fraction of sources firing per step, deliveries are computed from the events alone
+SPARSE_ROWS_DENSITY = 0.05
+# when at most this fraction of neuron-steps is not yet known active, only those are tested
+CANDIDATE_FRACTION = 0.02
 
 
 def nonzero_pattern(weight: np.ndarray | sp.spmatrix) -> sp.csr_matrix:
@@ -177,6 +181,7 @@ class EventCounter:
         self._to_backend = to_backend
         # the pattern in the form the delivery product needs, per connection
         self._deliver: list[Any] = []
+        self._bool_patterns: list[np.ndarray | None] = [None] * len(self.synapses)
         self._bias_nz: list[Any] = [
             None if s.bias is None else (s.bias if to_backend is None else to_backend(s.bias * 1.0) > 0)
             for s in self.synapses
@@ -191,7 +196,35 @@ class EventCounter:
             ):
                 self._deliver.append(m)  # CSR [dst, src]
             else:
-                self._deliver.append(np.ascontiguousarray(m.T.toarray()))  # [src, dst]
+                # 0/1 sums are exact in float32 below 2^24 sources (and twice as fast as float64)
+                dtype = np.float32 if m.shape[1] < 1 << 24 else np.float64
+                self._deliver.append(np.ascontiguousarray(m.T.toarray(), dtype=dtype))  # [src, dst]
+
+    def _receive_at_candidates(self, k: int, prev: Array, active: Array) -> bool:
+        """Where few neuron-steps are still inactive, test only those (numpy, dense patterns):
+        marks ``active`` in place and returns True; False when the full product is cheaper."""
+        d = self._deliver[k]
+        if _is_torch(active) or sp.issparse(d):
+            return False
+        flat = active.reshape(-1, active.shape[-1])
+        rows, cols = np.nonzero(~flat)
+        if rows.size > CANDIDATE_FRACTION * flat.size:
+            return False
+        if rows.size:
+            pattern = self._pattern_bool(k)  # [dst, src]
+            src_rows = prev.reshape(-1, prev.shape[-1])
+            hit = np.zeros(rows.size, dtype=bool)
+            step = max(1, (1 << 22) // max(1, pattern.shape[1]))
+            for a in range(0, rows.size, step):
+                b = a + step
+                hit[a:b] = (src_rows[rows[a:b]] & pattern[cols[a:b]]).any(axis=1)
+            flat[rows[hit], cols[hit]] = True
+        return True
+
+    def _pattern_bool(self, k: int) -> np.ndarray:
+        if self._bool_patterns[k] is None:
+            self._bool_patterns[k] = self.synapses[k].nonzero.toarray() != 0
+        return self._bool_patterns[k]
 
     def _received(self, k: int, prev: Array) -> Array:
         """Whether each destination neuron got a nonzero synapse's event: prev [..., steps, n_src]."""
@@ -202,7 +235,12 @@ class EventCounter:
             return (got > 0).reshape(*prev.shape[:-1], d.shape[0])
         if _is_torch(prev):
             return (prev.to(d.dtype) @ d) > 0
-        return (prev.astype(np.float64) @ d) > 0
+        flat = prev.reshape(-1, prev.shape[-1])
+        if np.count_nonzero(flat) < SPARSE_ROWS_DENSITY * flat.size:
+            # few events (the usual case): cost ∝ events × fan-out, not steps × sources × targets
+            got = (sp.csr_matrix(flat, dtype=d.dtype) @ d) > 0
+            return np.asarray(got).reshape(*prev.shape[:-1], d.shape[1])
+        return (prev.astype(d.dtype) @ d) > 0
 
     def count(
         self,
@@ -212,13 +250,16 @@ class EventCounter:
         last: Mapping[str, Array],
         t0: int,
         per_neuron: bool = False,
+        known: Mapping[str, Array] | None = None,
     ) -> dict[str, dict[str, np.ndarray]] | None:
         """Add the events of one run to ``counters``.
 
         ``inputs[name]``: the rows presented, [..., steps, size] (any leading batch axes);
         ``spikes[P]``: bool [..., steps, size]; ``last[S]``: every source's row of the step before
         the run ([..., size]; zeros after a reset); ``t0``: steps run since the last reset before
-        this run. With ``per_neuron``, returns ``{"spikes"|"active"|"synops_in": {P: int64 [size]}}``
+        this run. ``known`` (optional, per population, like ``spikes``): entries the caller knows
+        received an event (fixed point: a[t] ≠ 0); it only saves work, the result is the same.
+        With ``per_neuron``, returns ``{"spikes"|"active"|"synops_in": {P: int64 [size]}}``
         (synops at the destination neuron, for per-core totals)."""
         seq = {n: r != 0 for n, r in inputs.items()} | dict(spikes)
         any_seq = next(iter(seq.values()), None)
@@ -243,12 +284,16 @@ class EventCounter:
                 c.hops_ns += int(cnt @ ns)
         c.synops += self.bias_synops_per_step * steps * streams
         active = {p: (s.clone() if _is_torch(s) else np.array(s, dtype=bool)) for p, s in spikes.items()}
+        for p, k in (known or {}).items():
+            active[p] |= k
         first_bias_step = 1 if t0 < 1 else 0  # a bias channel's first event arrives at step 1
         for k, s in enumerate(self.synapses):
-            prev = _shifted(last[s.src] != 0, seq[s.src])
-            active[s.dst] |= self._received(k, prev)
             if s.bias is not None:
                 active[s.dst][..., first_bias_step:, :] |= self._bias_nz[k]
+        for k, s in enumerate(self.synapses):
+            prev = _shifted(last[s.src] != 0, seq[s.src])
+            if not self._receive_at_candidates(k, prev, active[s.dst]):
+                active[s.dst] |= self._received(k, prev)
         per_active = {p: _per_channel(a) for p, a in active.items()}
         for p, size in self.populations.items():
             n_active = int(per_active[p].sum())
