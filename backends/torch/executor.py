@@ -38,8 +38,8 @@ from nirc.hostprog import (
     reset_per_sample,
 )
 from nirc.neuron import LIFParams
+from nirc.targets import FLOAT_TARGETS
 
-FLOAT_TARGETS = ("numpy", "torch", "onnx")  # float artifacts: the same parameters whichever float target
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 MEMORY_FRACTION = 0.7  # share of the free memory one call may plan to use (the rest: allocator slack, others)
 
