@@ -30,6 +30,7 @@ reproduces numpy up to the summation order inside matrix products (last-bit diff
 from __future__ import annotations
 
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 import onnx
@@ -37,6 +38,7 @@ from onnx import TensorProto, helper, numpy_helper
 
 from nirc.artifact import Artifact
 from nirc.errors import NircError
+from nirc.readout import ReadoutSpec
 from nirc.targets import FLOAT_TARGETS
 
 ONNX_OPSET = 17  # every op used exists in opset 13+; 17 is run by onnxruntime ≥ 1.12
@@ -57,18 +59,13 @@ class StateEntry:
 
 
 def _uses_bias(art: Artifact) -> bool:
-    return any(f"connections/{c}/bias" in art.arrays for c in art.connection_names())
+    return any(c.bias is not None for c in art.connections())
 
 
 def _sources(art: Artifact) -> list[str]:
     """Sources whose previous-step spikes some connection reads, in manifest order (inputs first)."""
-    used = {art.string(f"connections/{c}/src") for c in art.connection_names()}
+    used = {c.src for c in art.connections()}
     return [s for s in [*art.manifest["inputs"], *art.population_names()] if s in used]
-
-
-def _size(art: Artifact, name: str) -> int:
-    m = art.manifest
-    return int(m["inputs"][name]["size"] if name in m["inputs"] else m["populations"][name]["size"])
 
 
 def state_spec(art: Artifact) -> list[StateEntry]:
@@ -79,7 +76,7 @@ def state_spec(art: Artifact) -> list[StateEntry]:
         out += [StateEntry(f"i/{p}", "float64", (n,)), StateEntry(f"v/{p}", "float64", (n,))]
         if int(info["refractory"]) > 0:
             out.append(StateEntry(f"refr/{p}", "int64", (n,)))
-    out += [StateEntry(f"last/{s}", "float64", (_size(art, s),)) for s in _sources(art)]
+    out += [StateEntry(f"last/{s}", "float64", (art.source_size(s),)) for s in _sources(art)]
     if _uses_bias(art):
         out.append(StateEntry("t", "int64", ()))
     return out
@@ -165,9 +162,9 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
     def acc(cur: str | None, term: str) -> str:
         return term if cur is None else g.op("Add", cur, term)
 
-    for c in art.connection_names():
-        src, dst = art.string(f"connections/{c}/src"), art.string(f"connections/{c}/dst")
-        w = np.asarray(art.array(f"connections/{c}/weight"), dtype=np.float64)
+    for conn in art.connections():
+        c, src, dst = conn.name, conn.src, conn.dst
+        w = np.asarray(conn.weight, dtype=np.float64)
         if src in m["inputs"]:
             last = g.op("Unsqueeze", state[f"last/{src}"], ax0)
             if T > 1:
@@ -182,7 +179,7 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
         else:
             # spikes [src] @ Wᵀ [src, dst]: onnxruntime's double MatMul is ~4x faster this way than W @ s
             recurrent.append((c, src, dst, g.const(np.ascontiguousarray(w.T), hint=f"w_{c}")))
-        b = art.arrays.get(f"connections/{c}/bias")
+        b = conn.bias
         if b is not None:
             tk = g.op("Add", state["t"], g.const(np.arange(T), "int64", "k"))
             on = g.op(
@@ -195,12 +192,15 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
 
     params = {}
     for p, info in m["populations"].items():
-        base = f"populations/{p}"
+
+        def q(name: str, p=p) -> np.ndarray:
+            return np.asarray(art.population_array(p, name), np.float64)
+
         params[p] = {
-            "keep_i": g.const(1.0 - np.asarray(art.array(f"{base}/delta_i"), np.float64), hint=f"keep_i_{p}"),
-            "keep_v": g.const(1.0 - np.asarray(art.array(f"{base}/delta_v"), np.float64), hint=f"keep_v_{p}"),
-            "v_th": g.const(art.array(f"{base}/v_th"), hint=f"vth_{p}"),
-            "bias": g.const(art.array(f"{base}/bias"), hint=f"bias_{p}"),
+            "keep_i": g.const(1.0 - q("delta_i"), hint=f"keep_i_{p}"),
+            "keep_v": g.const(1.0 - q("delta_v"), hint=f"keep_v_{p}"),
+            "v_th": g.const(art.population_array(p, "v_th"), hint=f"vth_{p}"),
+            "bias": g.const(art.population_array(p, "bias"), hint=f"bias_{p}"),
             "r": int(info["refractory"]),
         }
     i_cur = {p: state[f"i/{p}"] for p in pops}
@@ -277,39 +277,64 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
     return model
 
 
+class _Sym:
+    """A value of the ONNX graph under construction, with the operators ``nirc.readout`` uses:
+    running the readout's own equations on it builds the graph (one definition, no copy)."""
+
+    __array_ufunc__ = None  # numpy defers to the reflected operators below
+
+    def __init__(self, g: _Builder, name: str) -> None:
+        self.g, self.name = g, name
+
+    def _in(self, other) -> str:
+        return (
+            other.name if isinstance(other, _Sym) else self.g.const(np.ascontiguousarray(other, np.float64))
+        )
+
+    def _op(self, op: str, a, b) -> _Sym:
+        return _Sym(self.g, self.g.op(op, self._in(a), self._in(b)))
+
+    def __add__(self, o):
+        return self._op("Add", self, o)
+
+    def __radd__(self, o):
+        return self._op("Add", o, self)
+
+    def __sub__(self, o):
+        return self._op("Sub", self, o)
+
+    def __mul__(self, o):
+        return self._op("Mul", self, o)
+
+    def __rmul__(self, o):
+        return self._op("Mul", o, self)
+
+    def __truediv__(self, o):
+        return self._op("Div", self, o)
+
+    def __matmul__(self, o):
+        return self._op("MatMul", self, o)
+
+
+def _onnx_namespace(g: _Builder) -> SimpleNamespace:
+    return SimpleNamespace(
+        concat=lambda xs: _Sym(g, g.op("Concat", *(x.name for x in xs), axis=0)),
+        relu=lambda z: _Sym(g, g.op("Relu", z.name)),
+    )
+
+
 def _readout(art: Artifact, g: _Builder, host: dict, spikes: dict[str, list[str]], ax0: str) -> list:
-    """Spike-count window + normalization + MLP + residual or de-normalization (``nirc.readout``:
-    ``τ = τ_prev + z·σ_Δ`` with the residual, ``τ = z·σ_τ + μ_τ`` without)."""
+    """Spike-count window, then the readout of ``nirc.readout`` (features, normalization, MLP,
+    residual or de-normalization), built by running its equations on graph values."""
     win = host["window_population"]
     n = int(art.manifest["populations"][win]["size"])
     dof = int(host["dof"])
     counts = g.op(
         "ReduceSum", g.op("Cast", f"spikes/{win}", to=TensorProto.DOUBLE), ax0, keepdims=0, out="counts"
     )
-    z = g.op(
-        "Div",
-        g.op("Sub", counts, g.const(art.array("host/feat_mean"), hint="feat_mean")),
-        g.const(art.array("host/feat_std"), hint="feat_std"),
-    )
-    tau_mean = g.const(art.array("host/tau_mean"), hint="tau_mean")
-    tau_std = g.const(art.array("host/tau_std"), hint="tau_std")
-    if host["prev_torque"]:
-        z = g.op("Concat", z, g.op("Div", g.op("Sub", "prev_tau", tau_mean), tau_std), axis=0)
-    layers = int(host["readout_layers"])
-    for k in range(layers):
-        w = np.asarray(art.array(f"host/readout/{k}/weight"), np.float64)
-        z = g.op(
-            "Add",
-            g.op("MatMul", z, g.const(np.ascontiguousarray(w.T), hint=f"ro{k}_w")),
-            g.const(art.array(f"host/readout/{k}/bias"), hint=f"ro{k}_b"),
-        )
-        if k < layers - 1:
-            z = g.op("Relu", z)
-    if host["residual"]:  # the MLP predicts the change of torque, in units of σ_Δ
-        delta_std = g.const(art.array("host/delta_std"), hint="delta_std")
-        g.op("Add", "prev_tau", g.op("Mul", z, delta_std), out="torque")
-    else:
-        g.op("Add", g.op("Mul", z, tau_std), tau_mean, out="torque")
+    spec = ReadoutSpec.from_host(host, lambda name: art.array(f"host/{name}"))
+    torque = spec.forward(_Sym(g, counts), _Sym(g, "prev_tau"), ns=_onnx_namespace(g))
+    g.op("Identity", torque.name, out="torque")
     return [
         helper.make_tensor_value_info("torque", TensorProto.DOUBLE, [dof]),
         helper.make_tensor_value_info("counts", TensorProto.DOUBLE, [n]),

@@ -8,14 +8,12 @@ from dataclasses import replace
 import numpy as np
 
 from models.liquid import LiquidConfig
-from models.lsm import TrainConfig, train_lsm
+from models.lsm import TrainConfig, calibration_raster, train_lsm
 from nirc.dataset import check_learnable, load_dataset
 from nirc.errors import NircError
 from nirc.limits import check_neurons, check_steps
 from nirc.modelfile import save_model
 from nirc.outputs import check_outputs
-
-CALIBRATION_STEPS = 2000
 
 
 def config_from_args(a) -> TrainConfig:
@@ -34,27 +32,6 @@ def config_from_args(a) -> TrainConfig:
     if a.search and a.neurons is not None:
         raise NircError("--neurons conflicts with --search pso (the search chooses the liquid size)")
     return cfg
-
-
-def calibration_raster(model: dict, ds) -> np.ndarray:
-    """The encoded start of the training data, for the compiler's calibration run."""
-    from nirc.encoding import Encoder
-
-    cfg = model["config"]
-    norm = model["norm"]
-    T = int(cfg["steps"])
-    n = min(ds.train_end, CALIBRATION_STEPS // T)
-    x = (ds.x[:n] - norm["x_mean"]) / norm["x_std"]
-    enc = Encoder(
-        cfg["encoding"],
-        x.shape[1],
-        T,
-        model["encoder"]["theta"],
-        cfg.get("rate_gain", 0.5),
-        cfg.get("seed", 0),
-    )
-    r = enc.encode(x)
-    return r.astype(np.uint8) if cfg["encoding"] != "direct" else r.astype(np.float32)
 
 
 def check_resources(cfg: TrainConfig, ds) -> None:

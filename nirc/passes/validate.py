@@ -20,6 +20,7 @@ import numpy as np
 
 from nirc.errors import DesignRuleError
 from nirc.ir import Graph
+from nirc.loihi1 import MIN_DECAY_I, VTH_MAX
 from nirc.passes.base import CompileContext
 from nirc.targets import target_spec
 
@@ -44,7 +45,7 @@ def check_connection_shapes(g: Graph, ctx: CompileContext) -> list[str]:
 def decay_violations(name: str, q: str, a: np.ndarray, integer: bool) -> list[str]:
     """δ_i, δ_v of population ``name`` (per neuron or scalar) in range, finite."""
     a = np.asarray(a, dtype=np.float64)
-    lo, hi = (1 / 4096, 1.0) if q == "delta_i" and integer else (0.0, 1.0)
+    lo, hi = (MIN_DECAY_I, 1.0) if q == "delta_i" and integer else (0.0, 1.0)
     bad = ~((a >= lo) & (a <= hi)) if lo > 0 else ~((a >= 0) & (a <= hi))  # NaN is bad too
     if np.any(bad):
         return [
@@ -60,7 +61,7 @@ def threshold_violations(name: str, v_th: np.ndarray, integer: bool) -> list[str
     if not np.all(np.isfinite(v)):
         return [f"{name}: v_th has non-finite values"]
     if integer and v.size and np.any(v <= 0):
-        return [f"{name}: v_th = {v.min():.6g} must be > 0 on fixed point (vth ∈ [1, 2^17−1])"]
+        return [f"{name}: v_th = {v.min():.6g} must be > 0 on fixed point (vth ∈ [1, {VTH_MAX}])"]
     return []
 
 
@@ -133,15 +134,18 @@ def host_violations(
     ``fields``: encoding, dof, prev_torque, residual, rate_gain, encoder_seed (as a manifest or a
     model config holds them, so their types are checked too); ``vectors``: theta and
     :data:`HOST_VECTORS`; ``layers``: the readout MLP (W [out, in], b [out]); ``window_size``: the
-    neurons whose spike counts feed the readout (None: the window population does not exist);
+    readout's feature count, the window population's spike counts (``nirc.readout.readout_features``;
+    None: the window population does not exist);
     ``channels``: the spiking part's input width.
     """
-    from nirc.encoding import ENCODINGS
+    from nirc.encoding import ENCODERS, encoder_params
+    from nirc.errors import NircError
 
     out: list[str] = []
     enc, dof = fields.get("encoding"), fields.get("dof")
-    if not isinstance(enc, str) or enc not in ENCODINGS:
-        out.append(f"host encoder: encoding {enc!r} is not one of {', '.join(ENCODINGS)}")
+    spec = ENCODERS.get(enc) if isinstance(enc, str) else None
+    if spec is None:
+        out.append(f"host encoder: encoding {enc!r} is not one of {', '.join(ENCODERS)}")
     if not _is_int(dof) or dof < 1:
         return out + [f"host: dof = {dof!r} must be an integer ≥ 1 (the number of joints)"]
     for k in HOST_FLAGS:
@@ -159,13 +163,13 @@ def host_violations(
     theta = vectors.get("theta")
     if theta is None or np.shape(theta) not in ((), (dims,)):
         out.append(f"host encoder: theta has shape {np.shape(theta)}, expected ({dims},) for {dof} joints")
-    elif enc == "delta" and not np.all(np.asarray(theta, dtype=np.float64) > 0):
-        bad = np.asarray(theta, dtype=np.float64)
-        out.append(
-            f"host encoder: delta threshold theta = {bad[~(bad > 0)].flat[0]:.6g} must be finite and > 0"
-        )
     elif not np.all(np.isfinite(np.asarray(theta, dtype=np.float64))):
         out.append("host encoder: theta has non-finite values")
+    elif spec is not None:  # the registry's own parameter ranges (θ > 0 for delta, ...)
+        try:
+            spec.check(dims, encoder_params(fields, np.asarray(theta, dtype=np.float64)))
+        except NircError as e:
+            out.append(f"host encoder: {e}")
     for k, (length, positive) in HOST_VECTORS.items():
         v = vectors.get(k)
         want = lengths[length]
@@ -204,8 +208,11 @@ def host_violations(
         n_in = np.shape(w)[0]
     if n_in != dof:
         out.append(f"host readout: last layer gives {n_in} outputs, expected {dof} joints")
-    if channels != 2 * dims:
-        out.append(f"host encoder: {channels} input channels, expected 2 x 3 x {dof} = {2 * dims}")
+    if spec is not None and channels != spec.channels(dims):
+        out.append(
+            f"host encoder: {channels} input channels, expected {spec.channels(dims)} "
+            f"({spec.channels_per_dim} x 3 x {dof}) for the {enc} encoder"
+        )
     return out
 
 
