@@ -282,7 +282,7 @@ ARTIFACT_CASES = {
     "negative-decay": ("numpy", None, {"populations/liquid/delta_v.npy": npy(-0.1)}, ["delta_v = -0.1"]),
     "zero-x-std": ("numpy", None, {"host/x_std.npy": npy(np.zeros(21))}, ["x_std = 0", "> 0"]),
     "nan-x-std": ("numpy", None, {"host/x_std.npy": npy(np.full(21, np.nan))}, ["x_std = nan"]),
-    "negative-theta": ("numpy", None, {"host/theta.npy": npy(-np.ones(21))}, ["theta = -1"]),
+    "negative-theta": ("numpy", None, {"host/theta.npy": npy(-np.ones(21))}, ["parameter theta", "= -1 is outside the allowed range"]),
     "readout-wrong-shape": (
         "numpy",
         None,
@@ -411,7 +411,7 @@ def _flip_bit(t):
 MODEL_CASES = {
     "dof-seven": (lambda r: r["config"].update(dof="seven"), ["dof = 'seven'"]),
     "unknown-encoding": (lambda r: r["config"].update(encoding="morse"), ["encoding 'morse'"]),
-    "negative-theta": (lambda r: r["encoder"].update(theta=-r["encoder"]["theta"].abs()), ["theta = -"]),
+    "negative-theta": (lambda r: r["encoder"].update(theta=-r["encoder"]["theta"].abs()), ["parameter theta", "is outside the allowed range"]),
     "nan-norm": (lambda r: r["norm"]["x_std"].fill_(float("nan")), ["x_std = nan"]),
     "missing-readout": (
         lambda r: [r["state"].pop(k) for k in list(r["state"]) if k.startswith("readout.")],
