@@ -301,9 +301,10 @@ def _check_manifest_fields(m: dict, path: str) -> None:
     if neurons:
         check_neurons(neurons, channels, f"{path}: manifest populations (neurons in all)")
     check_steps(m.get("steps_per_sample"), channels, neurons, f"{path}: manifest steps_per_sample")
-    dt = m.get("dt")
-    if isinstance(dt, bool) or not isinstance(dt, int | float) or not (np.isfinite(dt) and dt > 0):
-        raise NircError(f"{path}: manifest dt = {dt!r} must be a positive number of seconds")
+    for key in ("dt", "control_dt"):
+        v = m.get(key, 1.0 if key == "control_dt" else None)
+        if isinstance(v, bool) or not isinstance(v, int | float) or not (np.isfinite(v) and v > 0):
+            raise NircError(f"{path}: manifest {key} = {v!r} must be a positive number of seconds")
     h = m.get("host")
     if h is not None and not isinstance(h, dict):
         raise NircError(f"{path}: manifest host must be an object or null, got {type(h).__name__}")
@@ -426,6 +427,10 @@ def validate_artifact(art: Artifact) -> None:
             int(m["populations"][h["window_population"]]["size"]),
             channels,
         )
+        if fixed:
+            problems += _int8_readout_violations(
+                art, h, int(m["populations"][h["window_population"]]["size"])
+            )
     if problems:
         more = f" (and {len(problems) - 6} more)" if len(problems) > 6 else ""
         raise NircError(f"{p}: invalid artifact: " + "; ".join(problems[:6]) + more)
@@ -446,3 +451,29 @@ def _readout_layers(art: Artifact, k: int) -> list[tuple[np.ndarray, np.ndarray]
         b = _numeric_or_none(art.arrays.get(f"host/readout/{i}/bias"))
         layers.append((np.zeros((0,)) if w is None else w, np.zeros((0, 0)) if b is None else b))
     return layers
+
+
+INT8_PREFIX = "host/readout_int8/"
+
+
+def _int8_readout_violations(art: Artifact, h: dict, window: int) -> list[str]:
+    """The fixed-point host's int8 readout (when stored) must rebuild and fit the float readout's
+    input and output sizes."""
+    from nirc.readout_int8 import QuantReadout
+
+    arrays = {k[len(INT8_PREFIX) :]: v for k, v in art.arrays.items() if k.startswith(INT8_PREFIX)}
+    dof = h.get("dof")
+    if not arrays or isinstance(dof, bool) or not isinstance(dof, int):  # (a bad dof is reported already)
+        return []
+    meta = h.get("readout_int8")
+    if meta is not None and not isinstance(meta, dict):
+        return [f"host.readout_int8 must be an object, got {type(meta).__name__}"]
+    try:
+        q = QuantReadout.from_arrays(arrays, meta)
+    except (NircError, ValueError, TypeError) as e:
+        return [f"host int8 readout: {e}"]
+    n_in = window + (dof if h.get("prev_torque") is True else 0)
+    if not q.weight or q.weight[0].shape[1] != n_in or q.weight[-1].shape[0] != dof:
+        shapes = [w.shape for w in q.weight]
+        return [f"host int8 readout: layer shapes {shapes} do not map {n_in} inputs to {dof} joints"]
+    return []

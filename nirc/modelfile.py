@@ -235,6 +235,8 @@ def _check_semantics(model: dict, path: str) -> None:
         "residual": cfg["residual"],
         "rate_gain": cfg.get("rate_gain", 0.5),
         "encoder_seed": cfg.get("seed", 0),
+        "plant": cfg.get("plant", ""),
+        "joints": cfg.get("joints", []),
     }
     vectors = {k: norm.get(k) for k in HOST_VECTORS}
     if vectors["delta_std"] is None and isinstance(cfg["dof"], int):  # older files: unit σ_Δ

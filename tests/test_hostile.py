@@ -282,7 +282,12 @@ ARTIFACT_CASES = {
     "negative-decay": ("numpy", None, {"populations/liquid/delta_v.npy": npy(-0.1)}, ["delta_v = -0.1"]),
     "zero-x-std": ("numpy", None, {"host/x_std.npy": npy(np.zeros(21))}, ["x_std = 0", "> 0"]),
     "nan-x-std": ("numpy", None, {"host/x_std.npy": npy(np.full(21, np.nan))}, ["x_std = nan"]),
-    "negative-theta": ("numpy", None, {"host/theta.npy": npy(-np.ones(21))}, ["parameter theta", "= -1 is outside the allowed range"]),
+    "negative-theta": (
+        "numpy",
+        None,
+        {"host/theta.npy": npy(-np.ones(21))},
+        ["parameter theta", "= -1 is outside the allowed range"],
+    ),
     "readout-wrong-shape": (
         "numpy",
         None,
@@ -291,6 +296,14 @@ ARTIFACT_CASES = {
     ),
     "nan-readout-bias": ("numpy", None, {"host/readout/0/bias.npy": npy(np.array([np.nan]))}, ["layer 0"]),
     "fixed-vth-zero": ("fixed", None, {"populations/liquid/vth.npy": npy(np.int32(0))}, ["v_th = 0", "> 0"]),
+    "joints-not-list": ("numpy", _set(["host", "joints"], 5), {}, ["joints = '5' must be a list"]),
+    "control-dt-text": ("numpy", _set(["control_dt"], "abc"), {}, ["control_dt = 'abc'"]),
+    "int8-readout-shape": (
+        "fixed",
+        None,
+        {"host/readout_int8/0/weight.npy": npy(np.zeros((3, 3), np.int8))},
+        ["int8 readout: layer 0 has inconsistent shapes"],
+    ),
     "fixed-current-input": ("fixed", _set(["inputs", "input", "kind"], "current"), {}, ["spikes only"]),
     "pickled-member": ("numpy", None, {"host/evil.npy": "pickled"}, ["host/evil.npy", "pickled data"]),
     "garbage-member": (
@@ -411,7 +424,10 @@ def _flip_bit(t):
 MODEL_CASES = {
     "dof-seven": (lambda r: r["config"].update(dof="seven"), ["dof = 'seven'"]),
     "unknown-encoding": (lambda r: r["config"].update(encoding="morse"), ["encoding 'morse'"]),
-    "negative-theta": (lambda r: r["encoder"].update(theta=-r["encoder"]["theta"].abs()), ["parameter theta", "is outside the allowed range"]),
+    "negative-theta": (
+        lambda r: r["encoder"].update(theta=-r["encoder"]["theta"].abs()),
+        ["parameter theta", "is outside the allowed range"],
+    ),
     "nan-norm": (lambda r: r["norm"]["x_std"].fill_(float("nan")), ["x_std = nan"]),
     "missing-readout": (
         lambda r: [r["state"].pop(k) for k in list(r["state"]) if k.startswith("readout.")],

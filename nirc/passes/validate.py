@@ -156,6 +156,13 @@ def host_violations(
         out.append(f"host encoder: rate_gain = {rate_gain!r} must be a finite number > 0")
     if not _is_int(fields.get("encoder_seed", 0)):
         out.append(f"host encoder: encoder_seed = {fields.get('encoder_seed')!r} must be an integer")
+    joints, plant = fields.get("joints", []), fields.get("plant", "")
+    if not isinstance(plant, str):
+        out.append(f"host: plant = {plant!r} must be a name (a string)")
+    if not isinstance(joints, list | tuple) or not all(isinstance(j, str) for j in joints):
+        out.append(f"host: joints = {str(joints)[:60]!r} must be a list of joint names")
+    elif joints and len(joints) != dof:
+        out.append(f"host: joints names {len(joints)} joints, but dof = {dof}")
     if window_size is None:
         return out + [f"host: window population {fields.get('window_population')!r} does not exist"]
     dims = 3 * dof
@@ -229,6 +236,8 @@ def check_host(g: Graph, ctx: CompileContext) -> list[str]:
         "rate_gain": h.rate_gain,
         "encoder_seed": h.encoder_seed,
         "window_population": h.window_population,
+        "plant": h.plant,
+        "joints": list(h.joints),
     }
     vectors = {k: getattr(h, k) for k in ("theta", *HOST_VECTORS)}
     channels = sum(i.size for i in g.inputs.values())
