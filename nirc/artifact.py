@@ -267,16 +267,39 @@ def _check_header(m: Any, path: str) -> None:
             f"{path}: artifact format version {v} is newer than this nirc reads "
             f"({ARTIFACT_VERSION}); upgrade nirc"
         )
-    if m.get("target") not in TARGETS:
+    if not isinstance(m.get("target"), str) or m["target"] not in TARGETS:
         raise NircError(f"{path}: unknown target {m.get('target')!r}; known: {', '.join(TARGET_NAMES)}")
     for key in ("populations", "connections", "inputs", "semantics"):
         if not isinstance(m.get(key), dict):
             raise NircError(f"{path}: manifest lacks {key!r}")
 
 
+def _check_cores(cores: Any, path: str) -> None:
+    """The core map (partition pass): null, or {count, positions: [[x, y], ...], ...}."""
+    if cores is None:
+        return
+    if not isinstance(cores, dict):
+        raise NircError(f"{path}: manifest cores must be an object or null, got {type(cores).__name__}")
+    count = cores.get("count", 0)
+    if isinstance(count, bool) or not isinstance(count, int) or not 0 <= count <= 2**31:
+        raise NircError(f"{path}: manifest cores.count = {str(count)[:40]!r} must be an integer ≥ 0")
+    pos = cores.get("positions")
+    ok = pos is None or (
+        isinstance(pos, list)
+        and all(
+            isinstance(xy, list)
+            and len(xy) == 2
+            and all(isinstance(v, int) and not isinstance(v, bool) and abs(v) < 2**31 for v in xy)
+            for xy in pos
+        )
+    )
+    if not ok:
+        raise NircError(f"{path}: manifest cores.positions must be a list of [x, y] integer pairs")
+
+
 def _check_manifest_fields(m: dict, path: str) -> None:
     """Types and memory bounds of what the manifest declares, before any array is read."""
-    from nirc.limits import as_count, check_neurons, check_steps
+    from nirc.limits import as_count, check_neurons, check_steps, is_number
 
     for section in ("inputs", "populations", "connections"):
         for name, entry in m[section].items():
@@ -294,7 +317,7 @@ def _check_manifest_fields(m: dict, path: str) -> None:
             )
     for name, entry in m["populations"].items():
         r = entry.get("refractory", 0)
-        if isinstance(r, bool) or not isinstance(r, int) or r < 0:
+        if isinstance(r, bool) or not isinstance(r, int) or not 0 <= r < 2**31:
             raise NircError(f"{path}: manifest populations.{name}.refractory = {r!r} must be an integer ≥ 0")
     channels = sum(int(e["size"]) for e in m["inputs"].values())
     neurons = sum(int(e["size"]) for e in m["populations"].values())
@@ -303,8 +326,9 @@ def _check_manifest_fields(m: dict, path: str) -> None:
     check_steps(m.get("steps_per_sample"), channels, neurons, f"{path}: manifest steps_per_sample")
     for key in ("dt", "control_dt"):
         v = m.get(key, 1.0 if key == "control_dt" else None)
-        if isinstance(v, bool) or not isinstance(v, int | float) or not (np.isfinite(v) and v > 0):
+        if not is_number(v) or not v > 0:
             raise NircError(f"{path}: manifest {key} = {v!r} must be a positive number of seconds")
+    _check_cores(m.get("cores"), path)
     h = m.get("host")
     if h is not None and not isinstance(h, dict):
         raise NircError(f"{path}: manifest host must be an object or null, got {type(h).__name__}")
@@ -312,7 +336,7 @@ def _check_manifest_fields(m: dict, path: str) -> None:
         k = h.get("readout_layers")
         if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k <= 64:
             raise NircError(f"{path}: manifest host.readout_layers = {k!r} must be an integer in [0, 64]")
-        if h.get("window_population") not in m["populations"]:
+        if not isinstance(h.get("window_population"), str) or h["window_population"] not in m["populations"]:
             raise NircError(
                 f"{path}: manifest host.window_population = {h.get('window_population')!r} "
                 "names no population"

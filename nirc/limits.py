@@ -57,18 +57,40 @@ def _budget_text() -> str:
     )
 
 
+MAX_COUNT = 2**53
+"""No size nirc handles comes near this; beyond it float arithmetic on sizes stops being exact."""
+
+
 def as_count(value, label: str) -> int:
-    """``value`` as an integer ≥ 1 (files may hold anything: "abc", 1.5, -3, true, null)."""
-    bad = NircError(f"{label} must be an integer ≥ 1, got {value!r}")
+    """``value`` as an integer in [1, 2^53] (files may hold anything: "abc", 1.5, -3, true, null, 1e308)."""
+    bad = NircError(f"{label} must be an integer ≥ 1, got {str(value)[:40]!r}")
     if isinstance(value, bool) or not isinstance(value, int | float | str):
         raise bad
     try:
         f = float(value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise bad from None
     if not math.isfinite(f) or f != int(f) or f < 1:
         raise bad
+    if f > MAX_COUNT:
+        raise NircError(f"{label} = {str(value)[:40]} is beyond any size nirc handles (2^53)")
     return int(f)
+
+
+def is_number(v) -> bool:
+    """A real number (not a bool, not text) that float64 holds: what a file's numeric field must be."""
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        try:
+            import numpy as np
+
+            if isinstance(v, np.bool_) or not isinstance(v, np.integer | np.floating):
+                return False
+        except ImportError:
+            return False
+    try:
+        return math.isfinite(float(v))
+    except (OverflowError, ValueError):
+        return False
 
 
 def liquid_bytes(neurons: int, channels: int) -> int:

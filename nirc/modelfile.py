@@ -157,9 +157,9 @@ def validate_model(model: Any, path: str) -> None:
     if not isinstance(model, dict):
         raise NircError(f"{path}: not a nirc model (top level is {type(model).__name__}, expected a dict)")
     fmt, ver = model.get("format"), model.get("version")
-    if fmt != MODEL_FORMAT:
-        raise NircError(f"{path}: format {fmt!r} is not {MODEL_FORMAT!r}")
-    if not isinstance(ver, int) or ver > MODEL_VERSION or ver < 1:
+    if not isinstance(fmt, str) or fmt != MODEL_FORMAT:
+        raise NircError(f"{path}: format {str(fmt)[:40]!r} is not {MODEL_FORMAT!r}")
+    if not isinstance(ver, int) or isinstance(ver, bool) or ver > MODEL_VERSION or ver < 1:
         raise NircError(
             f"{path}: model format version {ver!r} is not supported (this nirc reads up to "
             f"{MODEL_VERSION}); upgrade nirc"
@@ -189,7 +189,7 @@ def _numeric(v: Any, where: str) -> np.ndarray:
 def _check_semantics(model: dict, path: str) -> None:
     """The rules of the compiler (nirc/passes/validate.py) and the machine's limits (nirc/limits.py),
     applied to the file's values, so that a loaded model is one ``nirc train`` could have written."""
-    from nirc.limits import as_count, check_neurons, check_steps
+    from nirc.limits import as_count, check_neurons, check_steps, is_number
     from nirc.passes.validate import HOST_VECTORS, decay_violations, host_violations, threshold_violations
 
     cfg, state, norm = model["config"], model["state"], model["norm"]
@@ -210,23 +210,23 @@ def _check_semantics(model: dict, path: str) -> None:
     check_neurons(n, channels, f"{path}: config.liquid.neurons")
     check_steps(cfg["steps"], channels, n, f"{path}: config.steps")
     dt = cfg.get("dt", 0.01)
-    if isinstance(dt, bool) or not isinstance(dt, int | float) or not (np.isfinite(dt) and dt > 0):
+    if not is_number(dt) or not dt > 0:
         raise NircError(f"{path}: config.dt = {dt!r} must be a positive number of seconds")
     problems: list[str] = []
-    for q in ("delta_i", "delta_v", "v_th"):
-        v = state.get(f"liquid.{q}", liquid.get(q, 0.0 if q != "v_th" else 1.0))
-        if (
-            isinstance(v, bool)
-            or not isinstance(v, int | float | np.ndarray)
-            or np.shape(v) not in ((), (n,))
-        ):
-            problems.append(f"liquid: {q} = {str(v)[:40]!r} must be a number or [{n}] numbers")
+    for q in ("delta_i", "delta_v", "v_th", "bias"):
+        v = state.get(f"liquid.{q}", liquid.get(q, 1.0 if q == "v_th" else 0.0))
+        if isinstance(v, np.ndarray) and np.shape(v) in ((), (n,)):
+            finite = bool(np.all(np.isfinite(v)))
+        else:
+            finite = is_number(v)
+        if not finite:
+            problems.append(f"liquid: {q} = {str(v)[:40]!r} must be a finite number or [{n}] of them")
         elif q == "v_th":
             problems += threshold_violations("liquid", v, integer=False)
-        else:
+        elif q != "bias":
             problems += decay_violations("liquid", q, v, integer=False)
     r = liquid.get("refractory", 0)
-    if isinstance(r, bool) or not isinstance(r, int) or r < 0:
+    if isinstance(r, bool) or not isinstance(r, int) or not 0 <= r < 2**31:
         problems.append(f"liquid: refractory = {r!r} must be an integer ≥ 0")
     fields = {
         "encoding": cfg["encoding"],

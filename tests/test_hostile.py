@@ -630,3 +630,77 @@ def test_concurrent_writers_never_remove_each_others_temp(tmp_path):
     text = out.read_text()
     assert text in ("a" * 1_000_000, "b" * 1_000_000)
     assert not [n for n in os.listdir(tmp_path) if n.endswith(".tmp")]
+
+
+# ---------------------------------------------------------------- fuzz: every manifest field, wrong types
+def _manifest_paths(d, pre=()):
+    if isinstance(d, dict):
+        for k, v in d.items():
+            yield (*pre, k)
+            yield from _manifest_paths(v, (*pre, k))
+    elif isinstance(d, list):
+        for i, v in enumerate(d[:2]):
+            yield (*pre, i)
+            yield from _manifest_paths(v, (*pre, i))
+
+
+def _fuzz_manifest(src: Path, tmp: Path, values: list) -> tuple[int, list[str]]:
+    """Every manifest field set to each of ``values``: loading (and one control step) either works or
+    raises NircError; returns (cases, escapes)."""
+    from backends.registry import load_executor
+    from nirc.artifact import load_artifact
+    from nirc.errors import NircError
+
+    with zipfile.ZipFile(src) as z:
+        m0 = json.loads(z.read("manifest.json"))
+    escapes, n = [], 0
+    for path in _manifest_paths(m0):
+        for v in values:
+            n += 1
+            bad = rewrite(src, tmp / "f.nirc", _set(list(path), v))
+            try:
+                art = load_artifact(bad)
+                if art.manifest.get("host"):
+                    load_executor(art).step(np.zeros(21), np.zeros(7))
+            except NircError:
+                pass
+            except Exception as e:  # noqa: BLE001 (what the test looks for)
+                escapes.append(f"{path} = {v!r}: {type(e).__name__}: {e}")
+    return n, escapes
+
+
+@pytest.mark.parametrize("which, values", [("numpy", ["abc", 2**70]), ("fixed", [None, {}])])
+def test_fuzz_manifest_fields_never_escape_as_other_errors(files, tmp_path, which, values):
+    n, escapes = _fuzz_manifest(files[which], tmp_path, values)
+    assert n > 200 and not escapes, escapes[:5]
+
+
+def test_fuzz_model_fields_never_escape_as_other_errors(files, tmp_path):
+    """Every config/state/norm field of a version-1 model (no digest, so the values reach the
+    compiler) set to wrong types: compile either works or raises NircError."""
+    import copy
+
+    import torch
+
+    from nirc.compiler import compile_file
+    from nirc.errors import NircError
+
+    raw0 = _raw_model(files["model"])
+    raw0.pop("digest")
+    raw0["version"] = 1
+    escapes, n = [], 0
+    sections = {k: v for k, v in raw0.items() if k not in ("history", "calibration", "state")}
+    sections["state"] = {k: None for k in raw0["state"]}  # each tensor replaced, not walked into
+    for path in _manifest_paths(sections):
+        for v in (torch.zeros(3),) if path[0] == "state" else ("abc", 2**70):
+            raw = copy.deepcopy(raw0)
+            _set(list(path), v)(raw)
+            bad = _save_raw(raw, tmp_path / "f.pt")
+            n += 1
+            try:
+                compile_file(str(bad), "numpy")
+            except NircError:
+                pass
+            except Exception as e:  # noqa: BLE001 (what the test looks for)
+                escapes.append(f"{path} = {v!r}: {type(e).__name__}: {e}")
+    assert n > 100 and not escapes, escapes[:5]

@@ -119,7 +119,9 @@ def _is_int(v) -> bool:
 
 
 def _is_number(v) -> bool:
-    return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool | np.bool_)
+    from nirc.limits import is_number
+
+    return is_number(v)
 
 
 def host_violations(
@@ -152,7 +154,7 @@ def host_violations(
         if not isinstance(fields.get(k), bool | np.bool_):
             out.append(f"host: {k} = {fields.get(k)!r} must be true or false")
     rate_gain = fields.get("rate_gain", 0.5)
-    if not _is_number(rate_gain) or not (np.isfinite(rate_gain) and rate_gain > 0):
+    if not _is_number(rate_gain) or not rate_gain > 0:
         out.append(f"host encoder: rate_gain = {rate_gain!r} must be a finite number > 0")
     if not _is_int(fields.get("encoder_seed", 0)):
         out.append(f"host encoder: encoder_seed = {fields.get('encoder_seed')!r} must be an integer")
