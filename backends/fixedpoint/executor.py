@@ -19,6 +19,8 @@ from nirc.hostprog import ControlSampleMixin, check_raster, host_side
 from nirc.readout import mlp_forward
 
 READOUT_PREFIX = "host/readout_int8/"
+# the step implementations: the compiled kernel (default) and the numpy reference
+KERNELS = ("numba", "numpy")
 # above this many weight entries a connection is handed to the core as CSR (the 10k-neuron liquid)
 _SPARSE_ENTRIES = 1 << 22
 
@@ -77,15 +79,20 @@ def int8_readout(art: Artifact) -> QuantReadout | None:
 
 
 class FixedPointExecutor(ControlSampleMixin):
-    """The executor interface of docs/ARCHITECTURE.md on :class:`~backends.fixedpoint.core.FixedPointCore`.
+    """The executor interface of docs/ARCHITECTURE.md on the bit-accurate cores.
 
-    ``readout``: "auto" (the artifact's int8 readout when it has one, else the float readout),
-    "int8" (required) or "float". ``sparse``: passed to the core ("auto", True, False).
+    ``kernel``: "numba" (the compiled event-driven kernel, :mod:`backends.fixedpoint.kernel`;
+    default) or "numpy" (the vectorised reference, :class:`~backends.fixedpoint.core.FixedPointCore`);
+    both give identical traces and counters. ``readout``: "auto" (the artifact's int8 readout
+    when it has one, else the float readout), "int8" (required) or "float". ``sparse``: passed
+    to the numpy core ("auto", True, False).
     """
 
     target = "fixedpoint"
 
-    def __init__(self, art: Artifact, readout: str = "auto", sparse: bool | str = "auto"):
+    def __init__(
+        self, art: Artifact, readout: str = "auto", sparse: bool | str = "auto", kernel: str = "numba"
+    ):
         if art.target != "fixedpoint":
             raise NircError(
                 f"{art.path}: artifact is for target {art.target!r}, not fixedpoint; "
@@ -93,10 +100,18 @@ class FixedPointExecutor(ControlSampleMixin):
             )
         if readout not in ("auto", "int8", "float"):
             raise NircError(f"fixedpoint: readout must be auto, int8 or float, got {readout!r}")
+        if kernel not in KERNELS:
+            raise NircError(f"fixedpoint: kernel must be one of {', '.join(KERNELS)}, got {kernel!r}")
         self.art = art
         self.net = int_network(art)
         cores, positions = core_map(art)
-        self.core = FixedPointCore(self.net, cores=cores, core_positions=positions, sparse=sparse)
+        self.kernel = kernel
+        if kernel == "numba":
+            from backends.fixedpoint.kernel import KernelCore  # imports numba only when used
+
+            self.core = KernelCore(self.net, cores=cores, core_positions=positions)
+        else:
+            self.core = FixedPointCore(self.net, cores=cores, core_positions=positions, sparse=sparse)
         self.inputs = dict(self.net.inputs)
         self.host = host_side(art) if art.manifest.get("host") else None
         host_manifest = art.manifest.get("host") or {}
@@ -177,5 +192,6 @@ class FixedPointExecutor(ControlSampleMixin):
 
 
 def load(art: Artifact, **options) -> FixedPointExecutor:
-    """``options``: ``readout`` ("auto" | "int8" | "float"), ``sparse`` ("auto" | True | False)."""
+    """``options``: ``kernel`` ("numba" | "numpy"), ``readout`` ("auto" | "int8" | "float"),
+    ``sparse`` ("auto" | True | False; numpy kernel only)."""
     return FixedPointExecutor(art, **options)
