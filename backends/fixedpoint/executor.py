@@ -171,7 +171,10 @@ class FixedPointExecutor(ControlSampleMixin):
         return self._counts(h, x_raw)
 
     def _counts(self, h, x_raw: np.ndarray) -> np.ndarray:
-        spikes = self.run_raster(h.encode(x_raw), record_uv=False)[f"spikes/{h.window}"]
+        if self.kernel == "numba":  # the encoder's raster is valid by construction: no re-checks
+            spikes = self.core.run_joined(h.encode(x_raw))[0][:, self.net.slice(h.window)]
+        else:
+            spikes = self.run_raster(h.encode(x_raw), record_uv=False)[f"spikes/{h.window}"]
         return spikes.reshape(-1, h.steps, spikes.shape[1]).sum(1)
 
     def readout(self, counts: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:

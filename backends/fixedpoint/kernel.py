@@ -4,15 +4,19 @@
 numpy :class:`~backends.fixedpoint.core.FixedPointCore` stays the readable reference) with every
 step of the raster inside compiled code: per step one pass over the neurons (current decay, wrap,
 voltage decay, bias, clip, threshold, reset, refractory) and one pass over the sources that fired
-(inputs presented now, neurons that just spiked) along their synapses, stored source-major
-(CSR fan-out by source). The work per step is therefore O(neurons + delivered synapses), not
-O(neurons × sources), and no Python runs per step.
+(input channels presented now, neurons that just spiked) along their synapses, stored
+source-major (CSR fan-out by source). The work per step is O(neurons + delivered synapses), and
+no Python runs per step.
 
-Per-connection exponents (DESIGN §3 step 1): a connection with e ≥ 0 is linear, its mantissas
-are stored pre-shifted (``w << e``) and summed straight into the destination's pending input; a
-connection with e < 0 floors its *sum*, so it keeps its own accumulator per destination (its
-always-on bias channel included), folded into the pending input with one arithmetic shift after
+Per-connection exponents (DESIGN §3 step 1): a connection with e ≥ 0 is linear, so its mantissas
+are stored pre-shifted (``w << e``) and summed straight into the destination's input in flight;
+a connection with e < 0 floors its *sum*, so it keeps its own accumulator per destination (its
+always-on bias channel included), folded into the input in flight with one arithmetic shift once
 the step's sources are delivered.
+
+Every accumulator is packed: ``(sum << COUNT_BITS) + events``. The low bits count the synaptic
+events that reached it, so one add per synapse carries both the sum and the fact that the
+neuron received something, which the active-update counter needs.
 
 Counters follow one rule for every target (DESIGN §4): a source that fires at step t (a
 population spike, a nonzero input presented at t, every always-on bias channel at every step)
@@ -20,12 +24,14 @@ costs its number of nonzero synapses in synaptic operations at t; a neuron updat
 when the neuron receives at least one synaptic event at t (a nonzero synapse whose source fired
 at t−1; bias channels from t ≥ 1) or spikes at t.
 
-Why numba: it is the field's usual JIT for numerical Python (Brian2, NEST's tooling, Lava's
-own CPU models lean on the same LLVM stack), it ships as wheels so installing nirc needs no C
-toolchain, and ``cache=True`` stores the compiled machine code next to this module, so only the
-first process on a machine pays the compilation; later processes load it (a fixed start-up cost
-of numba's runtime, measured by ``tools/bench_fixedpoint.py``). The kernel is compiled for one
-signature only (int64 state, int32 synapse tables), so there is one cache entry.
+Why numba: it is the usual JIT of numerical Python in this field (the LLVM route that Brian2's
+and Lava's CPU back ends also take), it installs as wheels, so nirc needs no C toolchain at
+install time, and ``cache=True`` keeps the compiled machine code beside this module: only the
+first process on a machine compiles (a few seconds); later ones load it (numba's fixed start-up
+cost; ``tools/bench_fixedpoint.py`` measures both). The kernel has one signature per raster
+dtype (uint8 for spikes and small payloads, int64 otherwise), so the cache holds one or two
+entries. Arguments are packed into a few arrays because numba's per-call dispatch cost grows with
+their number, and the closed loop calls the kernel once per control sample.
 """
 
 from __future__ import annotations
@@ -50,152 +56,137 @@ from backends.fixedpoint.core import (
 from nirc.energy import Counters
 from nirc.errors import NircError
 
-# totals the kernel accumulates, in this order, in its int64 ``totals`` vector
-_TOTALS = ("wraps", "clips", "spikes", "synops", "updates_active", "input_spikes", "hops_ew", "hops_ns")
+U_MODULUS = 2 * U_WRAP  # the 24-bit current register's modulus
+COUNT_BITS = 24
+COUNT_MASK = (1 << COUNT_BITS) - 1
+# a packed accumulator's sum must satisfy |sum| < SUM_LIMIT (checked when the tables are built and,
+# for graded input payloads, before a run)
+SUM_LIMIT = 1 << (62 - COUNT_BITS)
+
+# rows of the packed arrays handed to the kernel
+P_DECAY_U, P_DECAY_V, P_BIAS, P_THRESHOLD, P_REFRACTORY, P_SPIKING = range(6)  # params [6, N]
+S_U, S_V, S_REFR, S_FIRED = range(4)  # state [4, N] (S_FIRED: scratch list of this step's spikes)
+C_SPIKES, C_ACTIVE = range(2)  # per-neuron counts [2, N]
+SRC_FAN_OUT, SRC_HOPS_EW, SRC_HOPS_NS, SRC_COUNT = range(4)  # per source [4, S]
+F_DST, F_ACC, F_SIZE, F_SHIFT = range(4)  # floored connections [4, K]
+A_NOW, A_INIT = range(2)  # accumulators [2, N + F]: in flight, and what the always-on channels send
+# totals [8], in this order
+TOTALS = ("wraps", "clips", "spikes", "synops", "updates_active", "input_spikes", "hops_ew", "hops_ns")
 
 
 @njit(cache=True, nogil=True)
 def run_steps(
-    steps,
-    decay_u,
-    decay_v,
-    bias,
-    threshold,
-    refr_len,
-    spiking,
-    u,
-    v,
-    refr,
+    params,
+    state,
+    counts,
+    sources,
+    floored,
     acc,
-    recv,
-    const_pending,
-    const_recv,
-    f_bias,
-    f_dst0,
-    f_off,
-    f_n,
-    f_shift,
     syn_ptr,
     syn_slot,
-    syn_dst,
     syn_w,
-    n_inputs,
-    in_ptr,
-    in_src,
-    in_val,
-    fan_out,
-    hops_ew,
-    hops_ns,
-    bias_synops,
-    src_count,
-    n_spikes,
-    n_active,
-    fired,
+    raster,
     rec_spikes,
-    rec_u,
-    rec_v,
+    rec_uv,
+    bias_synops,
     totals,
 ):
-    """``steps`` chip steps of the integer network; state arrays are updated in place.
+    """``raster.shape[0]`` chip steps; ``state``, ``acc``, ``counts``, ``sources[SRC_COUNT]`` and
+    ``totals`` are updated in place.
 
-    State: ``u``, ``v``, ``refr`` [N]; ``acc`` [N + F]: the first N entries are the pending
-    input a[t+1] (after the shifts), the rest the floored connections' accumulators (holding
-    their bias channel between steps); ``recv`` [N]: 1 where a synaptic event is in flight.
-    Synapses of global source j (inputs first, then neurons) are ``syn_ptr[j]:syn_ptr[j+1]``
-    with accumulator slot, destination neuron and (pre-shifted) mantissa. Input events of step
-    t are ``in_ptr[t]:in_ptr[t+1]`` (source, payload). ``rec_u``/``rec_v`` have 0 rows when u
-    and v are not recorded.
+    ``acc[A_NOW]`` [N + F]: the first N entries are the input in flight to each neuron (a[t+1]
+    after the shifts), the other F the floored connections' per-destination sums. Source j
+    (raster columns first, then neurons) has the synapses ``syn_ptr[j]:syn_ptr[j+1]``: an
+    accumulator slot and a packed (pre-shifted) mantissa. ``rec_uv`` [2, steps or 0, N].
     """
-    n = u.shape[0]
-    record_uv = rec_u.shape[0] > 0
-    n_floored = f_dst0.shape[0]
-    wraps = 0
-    clips = 0
-    n_spk = 0
-    synops = 0
-    active = 0
-    in_spikes = 0
-    h_ew = 0
-    h_ns = 0
-    for t in range(steps):
-        # ---- neurons: steps 2-6 of DESIGN §3 for a[t] = acc[i] (sent at t-1)
-        nf = 0
+    n = state.shape[1]
+    n_in = raster.shape[1]
+    record_uv = rec_uv.shape[1] > 0
+    decay_u, decay_v, bias = params[P_DECAY_U], params[P_DECAY_V], params[P_BIAS]
+    threshold, refr_len, spiking = params[P_THRESHOLD], params[P_REFRACTORY], params[P_SPIKING]
+    u, v, refr, fired = state[S_U], state[S_V], state[S_REFR], state[S_FIRED]
+    n_spikes, n_active = counts[C_SPIKES], counts[C_ACTIVE]
+    fan_out, hops_ew, hops_ns = sources[SRC_FAN_OUT], sources[SRC_HOPS_EW], sources[SRC_HOPS_NS]
+    src_count = sources[SRC_COUNT]
+    a_now, a_init = acc[A_NOW], acc[A_INIT]
+    wraps = clips = n_spk = synops = active = in_spikes = h_ew = h_ns = 0
+    for t in range(raster.shape[0]):
+        # ---- neurons: DESIGN §3 steps 2-6 for a[t], sent at t-1 (branch-free, so it vectorises)
+        row = rec_spikes[t]
         for i in range(n):
+            pa = a_now[i]
             x = u[i] * decay_u[i]
             x = -((-x) >> DECAY_SHIFT) if x < 0 else x >> DECAY_SHIFT  # round toward zero
-            x += acc[i] << ACT_SHIFT
-            if x > U_WRAP:
-                x -= 2 * U_WRAP
-                wraps += 1
-            elif x <= -U_WRAP:
-                x += 2 * U_WRAP
-                wraps += 1
+            x += (pa >> COUNT_BITS) << ACT_SHIFT
+            up = x > U_WRAP
+            down = x <= -U_WRAP
+            x = x - U_MODULUS if up else (x + U_MODULUS if down else x)
+            wraps += np.int64(up) + np.int64(down)
             u[i] = x
-            s = False
-            if refr[i] > 0:
-                y = 0
-                refr[i] -= 1
-            else:
-                y = v[i] * decay_v[i]
-                y = -((-y) >> DECAY_SHIFT) if y < 0 else y >> DECAY_SHIFT
-                y += x + bias[i]
-                if y > V_LIMIT:
-                    y = V_LIMIT
-                    clips += 1
-                elif y < -V_LIMIT:
-                    y = -V_LIMIT
-                    clips += 1
-                if spiking[i] and y > threshold[i]:
-                    s = True
-                    y = 0
-                    refr[i] = refr_len[i]
-            v[i] = y
-            if s:
-                fired[nf] = i
-                nf += 1
-                n_spikes[i] += 1
-            if s or recv[i]:
-                n_active[i] += 1
-                active += 1
-            rec_spikes[t, i] = s
-            if record_uv:
-                rec_u[t, i] = x
-                rec_v[t, i] = y
-            # what is sent at this step arrives at t+1: the always-on channels first
-            acc[i] = const_pending[i]
-            recv[i] = const_recv[i]
+            r = refr[i]
+            free = r <= 0
+            y = v[i] * decay_v[i]
+            y = -((-y) >> DECAY_SHIFT) if y < 0 else y >> DECAY_SHIFT
+            y += x + bias[i]
+            hi = y > V_LIMIT
+            lo = y < -V_LIMIT
+            clips += np.int64((hi or lo) and free)
+            y = V_LIMIT if hi else (-V_LIMIT if lo else y)
+            y = y if free else 0  # held at 0 while refractory
+            s = free and spiking[i] != 0 and y > threshold[i]
+            v[i] = 0 if s else y
+            refr[i] = refr_len[i] if s else (r - 1 if r > 0 else 0)
+            row[i] = s
+            got = s or (pa & COUNT_MASK) != 0
+            n_spikes[i] += np.int64(s)
+            n_active[i] += np.int64(got)
+            active += np.int64(got)
+            a_now[i] = a_init[i]  # what is sent at t arrives at t+1: the always-on channels first
+        nf = 0
+        for i in range(n):
+            fired[nf] = i
+            nf += np.int64(row[i])
+        if record_uv:
+            for i in range(n):
+                rec_uv[0, t, i] = u[i]
+                rec_uv[1, t, i] = v[i]
         n_spk += nf
         synops += bias_synops
         # ---- inputs presented at t
-        for e in range(in_ptr[t], in_ptr[t + 1]):
-            j = in_src[e]
-            p = in_val[e]
+        r_in = raster[t]
+        for j in range(n_in):
+            p = r_in[j]
+            if p == 0:
+                continue
             src_count[j] += 1
             in_spikes += 1
             synops += fan_out[j]
             h_ew += hops_ew[j]
             h_ns += hops_ns[j]
-            for k in range(syn_ptr[j], syn_ptr[j + 1]):
-                acc[syn_slot[k]] += syn_w[k] * p
-                recv[syn_dst[k]] = 1
+            if p == 1:
+                for k in range(syn_ptr[j], syn_ptr[j + 1]):
+                    a_now[syn_slot[k]] += syn_w[k]
+            else:  # a graded payload scales the sum, not the event count
+                for k in range(syn_ptr[j], syn_ptr[j + 1]):
+                    a_now[syn_slot[k]] += (((syn_w[k] >> COUNT_BITS) * p) << COUNT_BITS) + 1
         # ---- spikes of t
         for q in range(nf):
-            j = n_inputs + fired[q]
+            j = n_in + fired[q]
             src_count[j] += 1
             synops += fan_out[j]
             h_ew += hops_ew[j]
             h_ns += hops_ns[j]
             for k in range(syn_ptr[j], syn_ptr[j + 1]):
-                acc[syn_slot[k]] += syn_w[k]
-                recv[syn_dst[k]] = 1
-        # ---- floored connections: shift each destination's sum once (floor), restart at the bias
-        for c in range(n_floored):
-            d0 = f_dst0[c]
-            off = f_off[c]
-            sh = f_shift[c]
-            for m in range(f_n[c]):
-                acc[d0 + m] += acc[off + m] >> sh
-                acc[off + m] = f_bias[off + m - n]
+                a_now[syn_slot[k]] += syn_w[k]
+        # ---- floored connections: each destination's sum shifted once (floor), its events kept
+        for c in range(floored.shape[1]):
+            d0 = floored[F_DST, c]
+            off = floored[F_ACC, c]
+            sh = floored[F_SHIFT, c] + COUNT_BITS
+            for m in range(floored[F_SIZE, c]):
+                pf = a_now[off + m]
+                a_now[d0 + m] += ((pf >> sh) << COUNT_BITS) + (pf & COUNT_MASK)
+                a_now[off + m] = a_init[off + m]
     totals[0] += wraps
     totals[1] += clips
     totals[2] += n_spk
@@ -207,14 +198,14 @@ def run_steps(
 
 
 class KernelCore(FixedPointCore):
-    """:class:`~backends.fixedpoint.core.FixedPointCore` on the compiled kernel: same constructor
-    arguments (``sparse`` and ``chunk_steps`` are accepted and ignored: the synapse tables are
-    always source-major and a raster runs in one call), same ``run``/``step``/``state``/counters,
-    bit-identical traces. The partition bookkeeping (core ids, mesh hops per source, fan-outs) is
-    the reference's own.
+    """:class:`~backends.fixedpoint.core.FixedPointCore` on the compiled kernel: the same
+    constructor arguments (``sparse`` and ``chunk_steps`` are accepted and ignored: the synapse
+    tables are always source-major and a raster runs in one call), the same ``run``, ``step``,
+    ``state``, ``counters`` and ``per_core_counters``, bit-identical traces and counters. The
+    partition bookkeeping (core ids, mesh hops and fan-out per source) is the reference's own.
 
     ``non_spiking``: populations that run DESIGN §3 steps 1–3 only (no threshold, no reset, no
-    spike; their v is the readout), e.g. a trained SNN's leaky-integrator output.
+    spike; their v is what is read), e.g. a trained SNN's leaky-integrator output.
     """
 
     def __init__(
@@ -226,7 +217,7 @@ class KernelCore(FixedPointCore):
         chunk_steps: int = 0,
         non_spiking: Iterable[str] = (),
     ):
-        # the reference's float-path setup is not needed; only its counting setup is shared
+        # the reference's float-path setup is not needed; its counting setup is shared
         self.net = net
         self.chunk_steps = 0
         non_spiking = set(non_spiking)
@@ -245,112 +236,107 @@ class KernelCore(FixedPointCore):
         n = net.n_neurons
         pops = list(net.populations.values())
 
-        def cat(f) -> np.ndarray:
+        def per_neuron(f) -> np.ndarray:
             parts = [np.broadcast_to(f(p), p.size) for p in pops]
             return np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, np.int64)
 
-        self._decay_u = cat(lambda p: DECAY_UNITY - (p.du + 1))
-        self._decay_v = cat(lambda p: DECAY_UNITY - p.dv)
-        self._bias = cat(lambda p: p.bias)
-        self._threshold = cat(lambda p: p.vth << VTH_SHIFT)
-        self._refr_len = cat(lambda p: p.refractory)
-        self._spiking = cat(lambda p: p.name not in non_spiking).astype(np.uint8)
-
-        # global sources: input channels (in net.inputs order), then neurons
+        self._params = np.stack(
+            [
+                per_neuron(lambda p: DECAY_UNITY - (p.du + 1)),
+                per_neuron(lambda p: DECAY_UNITY - p.dv),
+                per_neuron(lambda p: p.bias),
+                per_neuron(lambda p: p.vth << VTH_SHIFT),
+                per_neuron(lambda p: p.refractory),
+                per_neuron(lambda p: p.name not in non_spiking),
+            ]
+        )
+        # sources: input channels (in net.inputs order: the raster's columns), then neurons
         self._in_offset: dict[str, int] = {}
-        k = 0
+        n_in = 0
         for name, size in net.inputs.items():
-            self._in_offset[name] = k
-            k += size
-        self._n_inputs = k
-        n_src = k + n
+            self._in_offset[name] = n_in
+            n_in += size
+        self._n_inputs = n_in
+        n_src = n_in + n
 
-        def src_offset(name: str) -> int:
-            return self._in_offset[name] if name in net.inputs else k + net.offsets[name]
-
-        const_pending = np.zeros(n, np.int64)
-        const_recv = np.zeros(n, np.uint8)
-        f_dst0, f_off, f_n, f_shift, f_bias = [], [], [], [], []
-        srcs, slots, dsts, ws = [], [], [], []
-        off = n  # floored accumulators follow the N pending entries
-        self._bias_nonzero = np.zeros(n, np.int64)  # bias channels reaching each neuron
+        const_sum = np.zeros(n, np.int64)  # linear connections' bias channels, after the shift
+        const_events = np.zeros(n, np.int64)  # bias channels reaching each neuron
+        floored, f_init = [], []
+        srcs, slots, ws = [], [], []
+        off = n  # floored accumulators follow the N in-flight entries
         for c in net.connections.values():
             d0 = net.offsets[c.dst]
             n_dst = net.populations[c.dst].size
             coo = sp.coo_matrix(c.weight)
             rows = coo.row.astype(np.int64)
-            if c.exp >= 0:
-                slot = d0 + rows
-                w = coo.data.astype(np.int64) << c.exp
-            else:
-                slot = off + rows
-                w = coo.data.astype(np.int64)
-            srcs.append(src_offset(c.src) + coo.col.astype(np.int64))
-            slots.append(slot)
-            dsts.append(d0 + rows)
-            ws.append(w)
+            w = coo.data.astype(np.int64)
+            srcs.append(self.source_offset(c.src) + coo.col.astype(np.int64))
+            slots.append((d0 if c.exp >= 0 else off) + rows)
+            ws.append(w << c.exp if c.exp >= 0 else w)
             b = np.zeros(n_dst, np.int64) if c.bias is None else c.bias.astype(np.int64)
-            const_recv[d0 : d0 + n_dst] |= (b != 0).astype(np.uint8)
-            self._bias_nonzero[d0 : d0 + n_dst] += b != 0
+            const_events[d0 : d0 + n_dst] += b != 0
             if c.exp >= 0:
-                const_pending[d0 : d0 + n_dst] += b << c.exp
+                const_sum[d0 : d0 + n_dst] += b << c.exp
             else:
-                f_dst0.append(d0)
-                f_off.append(off)
-                f_n.append(n_dst)
-                f_shift.append(-c.exp)
-                f_bias.append(b)
+                floored.append((d0, off, n_dst, -c.exp))
+                f_init.append((b << COUNT_BITS) + (b != 0))
                 off += n_dst
-        src = np.concatenate(srcs) if srcs else np.zeros(0, np.int64)
-        order = np.argsort(src, kind="stable")
+
+        def cat(xs: list[np.ndarray]) -> np.ndarray:
+            return np.concatenate(xs) if xs else np.zeros(0, np.int64)
+
+        src, slot, w = cat(srcs), cat(slots), cat(ws)
+        # the packed accumulators' limits: events per slot below 2^COUNT_BITS, sums below SUM_LIMIT
+        events_in = np.bincount(slot, minlength=off) + 1
+        bound = np.bincount(slot, weights=np.abs(w).astype(np.float64), minlength=off)
+        bound[:n] += np.abs(const_sum)
+        bound[n:] += np.abs(cat(f_init) >> COUNT_BITS)
+        if events_in.max(initial=0) >= 1 << COUNT_BITS or bound.max(initial=0) >= SUM_LIMIT:
+            raise NircError(
+                f"fixed-point kernel: a neuron's fan-in ({int(events_in.max())} synapses, |Σw| up to "
+                f"{bound.max():.3g}) exceeds the kernel's accumulator ({1 << COUNT_BITS} events, "
+                f"{float(SUM_LIMIT):.3g}); use kernel='numpy'"
+            )
+        self._sum_bound = float(bound.max(initial=0))
+        order = np.argsort(src, kind="stable")  # source-major; within a source by destination
         self._syn_ptr = np.zeros(n_src + 1, np.int64)
         np.cumsum(np.bincount(src, minlength=n_src), out=self._syn_ptr[1:])
-        cat_or_empty = lambda xs: np.concatenate(xs) if xs else np.zeros(0, np.int64)  # noqa: E731
-        self._syn_slot = cat_or_empty(slots)[order].astype(np.int32)
-        self._syn_dst = cat_or_empty(dsts)[order].astype(np.int32)
-        w = cat_or_empty(ws)[order]
-        if w.size and np.abs(w).max() >= 1 << 31:
-            raise NircError("fixed-point kernel: a shifted weight mantissa exceeds int32")  # not reachable in range
-        self._syn_w = w.astype(np.int32)
-        self._const_pending = const_pending
-        self._const_recv = const_recv
-        self._f_dst0 = np.asarray(f_dst0, np.int64)
-        self._f_off = np.asarray(f_off, np.int64)
-        self._f_n = np.asarray(f_n, np.int64)
-        self._f_shift = np.asarray(f_shift, np.int64)
-        self._f_bias = cat_or_empty(f_bias).astype(np.int64)
-        self._n_acc = off
+        self._syn_slot = slot[order].astype(np.uint32)  # unsigned: no negative-index wraparound
+        self._syn_w = (w[order] << COUNT_BITS) + 1
+        self._floored = np.array(floored, np.int64).reshape(-1, 4).T.copy()
+        self._acc_init = np.concatenate([(const_sum << COUNT_BITS) + const_events, cat(f_init)])
+        self._bias_events = const_events
 
         # per-source counting tables from the reference's bookkeeping
-        self._fan_out_g = np.zeros(n_src, np.int64)
-        self._hops_ew_g = np.zeros(n_src, np.int64)
-        self._hops_ns_g = np.zeros(n_src, np.int64)
+        self._sources = np.zeros((4, n_src), np.int64)
         for name, f in self._fan_out.items():
-            o = src_offset(name)
-            self._fan_out_g[o : o + net.source_size(name)] = f
+            o = self.source_offset(name)
+            self._sources[SRC_FAN_OUT, o : o + net.source_size(name)] = f
         for name, (ew, ns) in self._hops.items():
-            o = src_offset(name)
-            self._hops_ew_g[o : o + ew.size] = ew
-            self._hops_ns_g[o : o + ns.size] = ns
-        self._src_offset = src_offset
+            o = self.source_offset(name)
+            self._sources[SRC_HOPS_EW, o : o + ew.size] = ew
+            self._sources[SRC_HOPS_NS, o : o + ns.size] = ns
+        # the reference's per-neuron counts, as rows of the array the kernel updates
+        self._counts = np.zeros((2, n), np.int64)
+        self._per_neuron["spikes"] = self._counts[C_SPIKES]
+        self._per_neuron["active"] = self._counts[C_ACTIVE]
+
+    def source_offset(self, name: str) -> int:
+        """Index of the first channel (neuron) of input (population) ``name`` among the sources."""
+        if name in self._in_offset:
+            return self._in_offset[name]
+        return self._n_inputs + self.net.offsets[name]
 
     # ----- state --------------------------------------------------------------------------------
     def reset(self) -> None:
         """Zero the neuron state (u, v, refractory, in-flight synaptic input); counters are kept."""
-        n = self.net.n_neurons
-        self._u = np.zeros(n, np.int64)
-        self._v = np.zeros(n, np.int64)
-        self._refr = np.zeros(n, np.int64)
-        self._acc = np.zeros(self._n_acc, np.int64)
-        self._acc[n:] = self._f_bias
-        self._recv = np.zeros(n, np.uint8)
-        self._fired = np.zeros(n, np.int64)
+        self._state = np.zeros((4, self.net.n_neurons), np.int64)
+        self._acc = np.stack([self._acc_init, self._acc_init])
+        self._acc[A_NOW, : self.net.n_neurons] = 0  # nothing was sent before the first step
 
     def reset_counters(self) -> None:
-        super().reset_counters()
-        self._src_count = np.zeros(self._fan_out_g.size, np.int64)
-        self._totals = np.zeros(len(_TOTALS), np.int64)
-        self._steps_since_reset = 0
+        super().reset_counters()  # zeroes the counters and the per-neuron counts in place
+        self._sources[SRC_COUNT] = 0
 
     @property
     def state(self) -> dict[str, PopState]:
@@ -358,117 +344,90 @@ class KernelCore(FixedPointCore):
         out = {}
         for p in self.net.populations:
             s = self.net.slice(p)
-            out[p] = PopState(self._u[s].copy(), self._v[s].copy(), self._refr[s].copy(), self._acc[s].copy())
+            u, v, refr = (self._state[k, s].copy() for k in (S_U, S_V, S_REFR))
+            out[p] = PopState(u, v, refr, self._acc[A_NOW, s] >> COUNT_BITS)
         return out
 
     def per_core_counters(self) -> dict[str, np.ndarray]:
         # synops at the destination: each fired source's nonzero synapses, plus the bias channels
-        incoming = self._bias_nonzero * self.counters.steps
+        incoming = self._bias_events * self.counters.steps
         for c in self.net.connections.values():
-            o = self._src_offset(c.src)
-            cnt = self._src_count[o : o + self.net.source_size(c.src)]
-            incoming[self.net.slice(c.dst)] += (self._nonzero[c.name] @ cnt.astype(np.float64)).round().astype(
-                np.int64
-            )
+            o = self.source_offset(c.src)
+            fired = self._sources[SRC_COUNT, o : o + self.net.source_size(c.src)].astype(np.float64)
+            incoming[self.net.slice(c.dst)] += np.rint(self._nonzero[c.name] @ fired).astype(np.int64)
         self._per_neuron["synops_in"][:] = incoming
         return super().per_core_counters()
 
     # ----- running ------------------------------------------------------------------------------
-    def _input_events(self, rasters: dict[str, np.ndarray], steps: int) -> tuple[np.ndarray, ...]:
-        """Nonzero raster entries as (per-step pointer, global source, payload)."""
-        if not rasters:
-            return np.zeros(steps + 1, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64)
-        if len(rasters) == 1:
-            (name, r), = rasters.items()
-            t, ch = np.nonzero(r)
-            src = ch.astype(np.int64) + self._in_offset[name]
-            val = r[t, ch].astype(np.int64)
-        else:
-            ts, srcs, vals = [], [], []
-            for name, r in rasters.items():
-                t, ch = np.nonzero(r)
-                ts.append(t)
-                srcs.append(ch.astype(np.int64) + self._in_offset[name])
-                vals.append(r[t, ch].astype(np.int64))
-            t = np.concatenate(ts)
-            order = np.argsort(t, kind="stable")
-            t, src, val = t[order], np.concatenate(srcs)[order], np.concatenate(vals)[order]
-        ptr = np.zeros(steps + 1, np.int64)
-        np.cumsum(np.bincount(t, minlength=steps), out=ptr[1:])
-        return ptr, src, val
-
     def run(self, raster=None, record_uv: bool = True, steps: int | None = None) -> dict[str, np.ndarray]:
         """Run the raster (array [steps, channels] for a single input, else a dict per input).
 
         Returns ``{"spikes/<P>": bool [steps, n]}`` and, with ``record_uv``, ``"u/<P>"``,
-        ``"v/<P>"`` (int32: the registers are 24 bits wide; after the step, v after the reset).
+        ``"v/<P>"`` (int32, the registers being 24 bits wide; after the step, v after the reset).
         """
         rasters, total = self._inputs(raster, steps)
-        n = self.net.n_neurons
-        in_ptr, in_src, in_val = self._input_events(rasters, total)
-        spikes = np.zeros((total, n), dtype=np.bool_)
-        rows = total if record_uv else 0
-        rec_u = np.zeros((rows, n), np.int32)
-        rec_v = np.zeros((rows, n), np.int32)
-        before = self._totals.copy()
-        run_steps(
-            total,
-            self._decay_u,
-            self._decay_v,
-            self._bias,
-            self._threshold,
-            self._refr_len,
-            self._spiking,
-            self._u,
-            self._v,
-            self._refr,
-            self._acc,
-            self._recv,
-            self._const_pending,
-            self._const_recv,
-            self._f_bias,
-            self._f_dst0,
-            self._f_off,
-            self._f_n,
-            self._f_shift,
-            self._syn_ptr,
-            self._syn_slot,
-            self._syn_dst,
-            self._syn_w,
-            self._n_inputs,
-            in_ptr,
-            in_src,
-            in_val,
-            self._fan_out_g,
-            self._hops_ew_g,
-            self._hops_ns_g,
-            self._bias_synops_per_step,
-            self._src_count,
-            self._per_neuron["spikes"],
-            self._per_neuron["active"],
-            self._fired,
-            spikes,
-            rec_u,
-            rec_v,
-            self._totals,
-        )
-        d = (self._totals - before).tolist()
-        c = self.counters
-        c.steps += total
-        c.wraps += d[0]
-        c.clips += d[1]
-        c.spikes += d[2]
-        c.synops += d[3]
-        c.updates_active += d[4]
-        c.updates_inactive += total * n - d[4]
-        c.input_spikes += d[5]
-        c.hops_ew += d[6]
-        c.hops_ns += d[7]
+        parts = [rasters[name] for name in self.net.inputs]
+        if not parts:
+            joined = np.zeros((total, 0), np.uint8)
+        else:
+            joined = parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
+        spikes, uv = self.run_joined(joined, record_uv)
         out: dict[str, np.ndarray] = {}
         for p in self.net.populations:
             s = self.net.slice(p)
             out[f"spikes/{p}"] = spikes[:, s]
             if record_uv:
-                out[f"u/{p}"] = rec_u[:, s]
-                out[f"v/{p}"] = rec_v[:, s]
+                out[f"u/{p}"] = uv[0, :, s]
+                out[f"v/{p}"] = uv[1, :, s]
         return out
+
+    def run_joined(self, raster: np.ndarray, record_uv: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """The fast path (the closed loop calls it once per control sample): ``raster`` [steps,
+        channels of all inputs side by side] of integers, already validated → spikes bool
+        [steps, N] and u, v int32 [2, steps or 0, N] of all neurons."""
+        if raster.dtype != np.uint8:
+            r = np.asarray(raster)
+            lo, hi = (int(r.min()), int(r.max())) if r.size else (0, 0)
+            if lo >= 0 and hi <= 255:
+                raster = r.astype(np.uint8)
+            else:
+                if self._sum_bound * max(-lo, hi) >= SUM_LIMIT:
+                    raise NircError(
+                        f"fixed-point kernel: input payloads up to {max(-lo, hi)} overflow the "
+                        "kernel's accumulator; use kernel='numpy'"
+                    )
+                raster = r.astype(np.int64)
+        raster = np.ascontiguousarray(raster)
+        steps, n = raster.shape[0], self.net.n_neurons
+        spikes = np.empty((steps, n), np.bool_)
+        uv = np.empty((2, steps if record_uv else 0, n), np.int32)
+        totals = np.zeros(len(TOTALS), np.int64)
+        run_steps(
+            self._params,
+            self._state,
+            self._counts,
+            self._sources,
+            self._floored,
+            self._acc,
+            self._syn_ptr,
+            self._syn_slot,
+            self._syn_w,
+            raster,
+            spikes,
+            uv,
+            self._bias_synops_per_step,
+            totals,
+        )
+        wraps, clips, n_spikes, synops, active, in_spikes, hops_ew, hops_ns = totals.tolist()
+        c = self.counters
+        c.steps += steps
+        c.wraps += wraps
+        c.clips += clips
+        c.spikes += n_spikes
+        c.synops += synops
+        c.updates_active += active
+        c.updates_inactive += steps * n - active
+        c.input_spikes += in_spikes
+        c.hops_ew += hops_ew
+        c.hops_ns += hops_ns
+        return spikes, uv
