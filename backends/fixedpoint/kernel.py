@@ -111,7 +111,8 @@ def run_steps(
     a_now, a_init = acc[A_NOW], acc[A_INIT]
     wraps = clips = n_spk = synops = active = in_spikes = h_ew = h_ns = 0
     for t in range(raster.shape[0]):
-        # ---- neurons: DESIGN §3 steps 2-6 for a[t], sent at t-1 (branch-free, so it vectorises)
+        # ---- neurons: DESIGN §3 steps 2-6 for a[t], sent at t-1. Branch-free (bitwise, not
+        # `and`/`or`, which branch), so that the loop vectorises
         row = rec_spikes[t]
         for i in range(n):
             pa = a_now[i]
@@ -130,14 +131,14 @@ def run_steps(
             y += x + bias[i]
             hi = y > V_LIMIT
             lo = y < -V_LIMIT
-            clips += np.int64((hi or lo) and free)
+            clips += np.int64((hi | lo) & free)
             y = V_LIMIT if hi else (-V_LIMIT if lo else y)
             y = y if free else 0  # held at 0 while refractory
-            s = free and spiking[i] != 0 and y > threshold[i]
+            s = free & (spiking[i] != 0) & (y > threshold[i])
             v[i] = 0 if s else y
             refr[i] = refr_len[i] if s else (r - 1 if r > 0 else 0)
             row[i] = s
-            got = s or (pa & COUNT_MASK) != 0
+            got = s | ((pa & COUNT_MASK) != 0)
             n_spikes[i] += np.int64(s)
             n_active[i] += np.int64(got)
             active += np.int64(got)
