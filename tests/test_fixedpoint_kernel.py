@@ -327,3 +327,29 @@ def test_executor_kernels_agree(icub_art):
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
     with pytest.raises(NircError, match="kernel must be one of numba, numpy"):
         load(icub_art, kernel="cuda")
+
+
+def test_a_new_process_loads_the_cached_kernel_without_numba_start_up():
+    import subprocess
+    import sys
+
+    from conftest import REPO
+
+    KernelCore(vector_network(np.load(VECTORS / "small_mixed.npz"))).run(
+        np.zeros((2, 8), np.uint8)
+    )  # cached now
+    code = (
+        "import sys, numpy as np\n"
+        "from test_fixedpoint_core import VECTORS, vector_network\n"
+        "from backends.fixedpoint import kernel\n"
+        "d = np.load(VECTORS / 'small_mixed.npz')\n"
+        "out = kernel.KernelCore(vector_network(d)).run(d['input'])\n"
+        "assert np.array_equal(out['v/liquid'], d['v'])\n"
+        "assert np.array_equal(out['spikes/liquid'], d['spikes'])\n"
+        "print(kernel.cache_loads, 'numba.np.arraymath' in sys.modules, len(kernel.run_steps.overloads))\n"
+    )
+    env = {"PYTHONPATH": f"{REPO}:{REPO / 'tests'}", "PATH": "/usr/bin:/bin"}
+    res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, cwd=REPO)
+    assert res.returncode == 0, res.stderr
+    # one signature loaded from the cache, and numba's compiler registries never imported
+    assert res.stdout.split() == ["1", "False", "1"]

@@ -198,6 +198,43 @@ def run_steps(
     totals[7] += h_ns
 
 
+# raster dtypes whose kernel signature has been looked up in this process
+_READY: set[np.dtype] = set()
+# how many signatures load_cached found in numba's cache (for the tests)
+cache_loads = 0
+
+
+def load_cached(args: tuple) -> bool:
+    """Load the kernel compiled for ``args``' types from numba's cache, without numba's start-up.
+
+    A plain first call to a cached numba function refreshes every typing and lowering registry
+    of numba (imports of ~100 modules, scipy.linalg among them), which the cached machine code
+    does not need: 0.3-0.7 s of every process here. This loads the cached code directly (the
+    runtime it links against, then the cache entry for exactly these types). When anything does
+    not fit (no cache entry, another numba version, JIT disabled) it returns False and the first
+    call takes numba's ordinary path, which compiles and caches.
+    """
+    global cache_loads
+    try:
+        from numba import typeof
+        from numba.core.compiler_lock import global_compiler_lock
+        from numba.core.runtime import rtsys
+
+        sig = tuple(typeof(a) for a in args)
+        if sig in run_steps.overloads:
+            return True
+        with global_compiler_lock:
+            rtsys.initialize(run_steps.targetctx)
+            cres = run_steps._cache._load_overload(sig, run_steps.targetctx)
+            if cres is None:
+                return False
+            run_steps.add_overload(cres)
+        cache_loads += 1
+        return True
+    except Exception:  # numba internals differ: the ordinary path still works
+        return False
+
+
 class KernelCore(FixedPointCore):
     """:class:`~backends.fixedpoint.core.FixedPointCore` on the compiled kernel: the same
     constructor arguments (``sparse`` and ``chunk_steps`` are accepted and ignored: the synapse
@@ -398,12 +435,13 @@ class KernelCore(FixedPointCore):
                         "kernel's accumulator; use kernel='numpy'"
                     )
                 raster = r.astype(np.int64)
-        raster = np.ascontiguousarray(raster)
+        if not (raster.flags.c_contiguous and raster.flags.writeable):  # one signature: C, writable
+            raster = np.array(raster, order="C")
         steps, n = raster.shape[0], self.net.n_neurons
         spikes = np.empty((steps, n), np.bool_)
         uv = np.empty((2, steps if record_uv else 0, n), np.int32)
         totals = np.zeros(len(TOTALS), np.int64)
-        run_steps(
+        args = (
             self._params,
             self._state,
             self._counts,
@@ -419,6 +457,10 @@ class KernelCore(FixedPointCore):
             self._bias_synops_per_step,
             totals,
         )
+        if raster.dtype not in _READY:
+            load_cached(args)
+            _READY.add(raster.dtype)
+        run_steps(*args)
         wraps, clips, n_spikes, synops, active, in_spikes, hops_ew, hops_ns = totals.tolist()
         c = self.counters
         c.steps += steps
