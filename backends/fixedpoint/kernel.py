@@ -346,18 +346,31 @@ class KernelCore(FixedPointCore):
         self._bias_events = const_events
 
         # per-source counting tables from the reference's bookkeeping
+        fan_out, hops, self._bias_synops = self._counting_tables()
         self._sources = np.zeros((4, n_src), np.int64)
-        for name, f in self._fan_out.items():
+        for name, f in fan_out.items():
             o = self.source_offset(name)
             self._sources[SRC_FAN_OUT, o : o + net.source_size(name)] = f
-        for name, (ew, ns) in self._hops.items():
+        for name, (ew, ns) in hops.items():
             o = self.source_offset(name)
             self._sources[SRC_HOPS_EW, o : o + ew.size] = ew
             self._sources[SRC_HOPS_NS, o : o + ns.size] = ns
+        # each synapse's destination neuron and source, for the per-core totals
+        dst = slot[order]
+        for d0, f_off, size, _ in floored:
+            inside = (dst >= f_off) & (dst < f_off + size)
+            dst[inside] += d0 - f_off
+        self._syn_dst = dst
+        self._syn_src = src[order]
         # the reference's per-neuron counts, as rows of the array the kernel updates
         self._counts = np.zeros((2, n), np.int64)
         self._per_neuron["spikes"] = self._counts[C_SPIKES]
         self._per_neuron["active"] = self._counts[C_ACTIVE]
+
+    def _counting_tables(self) -> tuple[dict[str, np.ndarray], dict[str, tuple[np.ndarray, np.ndarray]], int]:
+        """Fan-out and mesh hops (east-west, north-south) per spike of each source, and the synaptic
+        operations the always-on bias channels send every step: the reference core's own."""
+        return self._fan_out, self._hops, self._bias_synops_per_step
 
     def source_offset(self, name: str) -> int:
         """Index of the first channel (neuron) of input (population) ``name`` among the sources."""
@@ -387,13 +400,12 @@ class KernelCore(FixedPointCore):
         return out
 
     def per_core_counters(self) -> dict[str, np.ndarray]:
-        # synops at the destination: each fired source's nonzero synapses, plus the bias channels
-        incoming = self._bias_events * self.counters.steps
-        for c in self.net.connections.values():
-            o = self.source_offset(c.src)
-            fired = self._sources[SRC_COUNT, o : o + self.net.source_size(c.src)].astype(np.float64)
-            incoming[self.net.slice(c.dst)] += np.rint(self._nonzero[c.name] @ fired).astype(np.int64)
-        self._per_neuron["synops_in"][:] = incoming
+        # synops at the destination: the fired sources' nonzero synapses, plus the bias channels
+        fired = self._sources[SRC_COUNT, self._syn_src].astype(np.float64)
+        incoming = np.bincount(self._syn_dst, weights=fired, minlength=self.net.n_neurons)
+        self._per_neuron["synops_in"][:] = (
+            np.rint(incoming).astype(np.int64) + self._bias_events * self.counters.steps
+        )
         return super().per_core_counters()
 
     # ----- running ------------------------------------------------------------------------------
@@ -454,7 +466,7 @@ class KernelCore(FixedPointCore):
             raster,
             spikes,
             uv,
-            self._bias_synops_per_step,
+            self._bias_synops,
             totals,
         )
         if raster.dtype not in _READY:
