@@ -148,7 +148,8 @@ class FixedPointExecutor(ControlSampleMixin):
 
     # ----- the spiking part ---------------------------------------------------------------------
     def run_raster(self, raster: np.ndarray, record_uv: bool = True) -> dict[str, np.ndarray]:
-        """Raster [steps, n_inputs] of 0/1 → ``spikes/<P>`` (bool) and ``u/<P>``, ``v/<P>`` (int)."""
+        """Raster [steps, n_inputs] of 0/1 → ``spikes/<P>`` (bool) and ``u/<P>``, ``v/<P>`` (integers:
+        int32 from the kernel, int64 from the numpy core)."""
         if len(self.inputs) != 1:
             raise NircError(
                 f"{self.art.path}: the graph has {len(self.inputs)} inputs; pass one raster per input"

@@ -24,14 +24,17 @@ costs its number of nonzero synapses in synaptic operations at t; a neuron updat
 when the neuron receives at least one synaptic event at t (a nonzero synapse whose source fired
 at t−1; bias channels from t ≥ 1) or spikes at t.
 
-Why numba: it is the usual JIT of numerical Python in this field (the LLVM route that Brian2's
-and Lava's CPU back ends also take), it installs as wheels, so nirc needs no C toolchain at
-install time, and ``cache=True`` keeps the compiled machine code beside this module: only the
-first process on a machine compiles (a few seconds); later ones load it (numba's fixed start-up
-cost; ``tools/bench_fixedpoint.py`` measures both). The kernel has one signature per raster
-dtype (uint8 for spikes and small payloads, int64 otherwise), so the cache holds one or two
-entries. Arguments are packed into a few arrays because numba's per-call dispatch cost grows with
-their number, and the closed loop calls the kernel once per control sample.
+Why numba: it is the usual JIT of scientific Python (LLVM behind plain numpy arrays, no glue
+code), it installs as wheels, so nirc needs no C toolchain at install time (unlike Cython or a C
+extension), and unlike torch or jax it compiles scalar loops, which is what an event-driven step
+is (their per-operation dispatch is exactly the per-step cost this kernel removes). With
+``cache=True`` the machine code is kept beside this module: only the first process on a machine
+compiles (a few seconds); later ones load it, through :func:`load_cached`, which skips numba's
+registry start-up (``tools/bench_fixedpoint.py`` measures cold and warm processes). The kernel
+has one signature per raster dtype (uint8 for spikes and small payloads, int64 otherwise), so the
+cache holds one or two entries. Its arguments are packed into a few arrays because numba's
+per-call dispatch cost grows with their number, and the closed loop calls it once per control
+sample.
 """
 
 from __future__ import annotations
