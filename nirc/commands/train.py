@@ -5,15 +5,11 @@ from __future__ import annotations
 import sys
 from dataclasses import replace
 
-import numpy as np
-
 from models.liquid import LiquidConfig
-from models.lsm import TrainConfig, train_lsm
+from models.lsm import TrainConfig, calibration_raster, train_lsm
 from nirc.dataset import load_dataset
 from nirc.errors import NircError
 from nirc.modelfile import save_model
-
-CALIBRATION_STEPS = 2000
 
 
 def config_from_args(a) -> TrainConfig:
@@ -27,32 +23,11 @@ def config_from_args(a) -> TrainConfig:
         cfg.epochs = a.epochs
     if a.no_prev_torque:
         cfg.prev_torque, cfg.residual = False, False
-    if a.search is None and (a.particles != 8 or a.iterations != 8):
+    if a.search is None and (a.particles is not None or a.iterations is not None):
         raise NircError("--particles/--iterations apply to a search; add --search pso")
     if a.search and a.neurons is not None:
         raise NircError("--neurons conflicts with --search pso (the search chooses the liquid size)")
     return cfg
-
-
-def calibration_raster(model: dict, ds) -> np.ndarray:
-    """The encoded start of the training data, for the compiler's calibration run."""
-    from nirc.encoding import Encoder
-
-    cfg = model["config"]
-    norm = model["norm"]
-    T = int(cfg["steps"])
-    n = min(ds.train_end, CALIBRATION_STEPS // T)
-    x = (ds.x[:n] - norm["x_mean"]) / norm["x_std"]
-    enc = Encoder(
-        cfg["encoding"],
-        x.shape[1],
-        T,
-        model["encoder"]["theta"],
-        cfg.get("rate_gain", 0.5),
-        cfg.get("seed", 0),
-    )
-    r = enc.encode(x)
-    return r.astype(np.uint8) if cfg["encoding"] != "direct" else r.astype(np.float32)
 
 
 def run_train_command(a) -> None:
@@ -68,9 +43,8 @@ def run_train_command(a) -> None:
     if a.search == "pso":
         from models.pso import pso_search
 
-        cfg, pso_hist = pso_search(
-            ds, cfg, particles=a.particles, iterations=a.iterations, workers=a.workers, seed=a.seed
-        )
+        swarm = {k: v for k, v in (("particles", a.particles), ("iterations", a.iterations)) if v is not None}
+        cfg, pso_hist = pso_search(ds, cfg, workers=a.workers, seed=a.seed, **swarm)
         history["pso"] = pso_hist
         print(
             f"PSO best validation nMSE {pso_hist['best_cost']:.5f} with {pso_hist['best_liquid']}",
