@@ -20,10 +20,6 @@ from backends.fixedpoint.core import FixedPointCore, IntConnection, IntNetwork, 
 from backends.fixedpoint.kernel import KernelCore
 from nirc.errors import NircError
 
-# counters that do not depend on the active-update rule
-RULE_FREE = ("steps", "input_spikes", "spikes", "synops", "hops_ew", "hops_ns", "wraps", "clips")
-
-
 # ------------------------------------------------------------------------------------------------
 # helpers
 # ------------------------------------------------------------------------------------------------
@@ -112,16 +108,14 @@ def compare(net, rasters, steps, cuts=(), seed=0, **core_kw):
     got = {k: np.concatenate([p[k] for p in parts]) for k in want}
     for k in want:
         np.testing.assert_array_equal(got[k], want[k], err_msg=f"seed {seed}: {k}")
-    for f in RULE_FREE:
-        assert getattr(ker.counters, f) == getattr(ref.counters, f), f"seed {seed}: {f}"
+    assert ker.counters == ref.counters, f"seed {seed}: {ker.counters} != {ref.counters}"
+    # the active-update rule (nirc.energy.events) computed directly, per neuron
     rule = active_rule(net, rasters, want)
     assert ker.counters.updates_active == int(rule.sum()), f"seed {seed}: updates_active"
-    assert ker.counters.updates_inactive == rule.size - int(rule.sum())
     np.testing.assert_array_equal(ker._per_neuron["active"], rule.sum(axis=0))
     a, b = ker.per_core_counters(), ref.per_core_counters()
-    for k in ("neurons", "spikes", "synops"):
+    for k in b:
         np.testing.assert_array_equal(a[k], b[k], err_msg=f"seed {seed}: per-core {k}")
-    assert a["updates_active"].sum() == ker.counters.updates_active
     for p in net.populations:
         s_k, s_r = ker.state[p], ref.state[p]
         for f in ("u", "v", "refr", "pending"):
@@ -319,8 +313,7 @@ def test_executor_kernels_agree(icub_art):
         tau_f, tau_r = fast.step(x[k], tau_f), ref.step(x[k], tau_r)
         np.testing.assert_array_equal(tau_f, tau_r)
     assert fast.counters.spikes > 0
-    for f in (*RULE_FREE, "samples", "host_macs"):
-        assert getattr(fast.counters, f) == getattr(ref.counters, f), f
+    assert fast.counters == ref.counters
     raster = (rng.random((50, icub_art.manifest["inputs"]["input"]["size"])) < 0.2).astype(np.uint8)
     a, b = fast.run_raster(raster), ref.run_raster(raster)
     for k in b:

@@ -45,21 +45,11 @@ import numpy as np
 import scipy.sparse as sp
 from numba import njit
 
-from backends.fixedpoint.core import (
-    ACT_SHIFT,
-    DECAY_SHIFT,
-    DECAY_UNITY,
-    U_WRAP,
-    V_LIMIT,
-    VTH_SHIFT,
-    FixedPointCore,
-    IntNetwork,
-    PopState,
-)
+from backends.fixedpoint.core import FixedPointCore, IntNetwork, PopState
 from nirc.energy import Counters
 from nirc.errors import NircError
+from nirc.loihi1 import ACT_SHIFT, DECAY_SHIFT, DECAY_UNITY, U_MODULUS, U_WRAP, V_LIMIT, VTH_SHIFT
 
-U_MODULUS = 2 * U_WRAP  # the 24-bit current register's modulus
 COUNT_BITS = 24
 COUNT_MASK = (1 << COUNT_BITS) - 1
 # a packed accumulator's sum must satisfy |sum| < SUM_LIMIT (checked when the tables are built and,
@@ -372,8 +362,10 @@ class KernelCore(FixedPointCore):
 
     def _counting_tables(self) -> tuple[dict[str, np.ndarray], dict[str, tuple[np.ndarray, np.ndarray]], int]:
         """Fan-out and mesh hops (east-west, north-south) per spike of each source, and the synaptic
-        operations the always-on bias channels send every step: the reference core's own."""
-        return self._fan_out, self._hops, self._bias_synops_per_step
+        operations the always-on bias channels send every step: those of the reference core's
+        event counter (``nirc.energy.events``), whose rule the kernel applies step by step."""
+        ev = self.events
+        return ev.fan_out, ev.hops, ev.bias_synops_per_step
 
     def source_offset(self, name: str) -> int:
         """Index of the first channel (neuron) of input (population) ``name`` among the sources."""
