@@ -1,16 +1,32 @@
 """Particle-swarm search of the liquid structure (pyswarms), over the paper's Table I ranges.
 
 Each particle is (n, P_input, C_ee, C_ei, C_ie, C_ii); its cost is the validation nMSE on the
-tail of the training split of an LSM trained with that liquid. Particles of one iteration are
-evaluated in parallel worker processes. The best cost so far is recorded per iteration.
+tail of the training split of an LSM trained with that liquid. The particles of one iteration are
+independent tasks (:class:`nirc.cluster.TaskRunner`: this process, local worker processes, Ray's
+local instance or a Ray cluster); the dataset and the base configuration travel once per search.
+
+Determinism (DESIGN §8): particle ``j`` of iteration ``i`` trains with the seed drawn from
+``SeedSequence([seed, i, j])`` and one torch thread, so its cost depends on nothing but its
+position and those three numbers; results are gathered in particle order. The swarm update runs in
+the calling process on its own numpy generator. One seed therefore gives one curve and one best
+configuration on 1 worker, N workers or a cluster (on nodes of one CPU type: floating-point kernels
+may differ between instruction sets).
+
+Checkpoint: after every completed iteration the whole search state (positions, velocities,
+personal and global bests, the curve, every cost, the generator state) is written atomically to
+``checkpoint``; ``resume=True`` continues from it to the same result as an uninterrupted run.
 """
 
 from __future__ import annotations
 
-import multiprocessing as mp
+import hashlib
+import io
+import json
 import os
+import sys
 import time
-from dataclasses import replace
+from dataclasses import asdict, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -19,29 +35,37 @@ from models.lsm import TrainConfig, train_lsm
 from nirc.errors import NircError
 
 KEYS = ("neurons", "p_input", "c_ee", "c_ei", "c_ie", "c_ii")
+PSO_OPTIONS = {"c1": 1.5, "c2": 1.5, "w": 0.7}
+CHECKPOINT_VERSION = 1
 
-_DS = None
-_CFG: TrainConfig | None = None
 
-
-def particle_config(base: TrainConfig, pos: np.ndarray) -> TrainConfig:
+def particle_config(base: TrainConfig, pos: np.ndarray, seed: int | None = None) -> TrainConfig:
+    """The training config of a particle at ``pos`` (and, when given, its evaluation seed)."""
     vals = dict(zip(KEYS, pos, strict=True))
     vals["neurons"] = int(round(vals["neurons"]))
-    return replace(
-        base, liquid=replace(base.liquid, **{k: (v if k == "neurons" else float(v)) for k, v in vals.items()})
-    )
+    liquid = {k: (v if k == "neurons" else float(v)) for k, v in vals.items()}
+    if seed is not None:
+        liquid["seed"] = int(seed)
+    cfg = replace(base, liquid=replace(base.liquid, **liquid))
+    return cfg if seed is None else replace(cfg, seed=int(seed))
 
 
-def _init_worker(ds, cfg):
-    global _DS, _CFG
+def evaluation_seed(seed: int, iteration: int, index: int) -> int:
+    """The seed of particle ``index`` in ``iteration`` of the search with ``seed``."""
+    return int(np.random.SeedSequence([int(seed), int(iteration), int(index)]).generate_state(1)[0] >> 1)
+
+
+def evaluate_particle(ds, base: TrainConfig, pos: np.ndarray, seed: int, iteration: int, index: int) -> float:
+    """One particle's cost (a task: runs in any worker, depends on its arguments only)."""
     import torch
 
-    torch.set_num_threads(1)
-    _DS, _CFG = ds, cfg
-
-
-def _evaluate(pos: np.ndarray) -> float:
-    model = train_lsm(_DS, particle_config(_CFG, pos), progress=False)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # same kernels, same rounding, wherever the task runs
+    try:
+        cfg = particle_config(base, pos, evaluation_seed(seed, iteration, index))
+        model = train_lsm(ds, cfg, progress=False)
+    finally:
+        torch.set_num_threads(threads)
     return float(model["history"]["val_nmse_mean"])
 
 
@@ -50,6 +74,120 @@ def check_bounds(bounds: dict[str, tuple[float, float]]) -> None:
         plo, phi = PSO_BOUNDS[k]
         if lo < plo or hi > phi or lo > hi:
             raise NircError(f"PSO range for {k} [{lo}, {hi}] is outside the paper's bounds [{plo}, {phi}]")
+
+
+def search_fingerprint(ds, base: TrainConfig, particles: int, seed: int, bounds: dict) -> str:
+    """What a checkpoint must match to be resumed: data, base config, swarm size, seed, ranges."""
+    h = hashlib.sha256()
+    for a in (ds.q, ds.qd, ds.qdd, ds.tau, ds.episode):
+        h.update(np.ascontiguousarray(a).tobytes())
+    h.update(
+        json.dumps([asdict(base), particles, seed, bounds, PSO_OPTIONS], sort_keys=True, default=str).encode()
+    )
+    return h.hexdigest()
+
+
+class _Swarm:
+    """The pyswarms GlobalBestPSO iteration, one step at a time, with its state in the open."""
+
+    def __init__(self, particles: int, lo: np.ndarray, hi: np.ndarray, seed: int):
+        import pyswarms as ps
+
+        saved = np.random.get_state()
+        np.random.seed(seed)  # pyswarms draws from numpy's global generator
+        try:
+            self.opt = ps.single.GlobalBestPSO(
+                n_particles=particles, dimensions=len(KEYS), options=dict(PSO_OPTIONS), bounds=(lo, hi)
+            )
+            self.rng = np.random.get_state()
+        finally:
+            np.random.set_state(saved)
+        s = self.opt.swarm
+        self.opt.bh.memory = s.position
+        self.opt.vh.memory = s.position
+        s.pbest_cost = np.full(particles, np.inf)
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.opt.swarm.position
+
+    def step(self, costs: np.ndarray, iteration: int, iterations: int) -> None:
+        """Take the costs of the current positions and move the swarm (GlobalBestPSO.optimize)."""
+        from pyswarms.backend.operators import compute_pbest
+
+        o, s = self.opt, self.opt.swarm
+        s.current_cost = np.asarray(costs, dtype=float)
+        s.pbest_pos, s.pbest_cost = compute_pbest(s)
+        s.best_pos, s.best_cost = o.top.compute_gbest(s)
+        saved = np.random.get_state()
+        np.random.set_state(self.rng)
+        try:
+            s.options = o.oh(o.options, iternow=iteration, itermax=iterations)
+            s.velocity = o.top.compute_velocity(s, o.velocity_clamp, o.vh, o.bounds)
+            s.position = o.top.compute_position(s, o.bounds, o.bh)
+            self.rng = np.random.get_state()
+        finally:
+            np.random.set_state(saved)
+
+    def best(self) -> tuple[float, np.ndarray, int]:
+        """Global best cost, position and the index of the particle whose personal best it is."""
+        s = self.opt.swarm
+        j = int(s.pbest_cost.argmin())
+        return float(s.best_cost), s.pbest_pos[j].copy(), j
+
+    # ---- checkpoint state (plain arrays; no pickle)
+    def state(self) -> dict[str, np.ndarray]:
+        s, o = self.opt.swarm, self.opt
+        name, keys, pos, has_gauss, gauss = self.rng
+        return {
+            "position": s.position,
+            "velocity": s.velocity,
+            "pbest_pos": s.pbest_pos,
+            "pbest_cost": s.pbest_cost,
+            "best_pos": np.asarray(s.best_pos, dtype=float),
+            "best_cost": np.asarray(s.best_cost, dtype=float),
+            "bh_memory": np.asarray(o.bh.memory, dtype=float),
+            "vh_memory": np.asarray(o.vh.memory, dtype=float),
+            "rng_keys": np.asarray(keys, dtype=np.uint32),
+            "rng_scalars": np.array([pos, has_gauss], dtype=np.int64),
+            "rng_gauss": np.array([gauss], dtype=float),
+        }
+
+    def load(self, st: dict[str, np.ndarray]) -> None:
+        s, o = self.opt.swarm, self.opt
+        for k in ("position", "velocity", "pbest_pos", "pbest_cost"):
+            if st[k].shape != getattr(s, k).shape:
+                raise NircError(
+                    f"PSO checkpoint: {k} has shape {st[k].shape}, expected {getattr(s, k).shape}"
+                )
+            setattr(s, k, st[k].copy())
+        s.best_pos = st["best_pos"].copy()
+        s.best_cost = float(st["best_cost"])
+        o.bh.memory, o.vh.memory = st["bh_memory"].copy(), st["vh_memory"].copy()
+        pos, has_gauss = (int(v) for v in st["rng_scalars"])
+        self.rng = ("MT19937", st["rng_keys"].astype(np.uint32), pos, has_gauss, float(st["rng_gauss"][0]))
+
+
+def save_checkpoint(path: str | os.PathLike, swarm: _Swarm, info: dict) -> None:
+    from nirc.atomic import atomic_write
+
+    arrays = swarm.state()
+    arrays["info"] = np.array(json.dumps(info, allow_nan=False))
+    atomic_write(path, lambda f: np.savez(f, **arrays))
+
+
+def load_checkpoint(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        info = json.loads(str(arrays.pop("info")))
+    except (OSError, ValueError, KeyError) as e:
+        raise NircError(f"{path}: not a readable PSO checkpoint ({type(e).__name__}: {e})") from None
+    if info.get("version") != CHECKPOINT_VERSION:
+        raise NircError(
+            f"{path}: PSO checkpoint version {info.get('version')}, expected {CHECKPOINT_VERSION}"
+        )
+    return arrays, info
 
 
 def pso_search(
@@ -61,42 +199,110 @@ def pso_search(
     seed: int = 0,
     bounds: dict | None = None,
     progress: bool = True,
+    *,
+    cluster: str | None = None,
+    backend: str = "auto",
+    checkpoint: str | os.PathLike | None = None,
+    resume: bool = False,
+    evaluate=evaluate_particle,
 ) -> tuple[TrainConfig, dict]:
-    """Returns the best config found and a history dict (best-so-far per iteration, all costs)."""
-    import pyswarms as ps
+    """Returns the best config found (its liquid and its evaluation seed) and a history dict
+    (best-so-far per iteration, all costs, the best particle's seed).
+
+    ``workers``/``cluster``/``backend``: see :class:`nirc.cluster.TaskRunner` (default: as many
+    workers as particles, up to the cores). ``evaluate(ds, base, pos, seed, iteration, index)``
+    gives a particle's cost (replaceable for tests).
+    """
     from tqdm import tqdm
 
+    from nirc.cluster import TaskRunner
+
+    seed = int(seed)
+    if seed < 0:
+        raise NircError(f"--seed {seed} must be >= 0 for a search")
     bounds = dict(PSO_BOUNDS, **(bounds or {}))
     check_bounds(bounds)
     lo = np.array([bounds[k][0] for k in KEYS], dtype=float)
     hi = np.array([bounds[k][1] for k in KEYS], dtype=float)
     workers = workers or min(particles, os.cpu_count() or 1)
-    rng_state = np.random.get_state()
-    np.random.seed(seed)  # pyswarms draws its initial swarm and velocities from numpy's global generator
-    opt = ps.single.GlobalBestPSO(
-        n_particles=particles, dimensions=len(KEYS), options={"c1": 1.5, "c2": 1.5, "w": 0.7}, bounds=(lo, hi)
-    )
+    fingerprint = search_fingerprint(ds, base, particles, seed, {k: list(v) for k, v in bounds.items()})
+
+    swarm = _Swarm(particles, lo, hi, seed)
     all_costs: list[list[float]] = []
     best_so_far: list[float] = []
+    # iteration of each particle's personal best: the global best's seed goes with its configuration
+    pbest_iter: list[int] = [-1] * particles
+    if resume and checkpoint is not None and Path(checkpoint).exists():
+        arrays, info = load_checkpoint(checkpoint)
+        if info["fingerprint"] != fingerprint:
+            raise NircError(
+                f"{checkpoint}: the PSO checkpoint is of another search (data, configuration, particles, "
+                "seed or ranges differ); remove it or leave out --resume"
+            )
+        if info["completed"] > iterations:
+            raise NircError(
+                f"{checkpoint}: the checkpoint has {info['completed']} completed iterations, more than "
+                f"--iterations {iterations}"
+            )
+        swarm.load(arrays)
+        all_costs, best_so_far, pbest_iter = info["costs"], info["best_so_far"], info["pbest_iter"]
+    elif resume and checkpoint is not None:
+        print(
+            f"nirc: no PSO checkpoint at {checkpoint}; starting the search from the beginning",
+            file=sys.stderr,
+        )
+
+    start = len(all_costs)
     t0 = time.perf_counter()
-    bar = tqdm(total=iterations * particles, desc="PSO", unit="particle", disable=not progress)
-    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
-    with ctx.Pool(workers, initializer=_init_worker, initargs=(ds, base)) as pool:
+    bar = tqdm(
+        total=iterations * particles,
+        initial=start * particles,
+        desc="PSO",
+        unit="particle",
+        disable=not progress,
+        file=sys.stderr,
+    )
+    if best_so_far:
+        bar.set_postfix(best=f"{best_so_far[-1]:.5f}")
 
-        def cost(swarm: np.ndarray) -> np.ndarray:
-            out = []
-            for c in pool.imap(_evaluate, list(swarm)):
-                out.append(c)
-                bar.update(1)
-            all_costs.append(out)
-            best_so_far.append(min([*(best_so_far[-1:] or []), *out]))
-            bar.set_postfix(best=f"{best_so_far[-1]:.5f}")
-            return np.asarray(out)
+    def tick(_i: int, _cost: float) -> None:
+        bar.update(1)
 
-        best_cost, best_pos = opt.optimize(cost, iters=iterations, verbose=False)
-    bar.close()
-    np.random.set_state(rng_state)
-    best_cfg = particle_config(base, np.asarray(best_pos))
+    try:
+        with TaskRunner(
+            evaluate,
+            (ds, base),
+            workers=workers,
+            cluster=cluster,
+            backend=backend,
+            retry_exceptions=(OSError,),
+        ) as runner:
+            backend_used = runner.backend
+            for it in range(start, iterations):
+                tasks = [(pos.copy(), seed, it, j) for j, pos in enumerate(swarm.position)]
+                costs = [float(c) for c in runner.map(tasks, on_done=tick)]
+                for j, c in enumerate(costs):
+                    if c < swarm.opt.swarm.pbest_cost[j]:  # the test of pyswarms' compute_pbest
+                        pbest_iter[j] = it
+                all_costs.append(costs)
+                best_so_far.append(min([*best_so_far[-1:], *costs]))
+                bar.set_postfix(best=f"{best_so_far[-1]:.5f}")
+                swarm.step(np.asarray(costs), it, iterations)
+                if checkpoint is not None:
+                    info = {
+                        "version": CHECKPOINT_VERSION,
+                        "fingerprint": fingerprint,
+                        "completed": it + 1,
+                        "costs": all_costs,
+                        "best_so_far": best_so_far,
+                        "pbest_iter": pbest_iter,
+                    }
+                    save_checkpoint(checkpoint, swarm, info)
+    finally:
+        bar.close()
+    best_cost, best_pos, best_j = swarm.best()
+    best_seed = evaluation_seed(seed, pbest_iter[best_j], best_j)
+    best_cfg = particle_config(base, np.asarray(best_pos), best_seed)
     hist = {
         "particles": particles,
         "iterations": iterations,
@@ -104,7 +310,38 @@ def pso_search(
         "costs": all_costs,
         "best_cost": float(best_cost),
         "best_liquid": {k: getattr(best_cfg.liquid, k) for k in KEYS},
+        "best_seed": best_seed,
+        "best_particle": {"iteration": int(pbest_iter[best_j]), "index": best_j},
         "seconds": time.perf_counter() - t0,
         "workers": workers,
+        "backend": backend_used,
+        "resumed_at": start,
     }
     return best_cfg, hist
+
+
+def plot_curve(hist: dict, path: str | os.PathLike) -> Path:
+    """The PSO curve (best validation nMSE so far per iteration, and every particle's cost) as PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from nirc.atomic import atomic_write_bytes
+
+    it = np.arange(1, len(hist["best_so_far"]) + 1)
+    fig, ax = plt.subplots(figsize=(5, 3.2), dpi=120)
+    for i, costs in enumerate(hist["costs"]):
+        ax.scatter(np.full(len(costs), i + 1), costs, s=10, color="0.6", zorder=1)
+    ax.plot(it, hist["best_so_far"], "o-", color="C0", zorder=2, label="best so far")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("validation nMSE")
+    ax.set_yscale("log")
+    ax.set_xticks(it)
+    ax.set_title(f"PSO: {hist['particles']} particles × {len(it)} iterations", fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    return atomic_write_bytes(path, buf.getvalue())

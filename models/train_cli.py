@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from dataclasses import replace
 
@@ -66,16 +67,30 @@ def run_train_command(a) -> None:
         )
     history = {}
     if a.search == "pso":
-        from models.pso import pso_search
+        from models.pso import plot_curve, pso_search
 
+        stem = os.path.splitext(a.output)[0]
         cfg, pso_hist = pso_search(
-            ds, cfg, particles=a.particles, iterations=a.iterations, workers=a.workers, seed=a.seed
+            ds,
+            cfg,
+            particles=a.particles,
+            iterations=a.iterations,
+            workers=a.workers,
+            seed=a.seed,
+            cluster=getattr(a, "cluster", None),
+            checkpoint=stem + ".pso-checkpoint.npz",  # written after every iteration, for --resume
+            resume=getattr(a, "resume", False),
         )
         history["pso"] = pso_hist
+        figure = plot_curve(pso_hist, stem + ".pso.png")
         print(
-            f"PSO best validation nMSE {pso_hist['best_cost']:.5f} with {pso_hist['best_liquid']}",
+            f"PSO best validation nMSE {pso_hist['best_cost']:.5f} with {pso_hist['best_liquid']} "
+            f"(seed {pso_hist['best_seed']}; {pso_hist['seconds']:.1f} s on {pso_hist['backend']}); "
+            f"curve: {figure}",
             file=sys.stderr,
         )
+    elif getattr(a, "resume", False) or getattr(a, "cluster", None):
+        raise NircError("--resume/--cluster apply to a search; add --search pso")
     model = train_lsm(ds, cfg, progress=True, history=history)
     model["calibration"] = {"raster": calibration_raster(model, ds)}
     save_model(a.output, model)

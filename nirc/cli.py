@@ -45,7 +45,16 @@ def _write_json(path: str, obj) -> None:
 def cmd_data(a) -> int:
     from runtime.collect import run_data_command
 
-    run_data_command(a.plant, a.samples, a.seed, a.profile, a.output)
+    run_data_command(
+        a.plant,
+        a.samples,
+        a.seed,
+        a.profile,
+        a.output,
+        episodes=a.episodes,
+        workers=a.workers,
+        cluster=a.cluster,
+    )
     return 0
 
 
@@ -194,6 +203,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="plant profile: default (unmodeled damping, friction, "
         "armature, torque-sensor noise) or nominal (the rigid-body model exactly)",
     )
+    s.add_argument("--episodes", type=_positive_int, default=1, help="independent reaching runs")
+    s.add_argument("--workers", type=_positive_int, default=None, help="parallel episodes (default: cores)")
+    s.add_argument(
+        "--cluster", default=None, metavar="ADDRESS", help="simulate the episodes on this Ray cluster"
+    )
     s.add_argument("-o", "--output", required=True, help="output .npz")
     s.set_defaults(func=cmd_data)
 
@@ -218,6 +232,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--workers", type=_positive_int, default=None, help="PSO worker processes (default: cores)"
     )
+    s.add_argument("--cluster", default=None, metavar="ADDRESS", help="run the PSO on this Ray cluster")
+    s.add_argument("--resume", action="store_true", help="resume the PSO from its checkpoint")
     s.add_argument("--seed", type=int, default=0)
     s.set_defaults(func=cmd_train)
 

@@ -16,9 +16,10 @@ Logged at 100 Hz, row k:
   same convention);
 * ``tau[k]``: the mean applied (clipped) torque over that period, plus Gaussian
   torque-measurement noise of the profile's per-joint std;
-* ``episode[k] = 0``: one contiguous run.
+* ``episode[k]``: the run the row belongs to (``--episodes E``: E independent runs, simulated in
+  parallel and concatenated in order; the default is one contiguous run, ``episode[k] = 0``).
 
-Same (plant, samples, seed, profile) → bit-identical arrays.
+Same (plant, samples, seed, profile, episodes) → bit-identical arrays, whatever the workers.
 """
 
 from __future__ import annotations
@@ -54,6 +55,21 @@ def train_end_for(plant: Plant, samples: int) -> int:
     return min(max(te, 1), samples - 3)
 
 
+MIN_EPISODE_SAMPLES = 100  # 1 s: an episode shorter than that is mostly its start transient
+
+
+def episode_sizes(samples: int, episodes: int) -> list[int]:
+    """Samples per episode: as equal as possible, the longer ones first."""
+    q, r = divmod(samples, episodes)
+    return [q + (i < r) for i in range(episodes)]
+
+
+def episode_seed(seed: int, index: int) -> np.random.SeedSequence:
+    """Episode 0 draws from the dataset seed itself (a one-episode dataset is the classic single
+    run); episode i > 0 from ``SeedSequence([seed, i])``: independent of the episode count."""
+    return np.random.SeedSequence(seed) if index == 0 else np.random.SeedSequence([seed, index])
+
+
 def collect_dataset(
     plant_name: str,
     samples: int | None = None,
@@ -61,13 +77,34 @@ def collect_dataset(
     profile: str = "default",
     progress: bool = True,
     omega: float | None = None,
+    *,
+    episodes: int = 1,
+    workers: int | None = None,
+    cluster: str | None = None,
+    backend: str = "auto",
 ) -> Dataset:
     """Simulate the plant under the tracking controller and return the 100 Hz log as a Dataset.
 
     ``samples`` defaults to the plant's default size; ``omega`` (rad/s) to the plant's servo
-    bandwidth. A tqdm bar goes to stderr when ``progress`` is true.
+    bandwidth. ``episodes`` independent reaching runs (each its own trajectory, start and noise,
+    from :func:`episode_seed`) share the samples; they are simulated in parallel
+    (:class:`nirc.cluster.TaskRunner`: ``workers`` local processes, Ray's local instance, or the
+    Ray cluster at ``cluster``) and assembled in episode order, so the file is byte-identical
+    whatever the number of workers. A tqdm bar goes to stderr when ``progress`` is true.
     """
-    return collect_from_plant(make_plant(plant_name, profile), samples, seed, progress, omega)
+    from nirc.cluster import TaskRunner
+
+    n, seed, sizes = _check_request(make_plant(plant_name, profile).spec, samples, seed, episodes)
+    if len(sizes) == 1 and cluster is None:
+        return collect_from_plant(make_plant(plant_name, profile), n, seed, progress, omega)
+    workers = workers or min(len(sizes), os.cpu_count() or 1)
+    bar = progress_bar(len(sizes), f"nirc data {plant_name}", progress, unit="episode")
+    tasks = [(plant_name, profile, m, seed, i, omega) for i, m in enumerate(sizes)]
+    with TaskRunner(_episode_task, workers=workers, cluster=cluster, backend=backend) as runner:
+        parts = runner.map(tasks, on_done=lambda i, r: bar is not None and bar.update(1))
+    if bar is not None:
+        bar.close()
+    return _assemble(make_plant(plant_name, profile), parts, seed, omega)
 
 
 def collect_from_plant(
@@ -76,17 +113,46 @@ def collect_from_plant(
     seed: int = 0,
     progress: bool = True,
     omega: float | None = None,
+    episodes: int = 1,
 ) -> Dataset:
-    """:func:`collect_dataset` for an already built plant (e.g. one with a custom :class:`Profile`)."""
-    spec = plant.spec
-    plant_name, profile = spec.name, plant.profile.name
+    """:func:`collect_dataset` for an already built plant (e.g. one with a custom :class:`Profile`),
+    its episodes one after another in this process."""
+    n, seed, sizes = _check_request(plant.spec, samples, seed, episodes)
+    one = len(sizes) == 1
+    parts = [
+        simulate_episode(plant, m, episode_seed(seed, i), omega, progress and one)
+        for i, m in enumerate(sizes)
+    ]
+    return _assemble(plant, parts, seed, omega)
+
+
+def _check_request(spec, samples: int | None, seed: int, episodes: int) -> tuple[int, int, list[int]]:
     n = spec.default_samples if samples is None else int(samples)
     if not MIN_SAMPLES <= n <= MAX_SAMPLES:
         raise NircError(f"--samples {n} is out of range: need {MIN_SAMPLES} <= samples <= {MAX_SAMPLES}")
     seed = int(seed)
     if seed < 0:
         raise NircError(f"--seed {seed} must be >= 0")
-    traj_ss, noise_ss = np.random.SeedSequence(seed).spawn(2)
+    episodes = int(episodes)
+    if episodes < 1 or (episodes > 1 and n // episodes < MIN_EPISODE_SAMPLES):
+        raise NircError(
+            f"--episodes {episodes} with --samples {n}: each episode needs >= {MIN_EPISODE_SAMPLES} "
+            f"samples (at most {max(1, n // MIN_EPISODE_SAMPLES)} episodes)"
+        )
+    return n, seed, episode_sizes(n, episodes)
+
+
+def _episode_task(plant_name: str, profile: str, n: int, seed: int, index: int, omega: float | None) -> dict:
+    """One episode in a worker: builds its own plant (MuJoCo models do not travel)."""
+    return simulate_episode(make_plant(plant_name, profile), n, episode_seed(seed, index), omega, False)
+
+
+def simulate_episode(
+    plant: Plant, n: int, root: np.random.SeedSequence, omega: float | None, progress: bool
+) -> dict:
+    """One reaching run of ``n`` logged samples: arrays and counters (see the module docstring)."""
+    spec = plant.spec
+    traj_ss, noise_ss = root.spawn(2)
 
     # The trajectory covers one extra period: row k needs the state at t_{k+1} for its q̈.
     traj = plant_reaching(plant, (n + 1) * CONTROL_DT, np.random.default_rng(traj_ss))
@@ -103,7 +169,7 @@ def collect_from_plant(
     qd = np.empty((n + 1, plant.dof))
     tau = np.empty((n, plant.dof))
     q[0], qd[0] = sim.q, sim.qd
-    bar = progress_bar(n, f"nirc data {plant_name}", progress)
+    bar = progress_bar(n, f"nirc data {spec.name}", progress)
     for k in range(n):
         s = slice(k * SUBSTEPS, (k + 1) * SUBSTEPS)
         tau[k] = sim.servo(tau_ff[k], q_ref[s], qd_ref[s], kp, kd)
@@ -114,20 +180,36 @@ def collect_from_plant(
         bar.update(n - bar.n)
         bar.close()
     if not (np.isfinite(q).all() and np.isfinite(qd).all()):
-        raise NircError(f"plant {plant_name}/{profile}: the simulation diverged (non-finite state)")
+        raise NircError(f"plant {spec.name}/{plant.profile.name}: the simulation diverged (non-finite state)")
 
-    qdd = (qd[1:] - qd[:-1]) / CONTROL_DT
-    noise_std = plant.tau_noise_std
     rng = np.random.default_rng(noise_ss)
-    tau_logged = tau + rng.standard_normal(tau.shape) * noise_std
-    track_rmse = np.sqrt(((q[:n] - q_c) ** 2).mean(axis=0))
+    return {
+        "q": q[:n],
+        "qd": qd[:n],
+        "qdd": (qd[1:] - qd[:-1]) / CONTROL_DT,
+        "tau": tau + rng.standard_normal(tau.shape) * plant.tau_noise_std,
+        "sq_err": ((q[:n] - q_c) ** 2).sum(axis=0),
+        "saturations": int(sim.saturations),
+        "kp": kp,
+        "kd": kd,
+    }
+
+
+def _assemble(plant: Plant, parts: list[dict], seed: int, omega: float | None) -> Dataset:
+    """The episodes, in order, as one Dataset (episode ids 0, 1, ...)."""
+    spec = plant.spec
+    n = sum(len(p["q"]) for p in parts)
+    cat = {k: np.concatenate([p[k] for p in parts]) for k in ("q", "qd", "qdd", "tau")}
+    episode = np.concatenate([np.full(len(p["q"]), i, np.int64) for i, p in enumerate(parts)])
+    track_rmse = np.sqrt(sum(p["sq_err"] for p in parts) / n)
+    noise_std = plant.tau_noise_std
     meta = {
-        "plant": plant_name,
+        "plant": spec.name,
         "joints": plant.joint_names,
         "units": dict(DEFAULT_UNITS),
         "train_end": train_end_for(plant, n),
         "source": "mujoco",
-        "profile": profile,
+        "profile": plant.profile.name,
         "seed": seed,
         "samples": n,
         "control_hz": round(1.0 / CONTROL_DT),
@@ -135,18 +217,16 @@ def collect_from_plant(
         "trajectory": "minimum-jerk point-to-point reaching between seeded random targets",
         "controller": "nominal-RNEA feedforward at 100 Hz + PD at 1 kHz, clipped to effort limits",
         "pd_omega": float(spec.pd_omega if omega is None else omega),
-        "kp": kp.tolist(),
-        "kd": kd.tolist(),
+        "kp": parts[0]["kp"].tolist(),
+        "kd": parts[0]["kd"].tolist(),
         "qdd_method": "forward difference (qd[k+1] - qd[k]) / dt: the mean acceleration while tau[k] acted",
         "tau_method": "mean applied torque over the control period + Gaussian measurement noise",
         "tau_noise_std": noise_std.tolist(),
-        "saturated_servo_steps": int(sim.saturations),
+        "saturated_servo_steps": sum(p["saturations"] for p in parts),
         "tracking_rmse_rad": track_rmse.tolist(),
-        # no wall-clock figures in meta: same arguments must give a byte-identical file
+        # no wall-clock figures (nor worker counts) in meta: same arguments, byte-identical file
     }
-    return Dataset(
-        q=q[:n], qd=qd[:n], qdd=qdd, tau=tau_logged, episode=np.zeros(n, np.int64), dt=CONTROL_DT, meta=meta
-    )
+    return Dataset(**cat, episode=episode, dt=CONTROL_DT, meta=meta)
 
 
 def progress_bar(total: int, desc: str, enabled: bool, unit: str = "sample"):
@@ -184,10 +264,12 @@ def run_data_command(
     profile: str = "default",
     out_path: str | os.PathLike = "data.npz",
     progress: bool = True,
+    **parallel,
 ) -> Dataset:
-    """``nirc data``: collect, write ``out_path`` atomically, print a one-line summary to stdout."""
+    """``nirc data``: collect, write ``out_path`` atomically, print a one-line summary to stdout.
+    ``parallel``: ``episodes``, ``workers``, ``cluster`` of :func:`collect_dataset`."""
     t0 = time.perf_counter()
-    ds = collect_dataset(plant, samples=samples, seed=seed, profile=profile, progress=progress)
+    ds = collect_dataset(plant, samples=samples, seed=seed, profile=profile, progress=progress, **parallel)
     path = save_dataset(ds, Path(out_path))
     s = summarize(ds, make_plant(plant, profile))
     sat = ds.meta["saturated_servo_steps"] / (ds.n * SUBSTEPS)
@@ -212,6 +294,7 @@ __all__ = [
     "collect_dataset",
     "collect_from_plant",
     "default_samples",
+    "episode_seed",
     "run_data_command",
     "summarize",
     "train_end_for",

@@ -1,0 +1,225 @@
+"""Run independent tasks in parallel: in this process, a local process pool, or Ray (DESIGN §8).
+
+One interface, :class:`TaskRunner`, for every parallel job of nirc (the PSO's particles, ``nirc
+data``'s trajectories): ``fn(*shared, *args)`` for each ``args`` of a list, results returned in the
+order of the list whatever order the tasks finish in, so the caller's result never depends on the
+number of workers or on where they run.
+
+Backends:
+
+* ``inline``: this process, one task after another (one worker);
+* ``pool``: local worker processes (``multiprocessing``, fork where available); the shared objects
+  are sent to each worker once, at its start;
+* ``ray``: Ray tasks. ``cluster=ADDRESS`` joins a running cluster (``ray start --head`` elsewhere);
+  without it, Ray's embedded local instance starts on this machine, bound to 127.0.0.1 only,
+  without dashboard and usage statistics. The shared objects go into the object store once per
+  runner (``ray.put``), not once per task. A task whose worker dies is retried by Ray
+  (``max_retries``); ``retry_exceptions`` names the exceptions worth a retry (a deterministic error
+  is not).
+
+Ray is an optional extra (``pip install 'nirc[cluster]'``) and is imported only inside functions.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import os
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from nirc.errors import NircError
+
+INSTALL_HINT = "pip install 'nirc[cluster]'"
+BACKENDS = ("auto", "inline", "pool", "ray")
+DEFAULT_MAX_RETRIES = 3
+
+# pool workers: the shared objects and the task function, set once per worker by _pool_init
+_POOL_FN: Callable[..., Any] | None = None
+_POOL_SHARED: tuple = ()
+
+
+def ray_available() -> bool:
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def require_ray(why: str) -> Any:
+    """Import ray, or raise a NircError that says how to install it."""
+    try:
+        import ray
+    except ImportError:
+        raise NircError(
+            f"{why} needs Ray, which is not installed: {INSTALL_HINT} (without it, nirc runs on "
+            "local worker processes: leave out --cluster)"
+        ) from None
+    return ray
+
+
+def choose_backend(backend: str, workers: int, cluster: str | None) -> str:
+    """The backend ``auto`` stands for: Ray for a cluster; one worker inline; else Ray's local
+    instance if Ray is installed, the process pool if not."""
+    if backend not in BACKENDS:
+        raise NircError(f"unknown parallel backend {backend!r}; valid: {', '.join(BACKENDS)}")
+    if cluster and backend not in ("auto", "ray"):
+        raise NircError(f"--cluster {cluster} needs the ray backend, not {backend!r}")
+    if backend != "auto":
+        return backend
+    if cluster:
+        return "ray"
+    if workers <= 1:
+        return "inline"
+    return "ray" if ray_available() else "pool"
+
+
+def connect(cluster: str | None = None, workers: int | None = None) -> bool:
+    """Connect this process to Ray; returns True if this call started the connection (the caller
+    then owns it and shuts it down). An already initialised Ray is reused as it is."""
+    ray = require_ray(f"--cluster {cluster}" if cluster else "the ray backend")
+    if ray.is_initialized():
+        return False
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # never phone home
+    quiet = {"logging_level": logging.ERROR, "log_to_driver": False, "configure_logging": True}
+    try:
+        if cluster:
+            host = cluster.rsplit(":", 1)[0].removeprefix("ray://")
+            # a driver on a loopback cluster stays on loopback (else Ray probes an outside address
+            # to find this machine's IP)
+            local = {"_node_ip_address": "127.0.0.1"} if host in ("127.0.0.1", "localhost") else {}
+            ray.init(address=cluster, **local, **quiet)
+        else:
+            # the embedded instance: loopback only (checked to open no connection elsewhere)
+            ray.init(
+                address="local",
+                _node_ip_address="127.0.0.1",
+                include_dashboard=False,
+                num_cpus=workers,
+                **quiet,
+            )
+    except (ConnectionError, TimeoutError, ValueError, RuntimeError) as e:
+        where = f"the Ray cluster at {cluster}" if cluster else "a local Ray instance"
+        raise NircError(f"cannot connect to {where}: {type(e).__name__}: {e}") from None
+    return True
+
+
+def _pool_init(fn: Callable[..., Any], shared: tuple) -> None:
+    global _POOL_FN, _POOL_SHARED
+    _POOL_FN, _POOL_SHARED = fn, shared
+
+
+def _pool_call(item: tuple[int, tuple]) -> tuple[int, Any]:
+    i, args = item
+    assert _POOL_FN is not None
+    return i, _POOL_FN(*_POOL_SHARED, *args)
+
+
+class TaskRunner:
+    """``fn(*shared, *args)`` over lists of ``args``; use as a context manager.
+
+    ``workers``: local worker processes (pool) or Ray CPUs of the embedded instance (ignored on a
+    cluster, whose size decides). ``fn`` must be importable by the workers (a module-level
+    function; on a cluster, nirc must be installed on every node).
+    """
+
+    def __init__(
+        self,
+        fn: Callable[..., Any],
+        shared: Sequence[Any] = (),
+        *,
+        workers: int | None = None,
+        cluster: str | None = None,
+        backend: str = "auto",
+        max_retries: int = DEFAULT_MAX_RETRIES,
+        retry_exceptions: Sequence[type[BaseException]] = (),
+    ):
+        self.fn, self.shared = fn, tuple(shared)
+        self.workers = max(1, int(workers or os.cpu_count() or 1))
+        self.cluster = cluster
+        self.backend = choose_backend(backend, self.workers, cluster)
+        self.max_retries = int(max_retries)
+        self.retry_exceptions = list(retry_exceptions)
+        self._pool = None
+        self._remote = None
+        self._refs: list[Any] = []
+        self._owns_ray = False
+
+    def __enter__(self) -> TaskRunner:
+        if self.backend == "pool":
+            ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+            self._pool = ctx.Pool(self.workers, initializer=_pool_init, initargs=(self.fn, self.shared))
+        elif self.backend == "ray":
+            ray = require_ray(f"--cluster {self.cluster}" if self.cluster else "the ray backend")
+            self._owns_ray = connect(self.cluster, None if self.cluster else self.workers)
+            self._refs = [ray.put(s) for s in self.shared]  # once per runner, not per task
+            self._remote = ray.remote(self.fn).options(
+                num_cpus=1,
+                max_retries=self.max_retries,
+                retry_exceptions=self.retry_exceptions or False,
+            )
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.terminate()
+            self._pool.join()
+            self._pool = None
+        if self._remote is not None:
+            import ray
+
+            self._refs, self._remote = [], None
+            if self._owns_ray:
+                ray.shutdown()
+                self._owns_ray = False
+
+    def map(self, arg_list: Sequence[tuple], on_done: Callable[[int, Any], None] | None = None) -> list[Any]:
+        """Results in the order of ``arg_list``; ``on_done(index, result)`` as each task finishes."""
+        n = len(arg_list)
+        out: list[Any] = [None] * n
+        done = on_done or (lambda i, r: None)
+        if self.backend == "inline":
+            for i, args in enumerate(arg_list):
+                out[i] = self.fn(*self.shared, *args)
+                done(i, out[i])
+        elif self.backend == "pool":
+            if self._pool is None:
+                raise RuntimeError("TaskRunner.map outside its with-block")
+            for i, r in self._pool.imap_unordered(_pool_call, list(enumerate(arg_list))):
+                out[i] = r
+                done(i, r)
+        else:
+            if self._remote is None:
+                raise RuntimeError("TaskRunner.map outside its with-block")
+            import ray
+
+            pending = {self._remote.remote(*self._refs, *args): i for i, args in enumerate(arg_list)}
+            while pending:
+                ready, _ = ray.wait(list(pending), num_returns=1)
+                for ref in ready:
+                    i = pending.pop(ref)
+                    try:
+                        out[i] = ray.get(ref)
+                    except ray.exceptions.RayTaskError as e:
+                        raise e.as_instanceof_cause() from None
+                    except ray.exceptions.RayError as e:  # worker or node lost beyond the retries
+                        raise NircError(
+                            f"task {i} failed on Ray after {self.max_retries} retries: {e}"
+                        ) from None
+                    done(i, out[i])
+        return out
+
+
+__all__ = [
+    "BACKENDS",
+    "INSTALL_HINT",
+    "TaskRunner",
+    "choose_backend",
+    "connect",
+    "ray_available",
+    "require_ray",
+]
