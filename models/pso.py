@@ -331,12 +331,15 @@ def plot_curve(hist: dict, path: str | os.PathLike) -> Path:
 
     it = np.arange(1, len(hist["best_so_far"]) + 1)
     fig, ax = plt.subplots(figsize=(5, 3.2), dpi=120)
-    for i, costs in enumerate(hist["costs"]):
-        ax.scatter(np.full(len(costs), i + 1), costs, s=10, color="0.6", zorder=1)
+    costs = np.array([c for cs in hist["costs"] for c in cs], dtype=float)
+    at = np.repeat(it, [len(cs) for cs in hist["costs"]])
+    ax.scatter(at, costs, s=10, color="0.6", zorder=1, label="particles")
     ax.plot(it, hist["best_so_far"], "o-", color="C0", zorder=2, label="best so far")
     ax.set_xlabel("iteration")
     ax.set_ylabel("validation nMSE")
-    ax.set_yscale("log")
+    finite = costs[np.isfinite(costs) & (costs > 0)]
+    if len(finite) and finite.max() > 20 * finite.min():  # log only where the costs span decades
+        ax.set_yscale("log")
     ax.set_xticks(it)
     ax.set_title(f"PSO: {hist['particles']} particles × {len(it)} iterations", fontsize=9)
     ax.legend(fontsize=8)

@@ -312,3 +312,11 @@ def test_cluster_killed_worker_is_retried(cluster_run, reference):
 
 def test_cluster_data_is_byte_identical(cluster_run):
     assert cluster_run["data_sha256"] == hashlib.sha256(_dataset_bytes(workers=1)).hexdigest()
+
+
+def test_pso_curve_figure(tmp_path):
+    from models.pso import plot_curve
+
+    hist = {"particles": 2, "best_so_far": [0.3, 0.1], "costs": [[0.3, 0.5], [0.1, 0.4]]}
+    path = plot_curve(hist, tmp_path / "m.pso.png")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 1000
