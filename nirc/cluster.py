@@ -8,8 +8,9 @@ number of workers or on where they run.
 Backends:
 
 * ``inline``: this process, one task after another (one worker);
-* ``pool``: local worker processes (``multiprocessing``, fork where available); the shared objects
-  are sent to each worker once, at its start;
+* ``pool``: local worker processes (fork where available); the shared objects are sent to each
+  worker once, at its start; if a worker dies, a new pool reruns the unfinished tasks
+  (``max_retries`` times);
 * ``ray``: Ray tasks. ``cluster=ADDRESS`` joins a running cluster (``ray start --head`` elsewhere);
   without it, Ray's embedded local instance starts on this machine, bound to 127.0.0.1 only,
   without dashboard and usage statistics. The shared objects go into the object store once per
@@ -26,6 +27,8 @@ import logging
 import multiprocessing as mp
 import os
 from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 from nirc.errors import NircError
@@ -141,15 +144,20 @@ class TaskRunner:
         self.backend = choose_backend(backend, self.workers, cluster)
         self.max_retries = int(max_retries)
         self.retry_exceptions = list(retry_exceptions)
-        self._pool = None
+        self._pool: ProcessPoolExecutor | None = None
         self._remote = None
         self._refs: list[Any] = []
         self._owns_ray = False
 
+    def _new_pool(self) -> ProcessPoolExecutor:
+        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+        return ProcessPoolExecutor(
+            self.workers, mp_context=ctx, initializer=_pool_init, initargs=(self.fn, self.shared)
+        )
+
     def __enter__(self) -> TaskRunner:
         if self.backend == "pool":
-            ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
-            self._pool = ctx.Pool(self.workers, initializer=_pool_init, initargs=(self.fn, self.shared))
+            self._pool = self._new_pool()
         elif self.backend == "ray":
             ray = require_ray(f"--cluster {self.cluster}" if self.cluster else "the ray backend")
             self._owns_ray = connect(self.cluster, None if self.cluster else self.workers)
@@ -166,8 +174,7 @@ class TaskRunner:
 
     def close(self) -> None:
         if self._pool is not None:
-            self._pool.terminate()
-            self._pool.join()
+            self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
         if self._remote is not None:
             import ray
@@ -189,9 +196,23 @@ class TaskRunner:
         elif self.backend == "pool":
             if self._pool is None:
                 raise RuntimeError("TaskRunner.map outside its with-block")
-            for i, r in self._pool.imap_unordered(_pool_call, list(enumerate(arg_list))):
-                out[i] = r
-                done(i, r)
+            remaining = dict(enumerate(arg_list))
+            for _attempt in range(self.max_retries + 1):
+                futures = [self._pool.submit(_pool_call, (i, args)) for i, args in remaining.items()]
+                try:
+                    for f in as_completed(futures):
+                        i, r = f.result()
+                        out[i] = r
+                        del remaining[i]
+                        done(i, r)
+                    break
+                except BrokenProcessPool:  # a worker died: a new pool retries what is unfinished
+                    self._pool.shutdown(wait=False, cancel_futures=True)
+                    self._pool = self._new_pool()
+            if remaining:
+                raise NircError(
+                    f"{len(remaining)} task(s) lost their worker process {self.max_retries + 1} times"
+                )
         else:
             if self._remote is None:
                 raise RuntimeError("TaskRunner.map outside its with-block")
@@ -205,6 +226,8 @@ class TaskRunner:
                     try:
                         out[i] = ray.get(ref)
                     except ray.exceptions.RayTaskError as e:
+                        if isinstance(e.cause, NircError):  # the user's error, as if run here
+                            raise e.cause from None
                         raise e.as_instanceof_cause() from None
                     except ray.exceptions.RayError as e:  # worker or node lost beyond the retries
                         raise NircError(

@@ -93,6 +93,27 @@ def test_pool_equals_single_process(tiny, reference):
     assert _outcome(cfg, hist) == reference
 
 
+KILL_MARKER: Path | None = None  # set before the pool forks its workers
+
+
+def kill_worker_once(ds, base, pos, seed, iteration, index):
+    """Particle 1 of iteration 0 kills its worker process on its first try."""
+    from models.pso import evaluate_particle
+
+    if iteration == 0 and index == 1 and KILL_MARKER is not None and not KILL_MARKER.exists():
+        KILL_MARKER.write_text(str(os.getpid()))
+        os.kill(os.getpid(), signal.SIGKILL)
+    return evaluate_particle(ds, base, pos, seed, iteration, index)
+
+
+def test_pool_killed_worker_is_retried(tiny, reference, tmp_path, monkeypatch):
+    ds, base = tiny
+    monkeypatch.setattr(sys.modules[__name__], "KILL_MARKER", tmp_path / "killed")
+    cfg, hist = pso_search(ds, base, workers=2, backend="pool", evaluate=kill_worker_once, **SEARCH)
+    assert int((tmp_path / "killed").read_text()) != os.getpid()  # a worker died, not this process
+    assert _outcome(cfg, hist) == reference
+
+
 def test_ray_local_equals_single_process(tiny, reference):
     pytest.importorskip("ray")
     ds, base = tiny
