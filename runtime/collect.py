@@ -94,9 +94,10 @@ def collect_dataset(
     """
     from nirc.cluster import TaskRunner
 
-    n, seed, sizes = _check_request(make_plant(plant_name, profile).spec, samples, seed, episodes)
+    plant = make_plant(plant_name, profile)
+    n, seed, sizes = _check_request(plant.spec, samples, seed, episodes)
     if len(sizes) == 1 and cluster is None:
-        return collect_from_plant(make_plant(plant_name, profile), n, seed, progress, omega)
+        return collect_from_plant(plant, n, seed, progress, omega)
     workers = workers or min(len(sizes), os.cpu_count() or 1)
     bar = progress_bar(len(sizes), f"nirc data {plant_name}", progress, unit="episode")
     tasks = [(plant_name, profile, m, seed, i, omega) for i, m in enumerate(sizes)]
@@ -104,7 +105,7 @@ def collect_dataset(
         parts = runner.map(tasks, on_done=lambda i, r: bar is not None and bar.update(1))
     if bar is not None:
         bar.close()
-    return _assemble(make_plant(plant_name, profile), parts, seed, omega)
+    return _assemble(plant, parts, seed, omega)
 
 
 def collect_from_plant(
