@@ -28,7 +28,7 @@ def config_from_args(a) -> TrainConfig:
         cfg.epochs = a.epochs
     if a.no_prev_torque:
         cfg.prev_torque, cfg.residual = False, False
-    if a.search is None and (a.particles != 8 or a.iterations != 8):
+    if a.search is None and (a.particles is not None or a.iterations is not None):
         raise NircError("--particles/--iterations apply to a search; add --search pso")
     if a.search and a.neurons is not None:
         raise NircError("--neurons conflicts with --search pso (the search chooses the liquid size)")
@@ -70,16 +70,16 @@ def run_train_command(a) -> None:
         from models.pso import plot_curve, pso_search
 
         stem = os.path.splitext(a.output)[0]
+        swarm = {k: v for k, v in (("particles", a.particles), ("iterations", a.iterations)) if v is not None}
         cfg, pso_hist = pso_search(
             ds,
             cfg,
-            particles=a.particles,
-            iterations=a.iterations,
             workers=a.workers,
             seed=a.seed,
-            cluster=getattr(a, "cluster", None),
+            cluster=a.cluster,
             checkpoint=stem + ".pso-checkpoint.npz",  # written after every iteration, for --resume
-            resume=getattr(a, "resume", False),
+            resume=a.resume,
+            **swarm,
         )
         history["pso"] = pso_hist
         figure = plot_curve(pso_hist, stem + ".pso.png")
@@ -89,7 +89,7 @@ def run_train_command(a) -> None:
             f"curve: {figure}",
             file=sys.stderr,
         )
-    elif getattr(a, "resume", False) or getattr(a, "cluster", None):
+    elif a.resume or a.cluster:
         raise NircError("--resume/--cluster apply to a search; add --search pso")
     model = train_lsm(ds, cfg, progress=True, history=history)
     model["calibration"] = {"raster": calibration_raster(model, ds)}
