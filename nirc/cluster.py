@@ -86,6 +86,8 @@ def connect(cluster: str | None = None, workers: int | None = None) -> bool:
         return False
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # never phone home
     quiet = {"logging_level": logging.ERROR, "log_to_driver": False, "configure_logging": True}
+    if cluster:
+        _probe(cluster)
     try:
         if cluster:
             host = cluster.rsplit(":", 1)[0].removeprefix("ray://")
@@ -106,6 +108,22 @@ def connect(cluster: str | None = None, workers: int | None = None) -> bool:
         where = f"the Ray cluster at {cluster}" if cluster else "a local Ray instance"
         raise NircError(f"cannot connect to {where}: {type(e).__name__}: {e}") from None
     return True
+
+
+def _probe(cluster: str, timeout_s: float = 10.0) -> None:
+    """Fail fast on an address where nothing listens (ray.init would retry for minutes)."""
+    import socket
+
+    host, _, port = cluster.removeprefix("ray://").rpartition(":")
+    if not host or not port.isdigit():
+        raise NircError(f"--cluster {cluster}: expected HOST:PORT (the head's address, e.g. 10.0.0.5:6379)")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as e:
+        raise NircError(
+            f"--cluster {cluster}: no Ray head answers there ({e.strerror or e}); start one with "
+            "`ray start --head` or check the address"
+        ) from None
 
 
 def _pool_init(fn: Callable[..., Any], shared: tuple) -> None:

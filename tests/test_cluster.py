@@ -215,6 +215,16 @@ def test_without_ray_a_clear_message_and_the_pool(monkeypatch):
         TaskRunner(abs, cluster="127.0.0.1:6379").__enter__()
 
 
+def test_cluster_address_where_nothing_listens():
+    pytest.importorskip("ray")
+    with pytest.raises(NircError, match="no Ray head answers"):
+        with TaskRunner(abs, cluster="127.0.0.1:1"):
+            pass
+    with pytest.raises(NircError, match="HOST:PORT"):
+        with TaskRunner(abs, cluster="nonsense"):
+            pass
+
+
 def _cluster_unavailable() -> str | None:
     if os.geteuid() != 0:
         return "needs root for a loopback-only network namespace (unshare --net)"
