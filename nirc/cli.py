@@ -39,7 +39,16 @@ def _positive_int(s: str) -> int:
 def cmd_data(a) -> int:
     from nirc.commands.data import run_data_command
 
-    run_data_command(a.plant, a.samples, a.seed, a.profile, a.output)
+    run_data_command(
+        a.plant,
+        a.samples,
+        a.seed,
+        a.profile,
+        a.output,
+        episodes=a.episodes,
+        workers=a.workers,
+        cluster=a.cluster,
+    )
     return 0
 
 
@@ -136,6 +145,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="plant profile: default (unmodeled damping, friction, "
         "armature, torque-sensor noise) or nominal (the rigid-body model exactly)",
     )
+    s.add_argument("--episodes", type=_positive_int, default=1, help="independent reaching runs")
+    s.add_argument("--workers", type=_positive_int, default=None, help="parallel episodes (default: cores)")
+    s.add_argument(
+        "--cluster", default=None, metavar="ADDRESS", help="simulate the episodes on this Ray cluster"
+    )
     s.add_argument("-o", "--output", required=True, help="output .npz")
     s.set_defaults(func=cmd_data)
 
@@ -165,6 +179,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--workers", type=_positive_int, default=None, help="PSO worker processes (default: cores)"
     )
+    s.add_argument("--cluster", default=None, metavar="ADDRESS", help="run the PSO on this Ray cluster")
+    s.add_argument("--resume", action="store_true", help="resume the PSO from its checkpoint")
     s.add_argument("--seed", type=int, default=0)
     s.set_defaults(func=cmd_train)
 
