@@ -185,7 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--samples",
         type=_positive_int,
         default=None,
-        help="samples at 100 Hz (default: iCub 7958, Baxter 19992, the paper's sizes)",
+        help="samples at 100 Hz (default 80000 of varied reaching; paper sizes: iCub 7958, Baxter 19992)",
     )
     s.add_argument("--seed", type=int, default=0)
     s.add_argument(
@@ -296,9 +296,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--profile", default="default")
     s.add_argument(
         "--prev-torque",
-        choices=("applied", "feedforward"),
-        default="applied",
-        help="what the network sees as the previous torque",
+        choices=("none", "applied", "feedforward"),
+        default=None,
+        help="what the network sees as the previous torque (default: what the model was trained with)",
     )
     s.add_argument("--compare", action="store_true", help="run every target and the PD-only / RNEA baselines")
     s.add_argument("--report", default=None, help="write report.json")

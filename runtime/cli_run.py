@@ -3,9 +3,11 @@
 Steps: resolve the model (a ``model.pt`` or ``.nir`` is compiled for ``--target`` on the fly, a
 ``.nirc`` must already be for that target; no model means the shipped
 ``models/pretrained/<plant>.pt``), check that it was trained for this plant, draw the run's
-reference from ``--seed`` (:func:`runtime.loop.make_reference`), run PD only, nominal RNEA and the
-model (every available target with ``--compare``) on the same trajectory and gains, then print a
-table and write the report / plot.
+reference from ``--seed`` (:func:`runtime.loop.make_reference`), run the baselines (PD only,
+nominal RNEA, persistence, RNEA + last residual) and the model (every available target with
+``--compare``) on the same trajectory and gains, then print a table and write the report / plot.
+The torque the model is fed follows ``--prev-torque``, by default what the model was trained with;
+asking for torque feedback a model has no input for (or none for one that needs it) is an error.
 
 Exit status: 0 when the model's run completed, 1 when instability stopped it (the report and
 plot are still written), 2 for bad input (``NircError``).
@@ -27,8 +29,9 @@ from runtime.loop import (
     Reference,
     control_steps,
     make_reference,
-    nominal_rnea,
-    pd_only,
+    model_controller,
+    resolve_prev_torque,
+    run_baselines,
     run_loop,
 )
 from runtime.plant import CONTROL_DT, Plant, make_plant
@@ -103,11 +106,14 @@ def check_plant(art: Artifact, plant: Plant, path: str) -> None:
         )
 
 
-def run_model(ref: Reference, art: Artifact, prev_torque: str, progress: bool = True) -> LoopResult:
-    """One closed-loop run of ``art`` on ``ref`` (any target, through ``load_executor``)."""
+def run_model(ref: Reference, art: Artifact, prev_torque: str | None, progress: bool = True) -> LoopResult:
+    """One closed-loop run of ``art`` on ``ref`` (any target, through ``load_executor``); ``prev_torque``
+    None means the model's own torque input (``runtime.loop.resolve_prev_torque``)."""
     from backends.registry import load_executor
 
-    return run_loop(ref, ExecutorController(load_executor(art), art.target), prev_torque, progress=progress)
+    mode = resolve_prev_torque(art.manifest.get("host") or {}, prev_torque, str(art.path))
+    ctrl: ExecutorController = model_controller(ref.plant, art, load_executor(art), str(art.path))
+    return run_loop(ref, ctrl, mode, progress=progress)
 
 
 def _validate(a) -> None:
@@ -151,11 +157,11 @@ def run_run_command(a) -> int:
     target = _primary_target(a, model_path)
     art = artifact_for(model_path, target)
     check_plant(art, plant, model_path)
+    prev_torque = resolve_prev_torque(art.manifest.get("host") or {}, a.prev_torque, model_path)
 
     ref = make_reference(plant, a.seconds, a.seed)
-    pd = run_loop(ref, pd_only(ref), a.prev_torque, progress=True)
-    rnea = run_loop(ref, nominal_rnea(ref), a.prev_torque, progress=True)
-    model = run_model(ref, art, a.prev_torque)
+    baselines = run_baselines(ref, progress=True)
+    model = run_model(ref, art, prev_torque)
 
     extra: dict = {"model_shipped_default": shipped}
     if a.compare:
@@ -174,7 +180,7 @@ def run_run_command(a) -> int:
                 continue
             try:
                 art_t = artifact_for(model_path, t)
-                res_t = run_model(ref, art_t, a.prev_torque)
+                res_t = run_model(ref, art_t, prev_torque)
             except (NircError, ImportError, NotImplementedError) as e:
                 skipped[t] = f"{type(e).__name__}: {e}"
                 continue
@@ -184,8 +190,7 @@ def run_run_command(a) -> int:
         ref,
         model,
         art,
-        pd,
-        rnea,
+        baselines,
         model_path=model_path,
         profile_name=plant.profile.name,
         seconds=a.seconds,
@@ -202,10 +207,10 @@ def run_run_command(a) -> int:
             a.plot,
             ref,
             model,
-            pd,
-            rnea,
+            baselines["pd_only"],
+            baselines["rnea"],
             title=f"nirc run {plant.name}/{plant.profile.name}, {target}, seed {ref.seed}, "
-            f"prev torque {a.prev_torque}",
+            f"prev torque {prev_torque}",
         )
         print(f"wrote {a.plot}", file=sys.stderr)
     if model.stopped:

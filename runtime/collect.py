@@ -37,10 +37,15 @@ from runtime.trajectory import plant_reaching
 
 MIN_SAMPLES = 10
 MAX_SAMPLES = 10_000_000
+DEFAULT_SAMPLES = 80_000
+"""``nirc data``'s default size: 800 s of varied reaching, enough to learn the absolute dynamics
+(a 7-joint arm at the paper's ~8k samples does not generalize even with an MLP on the exact state).
+It takes ~15 s per arm on one core. ``collect_dataset(samples=None)`` keeps the plant's paper size
+(iCub 7,958 / Baxter 19,992), which ``nirc reproduce`` uses; :func:`default_samples` returns it."""
 
 
 def default_samples(plant_name: str) -> tuple[int, int]:
-    """(samples, train_end) of the plant's default dataset (iCub: the paper's 7,958 / 5,271)."""
+    """(samples, train_end) of the plant's paper-size dataset (iCub: the paper's 7,958 / 5,271)."""
     spec = make_plant(plant_name, "nominal").spec
     return spec.default_samples, spec.default_train_end
 
@@ -64,8 +69,9 @@ def collect_dataset(
 ) -> Dataset:
     """Simulate the plant under the tracking controller and return the 100 Hz log as a Dataset.
 
-    ``samples`` defaults to the plant's default size; ``omega`` (rad/s) to the plant's servo
-    bandwidth. A tqdm bar goes to stderr when ``progress`` is true.
+    ``samples`` defaults to the plant's paper size (``nirc data`` defaults to
+    :data:`DEFAULT_SAMPLES`); ``omega`` (rad/s) to the plant's servo bandwidth. A tqdm bar goes to
+    stderr when ``progress`` is true.
     """
     return collect_from_plant(make_plant(plant_name, profile), samples, seed, progress, omega)
 
@@ -185,8 +191,11 @@ def run_data_command(
     out_path: str | os.PathLike = "data.npz",
     progress: bool = True,
 ) -> Dataset:
-    """``nirc data``: collect, write ``out_path`` atomically, print a one-line summary to stdout."""
+    """``nirc data``: collect, write ``out_path`` atomically, print a one-line summary to stdout.
+
+    ``samples`` None means :data:`DEFAULT_SAMPLES` (not the paper's size: pass it explicitly)."""
     t0 = time.perf_counter()
+    samples = DEFAULT_SAMPLES if samples is None else samples
     ds = collect_dataset(plant, samples=samples, seed=seed, profile=profile, progress=progress)
     path = save_dataset(ds, Path(out_path))
     s = summarize(ds, make_plant(plant, profile))
@@ -209,6 +218,7 @@ def run_data_command(
 
 
 __all__ = [
+    "DEFAULT_SAMPLES",
     "collect_dataset",
     "collect_from_plant",
     "default_samples",

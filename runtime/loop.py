@@ -15,9 +15,29 @@ Per control period k (100 Hz, t_k = k·10 ms):
    ``--prev-torque applied`` (the paper's choice) feeds the mean applied torque over the period as
    a torque sensor reports it, i.e. plus the profile's measurement noise (the training data's
    torques carry the same noise; the ``nominal`` profile has none); ``feedforward`` feeds back
-   ``τ_ff[k]`` itself. Because the applied torque contains the PD term, feeding it back makes the
-   feedback accumulate from period to period like integral action; the report says whether the
-   loop stayed stable.
+   ``τ_ff[k]`` itself; ``none`` feeds nothing (a model trained without torque input never sees a
+   torque: the controller gets a zero vector it ignores). Because the applied torque contains the
+   PD term, feeding it back makes the feedback accumulate from period to period like integral
+   action; the report says whether the loop stayed stable.
+
+Baselines, every run, on the same reference and gains (:func:`run_baselines`):
+
+* ``pd_only``: τ_ff = 0;
+* ``rnea``: τ_ff[k] = RNEA(x_d[k]), the nominal rigid-body model;
+* ``persistence``: τ_ff[k] = the previous *measured* applied torque (what a paper-mode model sees:
+  the mean applied torque of period k−1 plus the sensor noise), no network. It is the trivial
+  controller a model fed the previous applied torque must beat;
+* ``rnea_residual``: τ_ff[k] = RNEA[k] + (τ_meas[k−1] − RNEA[k−1]): the nominal model plus the
+  last measured residual, the trivial grey-box controller with torque sensing.
+
+At k = 0 both use the start torque below (and RNEA[−1] := that same torque, so the last residual
+is zero there).
+
+A compiled model's controller (:func:`model_controller`) honours what the model was trained for:
+its torque input (``prev_torque`` in its host section: ``none``, ``applied`` or ``feedforward``;
+older models record a bool, True meaning ``applied``) and its base (``base: "rnea"``: the network
+learned τ − RNEA(x), so the host adds the plant's nominal RNEA at x to the network's output, inside
+the timed call).
 
 At k = 0 there is no previous period: the previous torque is the nominal static gravity torque
 at the start pose, which holds the arm at rest there (the trajectory starts at rest).
@@ -47,7 +67,15 @@ from runtime.collect import progress_bar
 from runtime.plant import CONTROL_DT, SIM_DT, SUBSTEPS, Plant
 from runtime.trajectory import ReachingTrajectory, plant_reaching
 
-PREV_TORQUE_MODES = ("applied", "feedforward")
+PREV_TORQUE_MODES = ("none", "applied", "feedforward")
+BASES = ("none", "rnea")  # what the host adds to the network output
+BASELINE_NAMES = ("pd_only", "rnea", "persistence", "rnea_residual")
+BASELINE_PREV_TORQUE = {
+    "pd_only": "none",
+    "rnea": "none",
+    "persistence": "applied",
+    "rnea_residual": "applied",
+}
 RUN_STREAM = 0x6E697263  # spawn key of the run's random streams ("nirc"); data collection uses 0 and 1
 LIMIT_MARGIN_RAD = 0.1  # a joint this far outside its URDF range counts as a runaway (soft limits give a bit)
 SATURATION_STOP_S = 0.5  # fully saturated servo for this long in a row: the controller has lost the arm
@@ -167,13 +195,20 @@ class TableController(Controller):
 
 
 class ExecutorController(Controller):
-    """A compiled model: any backend's executor (``backends.registry.load_executor``)."""
+    """A compiled model: any backend's executor (``backends.registry.load_executor``).
+
+    ``base`` (a function of x returning [dof]) is added to the network's output inside the timed
+    call: the grey-box model's nominal RNEA.
+    """
 
     timed = True
 
-    def __init__(self, executor, name: str | None = None):
+    def __init__(
+        self, executor, name: str | None = None, base: Callable[[np.ndarray], np.ndarray] | None = None
+    ):
         self.executor = executor
         self.name = name or str(getattr(executor, "target", "model"))
+        self.base = base
 
     def reset(self) -> None:
         # neuron state and encoder history from a previous run must not leak into this one
@@ -181,10 +216,36 @@ class ExecutorController(Controller):
         self.executor.reset_counters()
 
     def __call__(self, k: int, x: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
-        return np.asarray(self.executor.step(x, prev_tau), dtype=np.float64)
+        out = np.asarray(self.executor.step(x, prev_tau), dtype=np.float64)
+        if self.base is not None:
+            out = out + self.base(x)
+        return out
 
     def counters(self) -> Counters:
         return self.executor.counters
+
+
+class PersistenceController(Controller):
+    """τ_ff[k] = the previous torque the loop feeds back (run it with ``prev_torque="applied"``)."""
+
+    name = "persistence"
+
+    def __call__(self, k: int, x: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
+        return np.array(prev_tau, dtype=np.float64)
+
+
+class RneaResidualController(Controller):
+    """τ_ff[k] = RNEA[k] + (τ_prev − RNEA[k−1]), RNEA[−1] := the start torque (zero residual at k = 0)."""
+
+    name = "rnea_residual"
+
+    def __init__(self, rnea: np.ndarray, tau_start: np.ndarray):
+        self.rnea = np.asarray(rnea, dtype=np.float64)
+        self.tau_start = np.asarray(tau_start, dtype=np.float64)
+
+    def __call__(self, k: int, x: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
+        before = self.rnea[k - 1] if k > 0 else self.tau_start
+        return self.rnea[k] + (np.asarray(prev_tau, dtype=np.float64) - before)
 
 
 def pd_only(ref: Reference) -> TableController:
@@ -193,6 +254,86 @@ def pd_only(ref: Reference) -> TableController:
 
 def nominal_rnea(ref: Reference) -> TableController:
     return TableController("rnea", ref.rnea)
+
+
+def persistence(ref: Reference) -> PersistenceController:
+    return PersistenceController()
+
+
+def rnea_residual(ref: Reference) -> RneaResidualController:
+    return RneaResidualController(ref.rnea, ref.tau_start)
+
+
+def run_baselines(ref: Reference, progress: bool = False) -> dict[str, LoopResult]:
+    """Every baseline of the module docstring on ``ref``, keyed by :data:`BASELINE_NAMES`."""
+    make = {
+        "pd_only": pd_only,
+        "rnea": nominal_rnea,
+        "persistence": persistence,
+        "rnea_residual": rnea_residual,
+    }
+    return {
+        n: run_loop(ref, make[n](ref), BASELINE_PREV_TORQUE[n], progress=progress) for n in BASELINE_NAMES
+    }
+
+
+# ------------------------------------------------------------------------------------ compiled models
+def model_prev_torque(host: dict) -> str:
+    """The torque input a model was trained with: ``none``, ``applied`` or ``feedforward``.
+
+    Reads the host section's ``prev_torque``: one of those names, or (models written before the
+    modes existed) a bool, True meaning the previous applied torque of the paper."""
+    v = host.get("prev_torque", False)
+    if isinstance(v, str):
+        if v not in PREV_TORQUE_MODES:
+            raise NircError(
+                f"model records prev_torque {v!r}; valid values are {', '.join(PREV_TORQUE_MODES)}"
+            )
+        return v
+    return "applied" if bool(v) else "none"
+
+
+def model_base(host: dict) -> str:
+    """What the host adds to the network output: ``none`` or ``rnea`` (the host section's ``base``)."""
+    v = host.get("base") or "none"
+    if v not in BASES:
+        raise NircError(f"model records base {v!r}; valid values are {', '.join(BASES)}")
+    return str(v)
+
+
+def resolve_prev_torque(host: dict, requested: str | None, where: str) -> str:
+    """The run's torque feedback: the model's own mode when ``requested`` is None, else ``requested``
+    after checking that the model takes a torque input exactly when one is requested."""
+    trained = model_prev_torque(host)
+    if requested is None:
+        return trained
+    if requested not in PREV_TORQUE_MODES:
+        raise NircError(f"--prev-torque {requested!r}: valid values are {', '.join(PREV_TORQUE_MODES)}")
+    if requested == "none" and trained != "none":
+        raise NircError(
+            f"{where}: --prev-torque none, but the model was trained with the previous torque as input "
+            f"(prev_torque {trained!r}); run it with --prev-torque {trained}, or train a model with "
+            f"`nirc train --prev-torque none`"
+        )
+    if requested != "none" and trained == "none":
+        raise NircError(
+            f"{where}: --prev-torque {requested}, but the model was trained without torque input "
+            f"(prev_torque 'none'); run it with --prev-torque none"
+        )
+    return requested
+
+
+def model_controller(plant: Plant, art, executor, where: str) -> ExecutorController:
+    """The controller of a compiled model on ``plant``, honouring the model's base."""
+    host = art.manifest.get("host") or {}
+    base = None
+    if model_base(host) == "rnea":
+        dof = plant.dof
+
+        def base(x: np.ndarray) -> np.ndarray:
+            return np.asarray(plant.rnea(x[:dof], x[dof : 2 * dof], x[2 * dof :]), dtype=np.float64)
+
+    return ExecutorController(executor, art.target, base=base)
 
 
 # ------------------------------------------------------------------------------------ the loop
@@ -235,6 +376,7 @@ def run_loop(
     hi = plant.q_upper + LIMIT_MARGIN_RAD
     sat_stop = max(1, int(round(SATURATION_STOP_S / CONTROL_DT)))
     feed_applied = prev_torque == "applied"
+    no_torque = np.zeros(dof)  # what a controller fed no torque gets
     q = np.full((n + 1, dof), np.nan)
     qd = np.full((n + 1, dof), np.nan)
     tau_ff = np.full((n, dof), np.nan)
@@ -249,7 +391,7 @@ def run_loop(
     ctrl.reset()
     if ctrl.counters() is not None:
         snaps = [_snapshot(ctrl.counters())]
-    prev = ref.tau_start.copy()
+    prev = no_torque if prev_torque == "none" else ref.tau_start.copy()
     stopped = None
     sat_run = 0
     done = calls = 0
@@ -302,7 +444,8 @@ def run_loop(
                 t_now,
             )
             break
-        prev = applied + ref.noise[k] if feed_applied else ff
+        if prev_torque != "none":
+            prev = applied + ref.noise[k] if feed_applied else ff
         if bar is not None and done % 25 == 0:
             bar.update(25)
     wall = clock() - t_start
@@ -348,6 +491,9 @@ def _stop(reason: str, at_s: float) -> dict:
 
 
 __all__ = [
+    "BASELINE_NAMES",
+    "BASELINE_PREV_TORQUE",
+    "BASES",
     "COUNTER_FIELDS",
     "LIMIT_MARGIN_RAD",
     "PREV_TORQUE_MODES",
@@ -356,11 +502,20 @@ __all__ = [
     "Controller",
     "ExecutorController",
     "LoopResult",
+    "PersistenceController",
+    "RneaResidualController",
     "Reference",
     "TableController",
     "control_steps",
     "make_reference",
+    "model_base",
+    "model_controller",
+    "model_prev_torque",
     "nominal_rnea",
     "pd_only",
+    "persistence",
+    "resolve_prev_torque",
+    "rnea_residual",
+    "run_baselines",
     "run_loop",
 ]

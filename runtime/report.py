@@ -12,7 +12,11 @@ Definitions (each is also stated in the report where it could be ambiguous):
 * the non-spiking baseline: an ANN that replaces the liquid by a dense ReLU layer as wide as the
   liquid on the raw state (3·dof inputs), followed by the same readout MLP; its MACs per control
   step times the profile's host MAC energy. Its accuracy is not measured: it is the size a
-  conventional network of the same structure has, so a reader can compare energies.
+  conventional network of the same structure has, so a reader can compare energies;
+* the closed-loop baselines (``baseline_*``, defined in :mod:`runtime.loop`): PD only, nominal
+  RNEA, persistence of the measured applied torque, RNEA + last residual; ``versus_baselines``
+  gives the model's tracking RMSE over each baseline's and whether the model beats it (lower RMSE
+  and a stable run). The summary says so in words.
 """
 
 from __future__ import annotations
@@ -174,6 +178,49 @@ def baseline_block(res: LoopResult, ref: Reference) -> dict:
     return out
 
 
+BASELINE_DEFINITIONS = {
+    "pd_only": "τ_ff = 0 (the PD servo alone)",
+    "rnea": "τ_ff[k] = nominal RNEA(x_d[k])",
+    "persistence": "τ_ff[k] = the previous measured applied torque (mean over period k−1 + sensor "
+    "noise), no network",
+    "rnea_residual": "τ_ff[k] = RNEA[k] + (τ_measured[k−1] − RNEA[k−1])",
+}
+VERSUS = ("rnea", "persistence", "rnea_residual", "pd_only")  # the order the summary names them
+
+
+def versus_baselines(rmse: float | None, stable: bool, blocks: dict) -> dict:
+    """Tracking-RMSE ratio model / baseline and whether the model beats it (lower RMSE, stable run)."""
+    out = {}
+    for name in VERSUS:
+        b = blocks.get(f"baseline_{name}")
+        if b is None:
+            continue
+        br = b["rmse_rad_mean"]
+        ok = rmse is not None and br is not None and br > 0
+        out[name] = {
+            "ratio": rmse / br if ok else None,
+            "beats": bool(ok and stable and rmse < br),
+        }
+    return out
+
+
+def verdict(rep: dict) -> str:
+    """The summary in words: does the model track better than persistence and than nominal RNEA?"""
+    vs = rep.get("versus_baselines") or {}
+    parts = []
+    for name, words in (
+        ("persistence", "persistence"),
+        ("rnea", "nominal RNEA"),
+        ("rnea_residual", "RNEA + last residual"),
+    ):
+        v = vs.get(name)
+        if v is None:
+            continue
+        r = "" if v["ratio"] is None else f" ({v['ratio']:.2f}x its tracking RMSE)"
+        parts.append(f"{'beats' if v['beats'] else 'does NOT beat'} {words}{r}")
+    return "the model " + "; ".join(parts) if parts else ""
+
+
 def run_summary(res: LoopResult, ref: Reference, art) -> dict:
     """The per-target figures shown in a --compare table (and stored under ``compare``)."""
     sp = spiking_block(res, art)
@@ -199,21 +246,26 @@ def build_report(
     ref: Reference,
     model: LoopResult,
     art,
-    pd: LoopResult,
-    rnea: LoopResult,
+    baselines: dict[str, LoopResult],
     *,
     model_path: str,
     profile_name: str,
     seconds: float,
     extra: dict | None = None,
 ) -> dict:
-    """The full report of a run of ``art`` with its PD-only and nominal-RNEA baselines."""
+    """The full report of a run of ``art`` with its baselines (``runtime.loop.run_baselines``)."""
     import nirc
 
     plant = ref.plant
-    rnea_b = baseline_block(rnea, ref)
-    rnea_t = torque(rnea, ref)
-    rnea_b["torque"] = {"nmse": rnea_t["nmse"], "nmse_mean": rnea_t["nmse_mean"]}
+    blocks = {}
+    for name, res in baselines.items():
+        b = baseline_block(res, ref)
+        if name != "pd_only":  # a zero feedforward has no torque accuracy worth stating
+            t = torque(res, ref)
+            b["torque"] = {"nmse": t["nmse"], "nmse_mean": t["nmse_mean"]}
+        b["prev_torque"] = res.prev_torque
+        b["controller"] = BASELINE_DEFINITIONS[name]
+        blocks[f"baseline_{name}"] = b
     sp = spiking_block(model, art)
     rep = {
         "nirc_version": nirc.__version__,
@@ -237,8 +289,8 @@ def build_report(
         "gains": {"kp": ref.kp, "kd": ref.kd},
         "trajectory": {"segments": int(len(ref.trajectory.times) - 1), "duration_s": ref.trajectory.duration},
         "tracking": tracking(model, ref),
-        "baseline_pd_only": baseline_block(pd, ref),
-        "baseline_rnea": rnea_b,
+        **blocks,
+        "versus_baselines": versus_baselines(tracking(model, ref)["rmse_rad_mean"], model.stable, blocks),
         "torque": torque(model, ref),
         **{
             k: sp[k]
@@ -260,6 +312,8 @@ def build_report(
     }
     if extra:
         rep.update(extra)
+    for s in (rep.get("compare") or {}).get("targets", {}).values():
+        s["versus_baselines"] = versus_baselines(s["rmse_rad_mean"], s["stable"], blocks)
     return rep
 
 
@@ -307,25 +361,19 @@ def format_table(rep: dict) -> str:
                 s["stable"],
             )
         )
-    b = rep["baseline_rnea"]
-    rows.append(
-        (
-            "nominal RNEA",
-            b["rmse_rad_mean"],
-            b["torque"]["nmse_mean"],
-            None,
-            None,
-            None,
-            None,
-            None,
-            b["realtime_factor"],
-            b["stable"],
+    for key, label in (
+        ("baseline_rnea", "nominal RNEA"),
+        ("baseline_rnea_residual", "RNEA + last residual"),
+        ("baseline_persistence", "persistence"),
+        ("baseline_pd_only", "PD only"),
+    ):
+        b = rep.get(key)
+        if b is None:
+            continue
+        nm = (b.get("torque") or {}).get("nmse_mean")
+        rows.append(
+            (label, b["rmse_rad_mean"], nm, None, None, None, None, None, b["realtime_factor"], b["stable"])
         )
-    )
-    b = rep["baseline_pd_only"]
-    rows.append(
-        ("PD only", b["rmse_rad_mean"], None, None, None, None, None, None, b["realtime_factor"], b["stable"])
-    )
     head = (
         f"{'':22s} {'track RMSE':>10s} {'torque':>8s} {'spikes':>8s} {'synops':>9s} {'energy':>9s} "
         f"{'latency ms':>13s} {'RTF':>6s} {'stable':>6s}"
@@ -360,10 +408,15 @@ def format_table(rep: dict) -> str:
     )
     for t, why in (rep.get("compare") or {}).get("skipped", {}).items():
         lines.append(f"skipped {t}: {why}")
+    words = verdict(rep)
+    if words:
+        lines.append(words)
     for name, blk in (
         ("model", rep),
-        ("nominal RNEA", rep["baseline_rnea"]),
-        ("PD only", rep["baseline_pd_only"]),
+        ("nominal RNEA", rep.get("baseline_rnea") or {}),
+        ("RNEA + last residual", rep.get("baseline_rnea_residual") or {}),
+        ("persistence", rep.get("baseline_persistence") or {}),
+        ("PD only", rep.get("baseline_pd_only") or {}),
     ):
         if blk.get("stopped"):
             lines.append(f"{name} run STOPPED at {blk['stopped']['at_s']:.2f} s: {blk['stopped']['reason']}")
@@ -374,6 +427,7 @@ def format_table(rep: dict) -> str:
 
 
 __all__ = [
+    "BASELINE_DEFINITIONS",
     "ENERGY_PROFILE",
     "build_report",
     "energy",
@@ -384,5 +438,7 @@ __all__ = [
     "run_summary",
     "tracking",
     "torque",
+    "verdict",
+    "versus_baselines",
     "write_report",
 ]
