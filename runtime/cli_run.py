@@ -112,7 +112,7 @@ def run_model(ref: Reference, art: Artifact, prev_torque: str | None, progress: 
     from backends.registry import load_executor
 
     mode = resolve_prev_torque(art.manifest.get("host") or {}, prev_torque, str(art.path))
-    ctrl: ExecutorController = model_controller(ref.plant, art, load_executor(art), str(art.path))
+    ctrl: ExecutorController = model_controller(ref.plant, art, load_executor(art))
     return run_loop(ref, ctrl, mode, progress=progress)
 
 

@@ -323,7 +323,7 @@ def resolve_prev_torque(host: dict, requested: str | None, where: str) -> str:
     return requested
 
 
-def model_controller(plant: Plant, art, executor, where: str) -> ExecutorController:
+def model_controller(plant: Plant, art, executor) -> ExecutorController:
     """The controller of a compiled model on ``plant``, honouring the model's base."""
     host = art.manifest.get("host") or {}
     base = None

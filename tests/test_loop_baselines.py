@@ -201,10 +201,10 @@ def test_grey_box_adds_nominal_rnea(ref, icub, numpy_art):
         target = "numpy"
         manifest = {"host": {"base": "rnea"}}
 
-    r = run_loop(ref, model_controller(icub, Art(), Zero(), "m"), prev_torque="none")
+    r = run_loop(ref, model_controller(icub, Art(), Zero()), prev_torque="none")
     np.testing.assert_allclose(r.tau_ff, ref.rnea, rtol=0, atol=1e-9)
     Art.manifest = {"host": {}}
-    r = run_loop(ref, model_controller(icub, Art(), Zero(), "m"), prev_torque="none")
+    r = run_loop(ref, model_controller(icub, Art(), Zero()), prev_torque="none")
     assert np.all(r.tau_ff == 0)
 
 
