@@ -23,29 +23,23 @@ Same (plant, samples, seed, profile) → bit-identical arrays.
 
 from __future__ import annotations
 
-import os
 import sys
-import time
-from pathlib import Path
 
 import numpy as np
 
-from nirc.dataset import DEFAULT_UNITS, Dataset, save_dataset
+from nirc.dataset import DEFAULT_UNITS, Dataset
 from nirc.errors import NircError
 from runtime.plant import CONTROL_DT, SIM_DT, SUBSTEPS, Plant, make_plant
 from runtime.trajectory import plant_reaching
 
 MIN_SAMPLES = 10
 MAX_SAMPLES = 10_000_000
-DEFAULT_SAMPLES = 80_000
-"""``nirc data``'s default size: 800 s of varied reaching, enough to learn the absolute dynamics
-(a 7-joint arm at the paper's ~8k samples does not generalize even with an MLP on the exact state).
-It takes ~15 s per arm on one core. ``collect_dataset(samples=None)`` keeps the plant's paper size
-(iCub 7,958 / Baxter 19,992), which ``nirc reproduce`` uses; :func:`default_samples` returns it."""
 
 
 def default_samples(plant_name: str) -> tuple[int, int]:
-    """(samples, train_end) of the plant's paper-size dataset (iCub: the paper's 7,958 / 5,271)."""
+    """(samples, train_end) of the plant's paper-size dataset (iCub: the paper's 7,958 / 5,271): what
+    ``collect_dataset(samples=None)`` collects. ``nirc data`` defaults to far more (its parser in
+    nirc/cli.py): the paper's sizes are too small to learn the absolute dynamics."""
     spec = make_plant(plant_name, "nominal").spec
     return spec.default_samples, spec.default_train_end
 
@@ -69,9 +63,8 @@ def collect_dataset(
 ) -> Dataset:
     """Simulate the plant under the tracking controller and return the 100 Hz log as a Dataset.
 
-    ``samples`` defaults to the plant's paper size (``nirc data`` defaults to
-    :data:`DEFAULT_SAMPLES`); ``omega`` (rad/s) to the plant's servo bandwidth. A tqdm bar goes to
-    stderr when ``progress`` is true.
+    ``samples`` defaults to the plant's default size; ``omega`` (rad/s) to the plant's servo
+    bandwidth. A tqdm bar goes to stderr when ``progress`` is true.
     """
     return collect_from_plant(make_plant(plant_name, profile), samples, seed, progress, omega)
 
@@ -168,12 +161,13 @@ def progress_bar(total: int, desc: str, enabled: bool, unit: str = "sample"):
 
 def summarize(ds: Dataset, plant: Plant | None = None) -> dict:
     """Test-split nMSE of nominal RNEA, persistence and extrapolation, plus joint spans (for the summary)."""
-    from nirc import metrics
+    from nirc import metrics, protocol
 
     idx = metrics.test_indices(ds)
+    trivial = protocol.trivial_baselines(ds)
     out = {
-        "persistence": metrics.score(ds, ds.tau[idx - 1], idx)["nmse_mean"],
-        "extrapolation": metrics.score(ds, 2 * ds.tau[idx - 1] - ds.tau[idx - 2], idx)["nmse_mean"],
+        "persistence": trivial["persistence"]["nmse_mean"],
+        "extrapolation": trivial["extrapolation"]["nmse_mean"],
         "span_min_rad": float((ds.q.max(0) - ds.q.min(0)).min()),
     }
     if plant is not None:
@@ -183,46 +177,10 @@ def summarize(ds: Dataset, plant: Plant | None = None) -> dict:
     return out
 
 
-def run_data_command(
-    plant: str,
-    samples: int | None = None,
-    seed: int = 0,
-    profile: str = "default",
-    out_path: str | os.PathLike = "data.npz",
-    progress: bool = True,
-) -> Dataset:
-    """``nirc data``: collect, write ``out_path`` atomically, print a one-line summary to stdout.
-
-    ``samples`` None means :data:`DEFAULT_SAMPLES` (not the paper's size: pass it explicitly)."""
-    t0 = time.perf_counter()
-    samples = DEFAULT_SAMPLES if samples is None else samples
-    ds = collect_dataset(plant, samples=samples, seed=seed, profile=profile, progress=progress)
-    path = save_dataset(ds, Path(out_path))
-    s = summarize(ds, make_plant(plant, profile))
-    sat = ds.meta["saturated_servo_steps"] / (ds.n * SUBSTEPS)
-    if sat > 0.01:
-        # e.g. iCub's nominal profile: without armature its light wrist is not stable under the servo
-        print(
-            f"nirc: warning: torques hit the effort limits in {100 * sat:.1f}% of servo steps; "
-            "the run may be unstable or the trajectory too demanding",
-            file=sys.stderr,
-        )
-    print(
-        f"wrote {path}: {plant}/{profile} seed {seed}, {ds.n} samples ({ds.n * ds.dt:.1f} s at 100 Hz, "
-        f"train {ds.train_end}), min joint span {s['span_min_rad']:.2f} rad; test nMSE: nominal RNEA "
-        f"{s['nominal_rnea']:.4f}, persistence {s['persistence']:.5f}, "
-        f"extrapolation {s['extrapolation']:.5f} "
-        f"[{time.perf_counter() - t0:.1f} s]"
-    )
-    return ds
-
-
 __all__ = [
-    "DEFAULT_SAMPLES",
     "collect_dataset",
     "collect_from_plant",
     "default_samples",
-    "run_data_command",
     "summarize",
     "train_end_for",
 ]

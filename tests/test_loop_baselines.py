@@ -209,19 +209,19 @@ def test_grey_box_adds_nominal_rnea(ref, icub, numpy_art):
 
 
 def test_data_default_is_large(monkeypatch, tmp_path):
-    from runtime import collect
+    import nirc.commands.data as data_cmd
+    from nirc.cli import build_parser
 
-    assert collect.DEFAULT_SAMPLES >= 50_000
     seen = {}
 
     def fake(plant, samples=None, **kw):
         seen["samples"] = samples
         raise NircError("stop here")
 
-    monkeypatch.setattr(collect, "collect_dataset", fake)
-    with pytest.raises(NircError, match="stop here"):
-        collect.run_data_command("icub", None, 0, "default", tmp_path / "d.npz", progress=False)
-    assert seen["samples"] == collect.DEFAULT_SAMPLES
-    with pytest.raises(NircError):
-        collect.run_data_command("icub", 7958, 0, "default", tmp_path / "d.npz", progress=False)
-    assert seen["samples"] == 7958  # the paper's size stays one flag away
+    monkeypatch.setattr(data_cmd, "collect_dataset", fake)
+    out = str(tmp_path / "d.npz")
+    assert build_parser().parse_args(["data", "--plant", "icub", "-o", out]).samples >= 50_000
+    assert main(["data", "--plant", "icub", "-o", out]) == 2
+    assert seen["samples"] >= 50_000
+    assert main(["data", "--plant", "baxter", "--samples", "19992", "-o", out]) == 2
+    assert seen["samples"] == 19992  # the paper's size stays one flag away
