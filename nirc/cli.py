@@ -126,7 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--samples",
         type=_positive_int,
-        default=80_000,  # enough varied reaching to learn the absolute dynamics (~15 s to simulate)
+        default=200_000,  # enough varied reaching to learn the absolute dynamics (~40 s per arm)
         help="samples at 100 Hz (default %(default)s; the paper's sizes: iCub 7958, Baxter 19992)",
     )
     s.add_argument("--seed", type=int, default=0)
