@@ -39,7 +39,9 @@ MAX_SAMPLES = 10_000_000
 
 
 def default_samples(plant_name: str) -> tuple[int, int]:
-    """(samples, train_end) of the plant's default dataset (iCub: the paper's 7,958 / 5,271)."""
+    """(samples, train_end) of the plant's paper-size dataset (iCub: the paper's 7,958 / 5,271): what
+    ``collect_dataset(samples=None)`` collects. ``nirc data`` defaults to far more (its parser in
+    nirc/cli.py): the paper's sizes are too small to learn the absolute dynamics."""
     spec = make_plant(plant_name, "nominal").spec
     return spec.default_samples, spec.default_train_end
 
