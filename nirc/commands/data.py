@@ -20,11 +20,13 @@ def run_data_command(
     profile: str = "default",
     out_path: str | os.PathLike = "data.npz",
     progress: bool = True,
+    **parallel,
 ) -> Dataset:
-    """``nirc data``: collect, write ``out_path`` atomically, print a one-line summary to stdout."""
+    """``nirc data``: collect, write ``out_path`` atomically, print a one-line summary to stdout.
+    ``parallel``: ``episodes``, ``workers``, ``cluster`` of :func:`collect_dataset`."""
     check_outputs([(out_path, "-o")])
     t0 = time.perf_counter()
-    ds = collect_dataset(plant, samples=samples, seed=seed, profile=profile, progress=progress)
+    ds = collect_dataset(plant, samples=samples, seed=seed, profile=profile, progress=progress, **parallel)
     path = save_dataset(ds, Path(out_path))
     s = summarize(ds, make_plant(plant, profile))
     sat = ds.meta["saturated_servo_steps"] / (ds.n * SUBSTEPS)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from dataclasses import replace
 
@@ -57,7 +58,12 @@ def check_trained(model: dict, data: str) -> None:
 
 
 def run_train_command(a) -> None:
-    check_outputs([(a.output, "-o")], [a.data])
+    stem = os.path.splitext(a.output)[0]
+    search_outputs = [
+        (stem + ".pso-checkpoint.npz", "the PSO checkpoint"),
+        (stem + ".pso.png", "the PSO curve"),
+    ]
+    check_outputs([(a.output, "-o"), *(search_outputs if a.search else [])], [a.data])
     ds = load_dataset(a.data)
     cfg = config_from_args(a)
     check_learnable(ds, a.data)
@@ -70,15 +76,29 @@ def run_train_command(a) -> None:
         )
     history = {}
     if a.search == "pso":
-        from models.pso import pso_search
+        from models.pso import plot_curve, pso_search
 
         swarm = {k: v for k, v in (("particles", a.particles), ("iterations", a.iterations)) if v is not None}
-        cfg, pso_hist = pso_search(ds, cfg, workers=a.workers, seed=a.seed, **swarm)
+        cfg, pso_hist = pso_search(
+            ds,
+            cfg,
+            workers=a.workers,
+            seed=a.seed,
+            cluster=a.cluster,
+            checkpoint=search_outputs[0][0],  # written after every iteration, for --resume
+            resume=a.resume,
+            **swarm,
+        )
         history["pso"] = pso_hist
+        figure = plot_curve(pso_hist, search_outputs[1][0])
         print(
-            f"PSO best validation nMSE {pso_hist['best_cost']:.5f} with {pso_hist['best_liquid']}",
+            f"PSO best validation nMSE {pso_hist['best_cost']:.5f} with {pso_hist['best_liquid']} "
+            f"(seed {pso_hist['best_seed']}; {pso_hist['seconds']:.1f} s on {pso_hist['backend']}); "
+            f"curve: {figure}",
             file=sys.stderr,
         )
+    elif a.resume or a.cluster:
+        raise NircError("--resume/--cluster apply to a search; add --search pso")
     model = train_lsm(ds, cfg, progress=True, history=history)
     check_trained(model, a.data)
     model["calibration"] = {"raster": calibration_raster(model, ds)}
