@@ -496,7 +496,9 @@ def _int8_readout_violations(art: Artifact, h: dict, window: int) -> list[str]:
         q = QuantReadout.from_arrays(arrays, meta)
     except (NircError, ValueError, TypeError) as e:
         return [f"host int8 readout: {e}"]
-    n_in = window + (dof if h.get("prev_torque") is True else 0)
+    from nirc.readout import takes_prev_torque
+
+    n_in = window + (dof if takes_prev_torque(h.get("prev_torque")) else 0)
     if not q.weight or q.weight[0].shape[1] != n_in or q.weight[-1].shape[0] != dof:
         shapes = [w.shape for w in q.weight]
         return [f"host int8 readout: layer shapes {shapes} do not map {n_in} inputs to {dof} joints"]

@@ -10,6 +10,7 @@ import numpy as np
 from nirc.encoding import encoder_spec
 from nirc.ir import Connection, Discretization, Graph, HostProgram, InputNode, OutputNode, Population
 from nirc.modelfile import load_model
+from nirc.readout import takes_prev_torque
 
 LIQUID = "liquid"
 INPUT = "input"
@@ -53,7 +54,7 @@ def model_to_graph(model: dict, source: str = "") -> Graph:
         feat_std=np.asarray(norm["feat_std"], dtype=np.float64),
         delta_std=np.asarray(norm.get("delta_std", np.ones(int(cfg["dof"]))), dtype=np.float64),
         layers=readout_layers(st),
-        prev_torque=bool(cfg["prev_torque"]),
+        prev_torque=takes_prev_torque(cfg["prev_torque"]),
         residual=bool(cfg["residual"]),
         rate_gain=float(cfg.get("rate_gain", 0.5)),
         encoder_seed=int(cfg.get("seed", 0)),

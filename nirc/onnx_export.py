@@ -90,7 +90,9 @@ def initial_state(art: Artifact) -> dict[str, np.ndarray]:
 def needs_prev_tau(art: Artifact) -> bool:
     """Whether the sample graph takes ``prev_tau`` (the readout sees it or adds it as a residual)."""
     h = art.manifest.get("host")
-    return bool(h) and (bool(h["prev_torque"]) or bool(h["residual"]))
+    from nirc.readout import takes_prev_torque
+
+    return bool(h) and (takes_prev_torque(h["prev_torque"]) or bool(h["residual"]))
 
 
 class _Builder:

@@ -67,15 +67,18 @@ def _nearest_existing(folder: Path) -> Path:
 def _probe_writable(folder: Path, path: str) -> None:
     """Create and remove a temporary file in ``folder``: the one test that is right for every
     cause (permissions, ACLs, read-only mounts, root, quotas)."""
-    try:
-        fd, probe = tempfile.mkstemp(prefix=".nirc-probe.", dir=folder)
+    try:  # named like atomic.py's temp files, so a probe left by a killed process is cleaned too
+        fd, probe = tempfile.mkstemp(prefix=".nirc-probe.", suffix=".tmp", dir=folder)
     except OSError as e:
         raise NircError(
             f"{path}: cannot write: folder {folder} is not writable "
             f"({_REASONS.get(e.errno or -1) or e.strerror or e})"
         ) from None
     os.close(fd)
-    os.unlink(probe)
+    try:
+        os.unlink(probe)
+    except FileNotFoundError:  # a concurrent write's cleanup took it
+        pass
     try:
         free = shutil.disk_usage(folder).free
     except OSError:

@@ -36,6 +36,20 @@ def torch_namespace() -> SimpleNamespace:
     return SimpleNamespace(concat=lambda xs: torch.cat(xs, dim=-1), relu=torch.relu)
 
 
+PREV_TORQUE_MODES = ("none", "applied", "feedforward")
+"""What a model takes as its previous-torque input: nothing, the torque applied at the previous control
+step, or its own previous feedforward output (the loop's modes, ``runtime/loop.py``). A host section
+records one of these, or (files written before the modes) a bool: True is ``applied``."""
+READOUT_BASES = ("none", "rnea")
+"""What the host adds to the readout's output (a host section's ``base``): nothing, or nominal RNEA."""
+
+
+def takes_prev_torque(value: Any) -> bool:
+    """Whether a recorded ``prev_torque`` (a mode of :data:`PREV_TORQUE_MODES` or a bool) feeds the
+    previous torque into the readout."""
+    return value != "none" if isinstance(value, str) else bool(value)
+
+
 def readout_features(counts: Any) -> Any:
     """The readout's feature vector per sample: today the window population's spike counts.
 
@@ -112,7 +126,7 @@ class ReadoutSpec:
             array("feat_std"),
             array("tau_mean"),
             array("tau_std"),
-            bool(host["prev_torque"]),
+            takes_prev_torque(host["prev_torque"]),
             bool(host["residual"]),
             array("delta_std"),
         )

@@ -63,12 +63,12 @@ import numpy as np
 
 from nirc.energy import Counters
 from nirc.errors import NircError
+from nirc.readout import PREV_TORQUE_MODES
+from nirc.readout import READOUT_BASES as BASES
 from runtime.collect import progress_bar
 from runtime.plant import CONTROL_DT, SIM_DT, SUBSTEPS, Plant
 from runtime.trajectory import ReachingTrajectory, plant_reaching
 
-PREV_TORQUE_MODES = ("none", "applied", "feedforward")
-BASES = ("none", "rnea")  # what the host adds to the network output
 BASELINE_NAMES = ("pd_only", "rnea", "persistence", "rnea_residual")
 BASELINE_PREV_TORQUE = {
     "pd_only": "none",

@@ -175,7 +175,13 @@ def test_mode_mismatch_exits_2(tiny_model, numpy_art, tmp_path, capsys):
     assert main(["run", str(tiny_model[0]), *base, "--prev-torque", "none"]) == 2
     err = capsys.readouterr().err
     assert "--prev-torque none, but the model was trained with the previous torque" in err
-    no_torque = _with_host(numpy_art, tmp_path, "nt.numpy.nirc", prev_torque="none")
+    # a model trained without torque input: its readout takes the spike counts only (an artifact
+    # whose readout disagrees with its prev_torque is refused at save and load)
+    n = int(numpy_art.manifest["populations"]["liquid"]["size"])
+    arrays = dict(numpy_art.arrays)
+    arrays["host/readout/0/weight"] = arrays["host/readout/0/weight"][:, :n]
+    art = type(numpy_art)(dict(numpy_art.manifest), arrays)
+    no_torque = _with_host(art, tmp_path, "nt.numpy.nirc", prev_torque="none", residual=False)
     for mode in ("applied", "feedforward"):
         assert main(["run", str(no_torque), *base, "--prev-torque", mode]) == 2
         assert "trained without torque input" in capsys.readouterr().err

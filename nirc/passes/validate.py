@@ -102,7 +102,6 @@ def check_reachable(g: Graph, ctx: CompileContext) -> list[str]:
     ]
 
 
-HOST_FLAGS = ("prev_torque", "residual")
 HOST_VECTORS = {  # name: (length from "dims" | "dof" | "window", must be > 0)
     "x_mean": ("dims", False),
     "x_std": ("dims", True),
@@ -142,6 +141,7 @@ def host_violations(
     """
     from nirc.encoding import ENCODERS, encoder_params
     from nirc.errors import NircError
+    from nirc.readout import PREV_TORQUE_MODES, READOUT_BASES, takes_prev_torque
 
     out: list[str] = []
     enc, dof = fields.get("encoding"), fields.get("dof")
@@ -150,9 +150,20 @@ def host_violations(
         out.append(f"host encoder: encoding {enc!r} is not one of {', '.join(ENCODERS)}")
     if not _is_int(dof) or dof < 1:
         return out + [f"host: dof = {dof!r} must be an integer ≥ 1 (the number of joints)"]
-    for k in HOST_FLAGS:
-        if not isinstance(fields.get(k), bool | np.bool_):
-            out.append(f"host: {k} = {fields.get(k)!r} must be true or false")
+    prev = fields.get("prev_torque")
+    if not (isinstance(prev, bool | np.bool_) or (isinstance(prev, str) and prev in PREV_TORQUE_MODES)):
+        out.append(
+            f"host: prev_torque = {str(prev)[:40]!r} must be one of {', '.join(PREV_TORQUE_MODES)} "
+            "(or true/false)"
+        )
+        prev = False
+    if not isinstance(fields.get("residual"), bool | np.bool_):
+        out.append(f"host: residual = {str(fields.get('residual'))[:40]!r} must be true or false")
+    elif fields["residual"] and not takes_prev_torque(prev):
+        out.append("host: a residual readout adds the previous torque, but prev_torque is off")
+    base = fields.get("base")
+    if base is not None and (not isinstance(base, str) or base not in READOUT_BASES):
+        out.append(f"host: base = {str(base)[:40]!r} must be one of {', '.join(READOUT_BASES)}")
     rate_gain = fields.get("rate_gain", 0.5)
     if not _is_number(rate_gain) or not rate_gain > 0:
         out.append(f"host encoder: rate_gain = {rate_gain!r} must be a finite number > 0")
@@ -194,7 +205,8 @@ def host_violations(
             )
     if not layers:
         return out + ["host readout: no layers (the readout MLP is missing)"]
-    n_in = window_size + (dof if fields.get("prev_torque") is True else 0)
+    torque_in = dof if takes_prev_torque(prev) else 0
+    n_in = window_size + torque_in
     for k, (w, b) in enumerate(layers):
         if np.ndim(w) != 2 or np.shape(b) != (np.shape(w)[0],):
             out.append(
@@ -209,7 +221,7 @@ def host_violations(
             out.append(f"host readout: layer {k} has non-finite values")
         if np.shape(w)[1] != n_in:
             what = (
-                f"({window_size} counts + {dof if fields.get('prev_torque') is True else 0} previous torques)"
+                f"({window_size} counts + {torque_in} previous torques)"
                 if k == 0
                 else "(the previous layer's outputs)"
             )
