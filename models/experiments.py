@@ -288,24 +288,39 @@ def encoding_table(
     return out
 
 
-def pso_curves(ds: Dataset, key: str, plan: Plan, seed: int, log: Log) -> dict:
-    """One PSO search per particle count on ``ds``: best validation nMSE so far per iteration."""
+def pso_curves(
+    ds: Dataset,
+    key: str,
+    plan: Plan,
+    seed: int,
+    log: Log,
+    *,
+    workers: int | None = None,
+    cluster: str | None = None,
+    backend: str = "auto",
+) -> dict:
+    """One PSO search per particle count on ``ds``: best validation nMSE so far per iteration.
+
+    ``workers``/``cluster``/``backend``: where the particles run (:class:`nirc.cluster.TaskRunner`;
+    ``workers`` default: the cores), at most one worker per particle."""
     from models.pso import pso_search
 
     base = lsm_config(plan, seed, True, "delta", epochs=plan.pso_epochs)
     bounds = {"neurons": plan.pso_neurons} if plan.pso_neurons else None
     runs = []
     for n in plan.pso_particles:
-        workers = max(1, min(n, os.cpu_count() or 1))
+        w = max(1, min(n, workers or os.cpu_count() or 1))
         _, hist = pso_search(
             ds,
             base,
             particles=n,
             iterations=plan.pso_iterations,
-            workers=workers,
+            workers=w,
             seed=seed,
             bounds=bounds,
             progress=True,
+            cluster=cluster,
+            backend=backend,
         )
         runs.append(
             {
@@ -315,7 +330,7 @@ def pso_curves(ds: Dataset, key: str, plan: Plan, seed: int, log: Log) -> dict:
                 "best_cost": hist["best_cost"],
                 "best_liquid": hist["best_liquid"],
                 "seconds": hist["seconds"],
-                "workers": workers,
+                "workers": w,
             }
         )
         log(

@@ -283,6 +283,15 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quick", action="store_true", help="a reduced version in a few minutes")
     s.add_argument("-o", "--output", default="reproduce", help="output folder")
     s.add_argument("--seed", type=int, default=0)
+    s.add_argument(
+        "--workers",
+        type=_positive_int,
+        default=None,
+        help="parallel experiments and PSO particles (default: cores; 1: in this process)",
+    )
+    s.add_argument(
+        "--cluster", default=None, metavar="ADDRESS", help="run the experiments on this Ray cluster"
+    )
     s.set_defaults(func=cmd_reproduce)
     return p
 

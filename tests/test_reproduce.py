@@ -1,34 +1,99 @@
-"""`nirc reproduce --quick`: the report holds all three experiments, every model row and its figures.
+"""`nirc reproduce`: the report holds all three experiments, every model row and its figures; the
+experiments run as tasks, and the result does not depend on the number of workers.
 
-Slow (a full quick run, about 1.5–3 minutes on 2 cores): deselect with ``-m 'not slow'``.
+The runs here use a tiny plan (``TINY``: the ``--quick`` plan shrunk further) on the inline and
+process-pool backends: the report's structure and verdicts are what is tested, not the numbers,
+and no Ray instance is started (the Ray backend has its own tests, test_cluster.py).
 """
 
 from __future__ import annotations
 
 import json
 import re
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
+from models.experiments import plan_for
 from nirc.cli import main
+from nirc.commands import reproduce
 from nirc.commands.reproduce import DATASETS, ROWS
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
-pytestmark = pytest.mark.slow
+TINY = replace(
+    plan_for(True),
+    sim_samples=600,
+    lsm_neurons=40,
+    lsm_epochs=3,
+    mlp_epochs=3,
+    lstm_epochs=1,
+    lstm_stride=4,
+    pso_particles=(2, 3),
+    pso_iterations=2,
+    pso_epochs=2,
+    pso_neurons=(100, 104),
+)
+# what differs between two runs of one seed: timings and where the run ran
+VOLATILE = {"seconds", "train_seconds", "parallel", "workers"}
 
 
 def _run(out: Path, *extra: str) -> tuple[str, dict]:
-    assert main(["reproduce", "--quick", "-o", str(out), *extra]) == 0
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(reproduce, "plan_for", lambda quick: TINY)  # the CLI's --quick, shrunk
+        assert main(["reproduce", "--quick", "-o", str(out), "--workers", "1", *extra]) == 0
     return (out / "report.md").read_text(), json.loads((out / "results.json").read_text())
+
+
+def _stable(x):
+    """``x`` without its VOLATILE fields, at every depth."""
+    if isinstance(x, dict):
+        return {k: _stable(v) for k, v in x.items() if k not in VOLATILE}
+    if isinstance(x, list):
+        return [_stable(v) for v in x]
+    return x
+
+
+def _small_recordings(shared: Path) -> Path:
+    """A ``$NIRC_SHARED`` with short copies of the real recordings (the run uses them whole, which
+    takes minutes): the same files and variables, fewer samples (the first trajectories of Baxter's,
+    their starts)."""
+    scipy_io = pytest.importorskip("scipy.io")
+    from nirc.dataset import BAXTER_MAT, SARCOS_MAT, shared_datasets_dir
+
+    src, folder = shared_datasets_dir(), shared / "datasets"
+    folder.mkdir(parents=True)
+    for name, keep, rows in ((BAXTER_MAT, 3, 300), (SARCOS_MAT, 1, 900)):
+        if not (src / name).is_file():
+            continue  # the run then says "not available", as the test accepts
+        m = {k: v for k, v in scipy_io.loadmat(str(src / name)).items() if not k.startswith("__")}
+        kept = sorted(m, key=lambda k: (len(k), k))[:keep]
+        scipy_io.savemat(str(folder / name), {k: m[k][:rows] for k in kept})
+    return shared
 
 
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory) -> tuple[Path, str, dict]:
-    out = tmp_path_factory.mktemp("reproduce")
-    report, res = _run(out)
-    return out, report, res
+    tmp = tmp_path_factory.mktemp("reproduce")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("NIRC_SHARED", str(_small_recordings(tmp / "shared")))
+        report, res = _run(tmp / "out")
+    return tmp / "out", report, res
+
+
+@pytest.fixture(scope="module")
+def icub_runs(tmp_path_factory) -> tuple[tuple[str, dict], dict]:
+    """``--plant icub`` without the shared recordings: through the CLI on 1 worker (inline), and
+    on 2 worker processes."""
+    tmp = tmp_path_factory.mktemp("reproduce_icub")
+    empty = tmp / "no_shared"
+    empty.mkdir()
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("NIRC_SHARED", str(empty))
+        one = _run(tmp / "one", "--plant", "icub")
+        two = reproduce.run_reproduce(tmp / "two", ("icub",), True, 0, workers=2, backend="pool", plan=TINY)
+    return one, two
 
 
 def _figures(report: str) -> list[str]:
@@ -94,11 +159,9 @@ def test_encoding_and_pso_results(quick_run):
         assert all(b <= a for a, b in zip(curve, curve[1:], strict=False))  # best so far never worsens
 
 
-def test_without_shared_datasets_and_one_plant(tmp_path, monkeypatch):
-    empty = tmp_path / "no_shared"
-    empty.mkdir()
-    monkeypatch.setenv("NIRC_SHARED", str(empty))
-    report, res = _run(tmp_path / "out", "--plant", "icub")
+def test_without_shared_datasets_and_one_plant(icub_runs):
+    (report, res), _ = icub_runs
+    assert res["parallel"] == {"backend": "inline", "workers": 1, "cluster": None}
     assert "rows" in res["accuracy"]["icub"]
     assert res["accuracy"]["baxter"]["reason"].startswith("not run: --plant icub")
     for key in ("baxter_real", "sarcos"):
@@ -107,3 +170,10 @@ def test_without_shared_datasets_and_one_plant(tmp_path, monkeypatch):
     for name in ROWS:
         assert report.count(f"| {name} |") == 1
     assert set(res["encoding"]) == {"icub"} and res["pso"]["dataset"] == "icub"
+
+
+def test_results_do_not_depend_on_the_number_of_workers(icub_runs):
+    (_, one), two = icub_runs
+    assert two["parallel"] == {"backend": "pool", "workers": 2, "cluster": None}
+    assert [r["workers"] for r in two["pso"]["runs"]] == [2, 2]  # the searches ran on 2 workers too
+    assert json.loads(json.dumps(_stable(two))) == _stable(one)

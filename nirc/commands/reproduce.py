@@ -9,12 +9,17 @@
 
 This module is the command and the report writer: it loads the datasets, runs the pure
 experiment functions of ``models.experiments`` (the plant's nominal rigid-body model passed in),
-draws ``models.figures`` and writes the report, in which the learning protocol is described
-once, by ``nirc.protocol.describe()``. Every number in the report is measured in this run; the
-verdicts are computed from them. ``--quick`` shrinks everything (datasets, liquids, epochs,
-swarm) to finish in a few minutes; the default uses the plants' default dataset sizes and the
-training defaults, and takes long. The CLI imports this module inside its command function, so
-``nirc --help`` stays instant.
+draws ``models.figures`` and writes the report. The experiments that are independent per dataset
+(the accuracy rows, the encoding table's entries) run as tasks of one
+:class:`nirc.cluster.TaskRunner` for the whole run (DESIGN §8: this process, local worker
+processes, Ray's local instance or a Ray cluster), the datasets shipped to the workers once, the
+results assembled in a fixed order, so the report does not depend on the number of workers. The
+PSO curves run their own (parallel) searches from the driver, on the run's backend. The report
+describes the learning protocol once, by ``nirc.protocol.describe()``. Every number in the
+report is measured in this run; the verdicts are computed from them. ``--quick`` shrinks
+everything (datasets, liquids, epochs, swarm) to finish in a few minutes; the default uses the
+plants' default dataset sizes and the training defaults, and takes long. The CLI imports this
+module inside its command function, so ``nirc --help`` stays instant.
 """
 
 from __future__ import annotations
@@ -24,8 +29,10 @@ import math
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -261,13 +268,61 @@ def report_markdown(res: dict) -> str:
     return "\n".join(L) + "\n"
 
 
+# ---------------------------------------------------------------- experiments as tasks
+def _accuracy_task(ds, key: str, plan: Plan, seed: int, log: Callable[[str], None]) -> dict:
+    from nirc.commands.evaluate import nominal_rnea_for
+
+    return accuracy_rows(ds, plan, seed, log, key, rnea=nominal_rnea_for(ds))
+
+
+def _encoding_task(
+    ds, key: str, plan: Plan, seed: int, log: Callable[[str], None], accuracy_entry: dict
+) -> dict:
+    # encoding_table over this one plant: the others marked absent, the delta rows from its accuracy
+    one = {k: ({"ds": ds} if k == key else {}) for k in SIM_PLANTS}
+    return encoding_table(one, {key: accuracy_entry}, plan, seed, log)[key]
+
+
+# name -> fn(ds, key, plan, seed, log, *args): the experiments that run as tasks, one per dataset
+EXPERIMENT_TASKS: dict[str, Callable[..., Any]] = {
+    "accuracy": _accuracy_task,
+    "encoding": _encoding_task,
+}
+
+
+def experiment_task(
+    datasets: dict, name: str, key: str, plan: Plan, seed: int, *args: Any
+) -> tuple[Any, list[str]]:
+    """One experiment on one dataset, in a worker: ``(result, progress lines)``.
+
+    ``datasets`` (``{key: Dataset}``) is the runner's shared object, shipped once per run; the
+    progress lines come back with the result and the driver prints them (a Ray worker's stderr
+    does not reach the driver)."""
+    import torch
+
+    torch.set_num_threads(1)  # a worker's own process: see run_reproduce
+    lines: list[str] = []
+    return EXPERIMENT_TASKS[name](datasets[key], key, plan, seed, lines.append, *args), lines
+
+
 # ---------------------------------------------------------------- command
 def run_reproduce(
-    output: str | os.PathLike, plants: tuple[str, ...] = SIM_PLANTS, quick: bool = False, seed: int = 0
+    output: str | os.PathLike,
+    plants: tuple[str, ...] = SIM_PLANTS,
+    quick: bool = False,
+    seed: int = 0,
+    *,
+    workers: int | None = None,
+    cluster: str | None = None,
+    backend: str = "auto",
+    plan: Plan | None = None,
 ) -> dict:
     """Run the three experiments and write ``report.md``, ``results.json`` and the PNGs into ``output``.
 
-    Returns the results dict (what ``results.json`` holds).
+    ``workers``/``cluster``/``backend``: the run's :class:`nirc.cluster.TaskRunner` (default: the
+    cores, on Ray's local instance when Ray is installed). ``plan``: the run sizes (default
+    ``plan_for(quick)``; the tests pass a tiny one). Returns the results dict (what
+    ``results.json`` holds).
     """
     import torch
 
@@ -278,20 +333,28 @@ def run_reproduce(
     if out.exists() and not out.is_dir():
         raise NircError(f"{out}: exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
-    plan = plan_for(quick)
+    plan = plan or plan_for(quick)
     # One intra-op thread: the models here are small, and on a shared machine torch's spinning OpenMP
     # workers made a 40-epoch MLP fit 10-20x slower with 2 threads than with 1 (measured).
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        return _run(out, plants, plan, seed)
+        return _run(out, plants, plan, seed, workers, cluster, backend)
     finally:
         torch.set_num_threads(threads)
 
 
-def _run(out: Path, plants: tuple[str, ...], plan: Plan, seed: int) -> dict:
+def _run(
+    out: Path,
+    plants: tuple[str, ...],
+    plan: Plan,
+    seed: int,
+    workers: int | None = None,
+    cluster: str | None = None,
+    backend: str = "auto",
+) -> dict:
     from models.figures import plot_accuracy, plot_encoding, plot_pso, plot_summary
-    from nirc.commands.evaluate import nominal_rnea_for
+    from nirc.cluster import TaskRunner
 
     real_present = sum((shared_datasets_dir() / f).is_file() for f in REAL_FILES.values())
     n_sets = len(plants) + real_present
@@ -306,27 +369,53 @@ def _run(out: Path, plants: tuple[str, ...], plan: Plan, seed: int) -> dict:
     mode = "quick" if plan.quick else "full"
     log.line(f"{mode} mode, plants {', '.join(plants)}, seed {seed}, output {out}")
     datasets = load_datasets(plants, plan, seed, log)
+    present = {k: d["ds"] for k, d in datasets.items() if "ds" in d}
+    sims = [k for k in SIM_PLANTS if k in present]
 
-    accuracy: dict[str, dict] = {}
-    for key, d in datasets.items():
-        if "ds" not in d:
-            accuracy[key] = {"reason": d["reason"]}
-            continue
-        ds = d["ds"]
-        rows = accuracy_rows(ds, plan, seed, log.step, key, rnea=nominal_rnea_for(ds))
-        fig = f"accuracy_{key}.png"
-        plot_accuracy(DATASETS[key][0], ds.joints, rows, out / fig)
-        accuracy[key] = {"info": dataset_info(ds), "rows": rows, "verdict": verdict(rows), "figure": fig}
+    def print_lines(_i: int, result: tuple[Any, list[str]]) -> None:
+        for line in result[1]:
+            log.step(line)
+
+    # one runner for the whole run: the datasets go to the workers (Ray's object store) once
+    with TaskRunner(experiment_task, (present,), workers=workers, cluster=cluster, backend=backend) as runner:
+        log.line(f"experiments as tasks on the {runner.backend} backend ({runner.workers} worker(s))")
+        acc = runner.map([("accuracy", k, plan, seed) for k in present], on_done=print_lines)
+        accuracy: dict[str, dict] = {}
+        for key, d in datasets.items():  # the report's order, whatever order the tasks finished in
+            if key not in present:
+                accuracy[key] = {"reason": d["reason"]}
+                continue
+            rows = acc[list(present).index(key)][0]
+            accuracy[key] = {"info": dataset_info(present[key]), "rows": rows, "verdict": verdict(rows)}
+
+        # the encoding entries reuse the accuracy rows (delta): a second round of tasks
+        parts = runner.map([("encoding", k, plan, seed, accuracy[k]) for k in sims], on_done=print_lines)
+        enc = {k: parts[i][0] for i, k in enumerate(sims)}
+
+        # the PSO search is parallel over its particles already: run from here, on the run's backend
+        # (an open Ray connection is reused, not a second instance started per search)
+        pso: dict = {}
+        if sims:
+            pso = pso_curves(
+                present[sims[0]],
+                sims[0],
+                plan,
+                seed,
+                log.step,
+                workers=runner.workers,
+                cluster=cluster,
+                backend=runner.backend,
+            )
+        parallel = {"backend": runner.backend, "workers": runner.workers, "cluster": cluster}
+
+    for key, e in accuracy.items():
+        if "rows" in e:
+            e["figure"] = f"accuracy_{key}.png"
+            plot_accuracy(DATASETS[key][0], present[key].joints, e["rows"], out / e["figure"])
     plot_summary(accuracy, out / "accuracy_summary.png")
-
-    enc = encoding_table(datasets, accuracy, plan, seed, log.step)
     if enc:
         plot_encoding(enc, out / "encoding.png")
-
-    pso: dict = {}
-    first = next((k for k in SIM_PLANTS if "ds" in datasets[k]), None)
-    if first is not None:
-        pso = pso_curves(datasets[first]["ds"], first, plan, seed, log.step)
+    if pso:
         pso["figure"] = "pso.png"
         plot_pso(pso, out / "pso.png")
 
@@ -342,6 +431,7 @@ def _run(out: Path, plants: tuple[str, ...], plan: Plan, seed: int) -> dict:
         "encoding_figure": "encoding.png" if enc else None,
         "pso": pso,
         "protocol": protocol.describe(),
+        "parallel": parallel,
         "seconds": log.elapsed(),
     }
     atomic_write_text(out / "results.json", json.dumps(plain(res), indent=2) + "\n")
@@ -351,12 +441,20 @@ def _run(out: Path, plants: tuple[str, ...], plan: Plan, seed: int) -> dict:
 
 
 def run_reproduce_command(args) -> None:
-    """CLI entry: ``args.plant`` (None = both), ``args.quick``, ``args.output``, ``args.seed``."""
+    """CLI entry: ``args.plant`` (None = both), ``args.quick``, ``args.output``, ``args.seed``,
+    ``args.workers``, ``args.cluster``."""
     from nirc.outputs import check_output
 
     check_output(args.output, flag="-o", folder=True)
     plants = (args.plant,) if args.plant else SIM_PLANTS
-    res = run_reproduce(args.output, plants, bool(args.quick), int(args.seed))
+    res = run_reproduce(
+        args.output,
+        plants,
+        bool(args.quick),
+        int(args.seed),
+        workers=getattr(args, "workers", None),
+        cluster=getattr(args, "cluster", None),
+    )
     for key, e in res["accuracy"].items():
         title = DATASETS[key][0]
         if "verdict" not in e:
