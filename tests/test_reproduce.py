@@ -2,8 +2,8 @@
 experiments run as tasks, and the result does not depend on the number of workers.
 
 The runs here use a tiny plan (``TINY``: the ``--quick`` plan shrunk further) on the inline and
-process-pool backends: the report's structure and verdicts are what is tested, not the numbers,
-and no Ray instance is started (the Ray backend has its own tests, test_cluster.py).
+process-pool backends: the report's structure and verdicts are what is tested, not the numbers.
+One test starts Ray's local instance (the Ray backend's other tests: test_cluster.py).
 """
 
 from __future__ import annotations
@@ -83,14 +83,18 @@ def quick_run(tmp_path_factory) -> tuple[Path, str, dict]:
 
 
 @pytest.fixture(scope="module")
-def icub_runs(tmp_path_factory) -> tuple[tuple[str, dict], dict]:
+def no_shared(tmp_path_factory) -> Path:
+    """A ``$NIRC_SHARED`` without the real recordings."""
+    return tmp_path_factory.mktemp("no_shared")
+
+
+@pytest.fixture(scope="module")
+def icub_runs(tmp_path_factory, no_shared) -> tuple[tuple[str, dict], dict]:
     """``--plant icub`` without the shared recordings: through the CLI on 1 worker (inline), and
     on 2 worker processes."""
     tmp = tmp_path_factory.mktemp("reproduce_icub")
-    empty = tmp / "no_shared"
-    empty.mkdir()
     with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("NIRC_SHARED", str(empty))
+        mp.setenv("NIRC_SHARED", str(no_shared))
         one = _run(tmp / "one", "--plant", "icub")
         two = reproduce.run_reproduce(tmp / "two", ("icub",), True, 0, workers=2, backend="pool", plan=TINY)
     return one, two
@@ -177,3 +181,18 @@ def test_results_do_not_depend_on_the_number_of_workers(icub_runs):
     assert two["parallel"] == {"backend": "pool", "workers": 2, "cluster": None}
     assert [r["workers"] for r in two["pso"]["runs"]] == [2, 2]  # the searches ran on 2 workers too
     assert json.loads(json.dumps(_stable(two))) == _stable(one)
+
+
+def test_on_ray_the_results_are_those_of_one_worker(icub_runs, no_shared, tmp_path, monkeypatch):
+    """Ray's local instance: one instance for the run (the PSO searches reuse it), shut down at the
+    end, and the same results as in this process."""
+    ray = pytest.importorskip("ray")
+    (_, one), _ = icub_runs
+    monkeypatch.setenv("NIRC_SHARED", str(no_shared))
+    starts: list[str] = []
+    init = ray.init
+    monkeypatch.setattr(ray, "init", lambda *a, **k: starts.append(k.get("address")) or init(*a, **k))
+    res = reproduce.run_reproduce(tmp_path / "ray", ("icub",), True, 0, workers=2, backend="ray", plan=TINY)
+    assert res["parallel"] == {"backend": "ray", "workers": 2, "cluster": None}
+    assert starts == ["local"] and not ray.is_initialized()
+    assert json.loads(json.dumps(_stable(res))) == _stable(one)

@@ -299,10 +299,15 @@ def experiment_task(
     progress lines come back with the result and the driver prints them (a Ray worker's stderr
     does not reach the driver)."""
     import torch
+    from threadpoolctl import threadpool_limits
 
     torch.set_num_threads(1)  # a worker's own process: see run_reproduce
     lines: list[str] = []
-    return EXPERIMENT_TASKS[name](datasets[key], key, plan, seed, lines.append, *args), lines
+    # One BLAS thread wherever the task runs: OpenBLAS's sums depend on its thread count (the
+    # PC-ESN's linear algebra differed in the 10th digit between this process and a Ray worker,
+    # which Ray limits to one thread), and the report must not depend on where a task ran.
+    with threadpool_limits(limits=1):
+        return EXPERIMENT_TASKS[name](datasets[key], key, plan, seed, lines.append, *args), lines
 
 
 # ---------------------------------------------------------------- command
