@@ -358,6 +358,8 @@ def _run(
     cluster: str | None = None,
     backend: str = "auto",
 ) -> dict:
+    from threadpoolctl import threadpool_limits
+
     from models.figures import plot_accuracy, plot_encoding, plot_pso, plot_summary
     from nirc.cluster import TaskRunner
 
@@ -398,19 +400,21 @@ def _run(
         enc = {k: parts[i][0] for i, k in enumerate(sims)}
 
         # the PSO search is parallel over its particles already: run from here, on the run's backend
-        # (an open Ray connection is reused, not a second instance started per search)
+        # (an open Ray connection is reused, not a second instance started per search); one BLAS
+        # thread, as in the tasks, for particles evaluated in this process
         pso: dict = {}
         if sims:
-            pso = pso_curves(
-                present[sims[0]],
-                sims[0],
-                plan,
-                seed,
-                log.step,
-                workers=runner.workers,
-                cluster=cluster,
-                backend=runner.backend,
-            )
+            with threadpool_limits(limits=1):
+                pso = pso_curves(
+                    present[sims[0]],
+                    sims[0],
+                    plan,
+                    seed,
+                    log.step,
+                    workers=runner.workers,
+                    cluster=cluster,
+                    backend=runner.backend,
+                )
         parallel = {"backend": runner.backend, "workers": runner.workers, "cluster": cluster}
 
     for key, e in accuracy.items():
