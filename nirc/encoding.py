@@ -7,10 +7,24 @@ dimensions ``[..., N, d] → [..., N·T, channels]``: the single-stream host enc
 (:class:`Encoder`) and the batched executors (:class:`BatchEncoder`, used by the torch
 backend) run the same function. Adding an encoder is adding one record here.
 
-The encoders of today have two channels per input dimension, interleaved ``[d0+, d0−, d1+, d1−,
-...]``, and emit ``T`` raster rows per control sample. They are stateful only through what the
-design says carries over (delta: the previous sample; rate: the seeded generator), so feeding a
-sequence in one call or sample by sample gives the same raster. The per-episode restart (encoder
+Channel layouts. The paper's encoders (delta, direct, rate) have two channels per input
+dimension, interleaved ``[d0+, d0−, d1+, d1−, ...]``; the population code has ``fields`` channels
+per dimension ``[d0f0 … d0f(k−1), d1f0, …]``; the hybrid is the delta channels followed by the
+population channels. :meth:`EncoderSpec.signs` says which channels carry a negative quantity (the
+liquid's inhibitory input synapses, paper Fig. 2a). Every encoder emits ``T`` raster rows per
+control sample. They are stateful only through what the design says carries over (delta: the
+previous sample; rate and Bernoulli population: the seeded generator), so feeding a sequence in
+one call or sample by sample gives the same raster.
+
+Encoders of absolute state (DESIGN §2, "population encoding"): delta spikes carry only changes
+of x, never x itself, so a readout cannot learn gravity or inertia (they depend on q). The
+population code gives each of the 3·dof normalized values ``fields`` Gaussian receptive fields
+whose centres span the value's training range ``[lo, hi]`` (:func:`training_range`, recorded in
+the model and the artifact's host program); channel j of value x fires at the rate
+``r_j = gain·exp(−½((x − c_j)/σ)²)``, ``c_j = lo + j·(hi − lo)/(k − 1)``,
+``σ = width·(hi − lo)/(k − 1)``, as ``round(r_j·T)`` spikes spread evenly over the T steps
+(deterministic, :func:`evenly_spread`), or, with ``stochastic = 1``, as seeded Bernoulli spikes
+of probability r_j per step. The per-episode restart (encoder
 reset at every episode start) is :func:`episode_slices`, used by every caller that encodes a
 dataset.
 """
@@ -46,6 +60,11 @@ def delta_counts(dx: np.ndarray, theta: np.ndarray, steps: int) -> np.ndarray:
     return out
 
 
+def round_half_up(a: np.ndarray) -> np.ndarray:
+    """round(a) with halves rounded up (numpy's ``round`` rounds halves to even)."""
+    return np.floor(np.asarray(a, dtype=np.float64) + 0.5)
+
+
 def _to_rows(raster: np.ndarray) -> np.ndarray:
     """[T, ..., N, c] → [..., N·T, c] (sample-major, as the chip sees the steps)."""
     T = raster.shape[0]
@@ -70,7 +89,8 @@ class Param:
 
     def range_text(self) -> str:
         hi = "∞)" if self.hi == np.inf else f"{self.hi:g}]"
-        return f"{'(' if self.open_lo else '['}{self.lo:g}, {hi}"
+        lo = "(−∞" if self.lo == -np.inf else f"{'(' if self.open_lo else '['}{self.lo:g}"
+        return f"{lo}, {hi}"
 
     def check(self, encoder: str, value: Any, dims: int) -> Any:
         a = np.asarray(value, dtype=np.float64)
@@ -143,6 +163,80 @@ def _rate(x: np.ndarray, p: dict, steps: int, rngs: list | None) -> tuple[np.nda
     return np.stack(out).reshape(lead + out[0].shape), rngs
 
 
+def _streams(x: np.ndarray) -> tuple[tuple[int, ...], int]:
+    lead = x.shape[:-2]
+    return lead, (int(np.prod(lead)) if lead else 1)
+
+
+def population_rates(x: np.ndarray, p: Mapping[str, Any]) -> np.ndarray:
+    """Receptive-field rates r ∈ [0, gain] of values x [..., d] → [..., d·fields] (module docstring)."""
+    k = int(p["fields"])
+    lo, hi = np.asarray(p["lo"], np.float64), np.asarray(p["hi"], np.float64)
+    spacing = (hi - lo) / (k - 1)
+    centres = lo[:, None] + spacing[:, None] * np.arange(k)[None, :]  # [d, k]
+    sigma = (float(p["width"]) * spacing)[:, None]
+    r = float(p["gain"]) * np.exp(-0.5 * ((x[..., None] - centres) / sigma) ** 2)
+    return r.reshape(x.shape[:-1] + (x.shape[-1] * k,))
+
+
+def _population(x: np.ndarray, p: dict, steps: int, rngs: list | None) -> tuple[np.ndarray, Any]:
+    """Gaussian receptive fields (module docstring): round(r·T) evenly spread spikes, or seeded
+    Bernoulli spikes (one generator per stream, each seeded like a fresh single-stream encoder)."""
+    r = population_rates(x, p)  # [..., N, c]
+    if not int(p["stochastic"]):
+        n = np.minimum(round_half_up(r * steps), steps).astype(np.int64)
+        return _to_rows(evenly_spread(n, steps)), None
+    lead, streams = _streams(x)
+    if rngs is None:
+        rngs = [np.random.default_rng(int(p["seed"])) for _ in range(streams)]
+    rs = r.reshape((streams,) + r.shape[-2:])
+    out = [
+        (rng.random((rb.shape[0], steps, rb.shape[1])) < rb[:, None, :])
+        .astype(np.uint8)
+        .reshape(rb.shape[0] * steps, rb.shape[1])
+        for rb, rng in zip(rs, rngs, strict=True)
+    ]
+    return np.stack(out).reshape(lead + out[0].shape), rngs
+
+
+def _hybrid(x: np.ndarray, p: dict, steps: int, state: Any) -> tuple[np.ndarray, Any]:
+    """The delta channels, then the population channels (each with its own carried state)."""
+    d_state, p_state = (None, None) if state is None else state
+    a, d_state = _delta(x, p, steps, d_state)
+    b, p_state = _population(x, p, steps, p_state)
+    return np.concatenate([a, b], axis=-1), (d_state, p_state)
+
+
+def training_range(x_train: np.ndarray, quantile: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) per value of the training rows ``x_train`` [N, d] (normalized units): the
+    ``quantile`` and ``1 − quantile`` quantiles (0: min and max); a constant value gets ±1."""
+    if not 0 <= quantile < 0.5:
+        raise NircError(f"population range quantile must be in [0, 0.5), got {quantile}")
+    x = np.asarray(x_train, np.float64)
+    if x.ndim != 2 or len(x) == 0:
+        raise NircError(f"population range needs training rows [N ≥ 1, d], got shape {x.shape}")
+    lo, hi = np.quantile(x, quantile, axis=0), np.quantile(x, 1 - quantile, axis=0)
+    flat = hi - lo < 1e-9
+    return np.where(flat, lo - 1.0, lo), np.where(flat, hi + 1.0, hi)
+
+
+def _signed_pairs(dims: int, p: Mapping[str, Any]) -> np.ndarray:
+    """+1, −1, +1, −1, …: the '+' and '−' channel of each value."""
+    s = np.ones(2 * dims)
+    s[1::2] = -1.0
+    return s
+
+
+def _check_range(name: str, p: Mapping[str, Any]) -> None:
+    lo, hi = np.asarray(p["lo"]), np.asarray(p["hi"])
+    bad = np.flatnonzero(~(hi > lo))
+    if bad.size:
+        j = int(bad[0])
+        raise NircError(
+            f"{name} encoder: value {j}'s range [lo, hi] = [{lo[j]:g}, {hi[j]:g}] is empty; need hi > lo"
+        )
+
+
 @dataclass(frozen=True)
 class EncoderSpec:
     """One encoder of the registry (see the module docstring)."""
@@ -152,11 +246,18 @@ class EncoderSpec:
     forward: EncodeFn
     kind: str  # what the chip's input receives: "spikes" (0/1) or "current" (float)
     doc: str
-    channels_per_dim: int = 2
+    channels_per_dim: Callable[[Mapping[str, Any]], int] = field(default=lambda p: 2)
     spike_bound: Callable[[int, int, dict], int] = field(default=lambda dims, steps, p: 2 * dims * steps)
+    sign_fn: Callable[[int, Mapping[str, Any]], np.ndarray] = field(default=_signed_pairs)
+    cross_check: Callable[[str, Mapping[str, Any]], None] | None = None
 
-    def channels(self, dims: int) -> int:
-        return self.channels_per_dim * int(dims)
+    def channels(self, dims: int, params: Mapping[str, Any] | None = None) -> int:
+        """Input channels for ``dims`` values (the population code's depend on ``fields``)."""
+        return self.channels_per_dim(self.check(dims, params)) * int(dims)
+
+    def signs(self, dims: int, params: Mapping[str, Any] | None = None) -> np.ndarray:
+        """+1 per channel carrying a positive quantity, −1 per channel carrying a negative one."""
+        return np.asarray(self.sign_fn(int(dims), self.check(dims, params)), dtype=np.float64)
 
     def max_spikes_per_sample(self, dims: int, steps: int, params: Mapping[str, Any]) -> int:
         """Upper bound of input spikes (or nonzero current entries) one sample can produce."""
@@ -172,14 +273,37 @@ class EncoderSpec:
                 f"{self.name} encoder: unknown parameter {extra[0]!r}; "
                 f"valid: {', '.join(sorted(known)) or 'none'}"
             )
-        return {q.name: q.check(self.name, params.get(q.name, q.default), dims) for q in self.params}
+        out = {q.name: q.check(self.name, params.get(q.name, q.default), dims) for q in self.params}
+        if self.cross_check is not None:
+            self.cross_check(self.name, out)
+        return out
+
+
+DELTA_THETA = Param(
+    "theta", 0.1, 0.0, open_lo=True, per_dim=True, doc="change per spike θ (normalized units)"
+)
+POPULATION_PARAMS = (
+    Param("fields", 8, 2, 256, integer=True, doc="receptive fields per value"),
+    Param("width", 1.0, 0.0, 16.0, open_lo=True, doc="field σ in units of the centre spacing"),
+    Param("gain", 1.0, 0.0, 1.0, open_lo=True, doc="peak rate (spikes per step)"),
+    Param("lo", -3.0, -np.inf, per_dim=True, doc="lowest centre (normalized units)"),
+    Param("hi", 3.0, -np.inf, per_dim=True, doc="highest centre (normalized units)"),
+    Param("stochastic", 0, 0, 1, integer=True, doc="1: seeded Bernoulli spikes instead of evenly spread"),
+    Param("seed", 0, 0, 2**63 - 1, integer=True, doc="generator seed (stochastic spikes)"),
+)
+
+
+def _population_bound(dims: int, steps: int, p: Mapping[str, Any]) -> int:
+    """Spikes per sample: each channel at most round(gain·T) (T when stochastic)."""
+    per = steps if int(p["stochastic"]) else min(steps, int(round_half_up(float(p["gain"]) * steps)))
+    return dims * int(p["fields"]) * per
 
 
 # delta: each dimension fires on one channel only, at most T spikes
 ENCODERS: dict[str, EncoderSpec] = {
     "delta": EncoderSpec(
         "delta",
-        (Param("theta", 0.1, 0.0, open_lo=True, per_dim=True, doc="change per spike θ (normalized units)"),),
+        (DELTA_THETA,),
         _delta,
         "spikes",
         "spikes for the change of each value since the previous sample (paper eqs. e–g)",
@@ -203,6 +327,28 @@ ENCODERS: dict[str, EncoderSpec] = {
         "spikes",
         "seeded Bernoulli spikes with probability ∝ |value| (paper Table II)",
         spike_bound=lambda dims, steps, p: dims * steps,
+    ),
+    "population": EncoderSpec(
+        "population",
+        POPULATION_PARAMS,
+        _population,
+        "spikes",
+        "Gaussian receptive fields over each value's training range: the absolute state",
+        channels_per_dim=lambda p: int(p["fields"]),
+        spike_bound=lambda dims, steps, p: _population_bound(dims, steps, p),
+        sign_fn=lambda dims, p: np.ones(dims * int(p["fields"])),
+        cross_check=_check_range,
+    ),
+    "hybrid": EncoderSpec(
+        "hybrid",
+        (DELTA_THETA, *POPULATION_PARAMS),
+        _hybrid,
+        "spikes",
+        "delta channels (changes) followed by population channels (the absolute state)",
+        channels_per_dim=lambda p: 2 + int(p["fields"]),
+        spike_bound=lambda dims, steps, p: dims * steps + _population_bound(dims, steps, p),
+        sign_fn=lambda dims, p: np.concatenate([_signed_pairs(dims, p), np.ones(dims * int(p["fields"]))]),
+        cross_check=_check_range,
     ),
 }
 ENCODINGS = tuple(ENCODERS)  # the names, for choices lists
@@ -231,7 +377,12 @@ class Encoder:
 
     @property
     def channels(self) -> int:
-        return self.spec.channels(self.dims)
+        return self.spec.channels(self.dims, self.params)
+
+    @property
+    def signs(self) -> np.ndarray:
+        """Channel signs (:meth:`EncoderSpec.signs`): the liquid's input synapse signs."""
+        return self.spec.signs(self.dims, self.params)
 
     @property
     def input_kind(self) -> str:
@@ -280,25 +431,35 @@ class BatchEncoder(Encoder):
 
 
 # ---------------------------------------------------------------- construction and episodes
-def encoder_params(config: Mapping[str, Any], theta: Any = None) -> dict:
-    """The registry parameters of ``config``'s encoder, from a model config (``encoding``,
-    ``rate_gain``, ``seed``) or a host program (``encoding``, ``rate_gain``, ``encoder_seed``);
-    ``theta`` comes from the model's encoder section / the artifact's ``host/theta``."""
+def encoder_params(config: Mapping[str, Any], stored: Any = None) -> dict:
+    """The registry parameters of ``config``'s encoder.
+
+    ``stored`` is where a model or artifact keeps them: the model's ``encoder`` section or the
+    host program's encoder parameters (a mapping name → value), or, as older files did, just the
+    delta thresholds θ (an array). Parameters the stored part lacks come from the older config
+    keys (``rate_gain``; ``seed`` of a model config, ``encoder_seed`` of a host program)."""
     spec = encoder_spec(str(config["encoding"]))
-    known = {
-        "theta": theta,
+    if stored is not None and not isinstance(stored, Mapping):
+        stored = {"theta": stored}
+    stored = dict(stored or {})
+    legacy = {
         "rate_gain": config.get("rate_gain"),
         "seed": config.get("encoder_seed", config.get("seed")),
     }
-    return {q.name: known[q.name] for q in spec.params if known.get(q.name) is not None}
+    out = {}
+    for q in spec.params:
+        v = stored.get(q.name, legacy.get(q.name))
+        if v is not None:
+            out[q.name] = np.asarray(v).item() if np.ndim(v) == 0 else np.asarray(v, np.float64)
+    return out
 
 
-def encoder_from_config(config: Mapping[str, Any], dims: int, theta: Any = None) -> Encoder:
+def encoder_from_config(config: Mapping[str, Any], dims: int, stored: Any = None) -> Encoder:
     """The host encoder a model config or host program describes (see :func:`encoder_params`)."""
     steps = config.get("steps", config.get("steps_per_sample"))
     if steps is None:
         raise NircError("encoder config lacks the steps per sample")
-    return Encoder(str(config["encoding"]), dims, int(steps), **encoder_params(config, theta))
+    return Encoder(str(config["encoding"]), dims, int(steps), **encoder_params(config, stored))
 
 
 def episode_slices(episode: np.ndarray) -> Iterator[tuple[int, int]]:

@@ -7,9 +7,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from nirc.encoding import encoder_spec
+from nirc.encoding import encoder_params, encoder_spec
 from nirc.ir import Connection, Discretization, Graph, HostProgram, InputNode, OutputNode, Population
 from nirc.modelfile import load_model
+from nirc.readout import prev_torque_mode
 
 LIQUID = "liquid"
 INPUT = "input"
@@ -41,6 +42,7 @@ def model_to_graph(model: dict, source: str = "") -> Graph:
     per = {q: st.get(f"liquid.{q}", lq.get(q, 0.0)) for q in ("delta_i", "delta_v", "v_th", "bias")}
     pop = Population(LIQUID, n, **per, refractory=int(lq.get("refractory", 0)))
     kind = encoder_spec(str(cfg["encoding"])).kind  # what the chip's input receives
+    readout = cfg.get("readout", {}) if isinstance(cfg.get("readout"), dict) else {}
     host = HostProgram(
         encoding=cfg["encoding"],
         dof=int(cfg["dof"]),
@@ -53,10 +55,13 @@ def model_to_graph(model: dict, source: str = "") -> Graph:
         feat_std=np.asarray(norm["feat_std"], dtype=np.float64),
         delta_std=np.asarray(norm.get("delta_std", np.ones(int(cfg["dof"]))), dtype=np.float64),
         layers=readout_layers(st),
-        prev_torque=bool(cfg["prev_torque"]),
+        prev_torque=prev_torque_mode(cfg["prev_torque"]),
         residual=bool(cfg["residual"]),
         rate_gain=float(cfg.get("rate_gain", 0.5)),
         encoder_seed=int(cfg.get("seed", 0)),
+        encoder_params=encoder_params(cfg, model["encoder"]),
+        features=str(readout.get("features", cfg.get("features", "liquid"))),
+        base=str(cfg.get("base") or "none"),
         window_population=LIQUID,
         plant=str(cfg.get("plant", "")),
         joints=list(cfg.get("joints", [])),

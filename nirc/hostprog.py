@@ -27,6 +27,13 @@ class HostSide:
     steps: int
     window: str
     macs_per_sample: int
+    # per-sample sums of the last raster :meth:`encode` produced ([N, channels]): the skip path's
+    # input counts (nirc.readout.readout_features), taken from what the host sent to the cores
+    last_input_counts: np.ndarray | None = None
+
+    @property
+    def features(self) -> str:
+        return self.readout.features
 
     def encode(self, x_raw: np.ndarray) -> np.ndarray:
         x = np.atleast_2d(np.asarray(x_raw, dtype=np.float64))
@@ -35,7 +42,15 @@ class HostSide:
                 f"the model expects {len(self.x_mean)} state values per sample (q, q̇, q̈ for "
                 f"{self.dof} joints), got {x.shape[1]}"
             )
-        return self.encoder.encode((x - self.x_mean) / self.x_std)
+        raster = self.encoder.encode((x - self.x_mean) / self.x_std)
+        self.last_input_counts = input_counts(raster, self.steps)
+        return raster
+
+
+def input_counts(raster: np.ndarray, steps: int) -> np.ndarray:
+    """Per-sample sums [N, channels] of a raster [N·T, channels]."""
+    r = np.asarray(raster)
+    return r.reshape(-1, int(steps), r.shape[-1]).sum(-2).astype(np.float64)
 
 
 def host_side(art: Artifact) -> HostSide:
@@ -48,7 +63,10 @@ def host_side(art: Artifact) -> HostSide:
     spec = ReadoutSpec.from_host(h, lambda name: art.array(f"host/{name}"))
     theta = art.array("host/theta")
     steps = int(art.manifest["steps_per_sample"])
-    enc = encoder_from_config({**h, "steps": steps}, len(theta), theta)
+    stored = {"theta": theta, **dict(h.get("encoder_params") or {})}
+    for k in h.get("encoder_arrays") or ():
+        stored[k] = art.array(f"host/encoder/{k}")
+    enc = encoder_from_config({**h, "steps": steps}, len(theta), stored)
     return HostSide(
         enc,
         spec,
@@ -130,9 +148,16 @@ class ControlSampleMixin:
             raise NircError(f"{self.art.path}: artifact has no host program; only `nirc sim` can run it")
         return self.host
 
-    def readout(self, counts: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
-        """Counts [N, n] and previous torque [N, dof] → torque [N, dof]."""
-        return self._need_host().readout(counts, prev_tau)
+    def readout(
+        self, counts: np.ndarray, prev_tau: np.ndarray, input_counts: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Counts [N, n], previous torque [N, dof] (and, for skip features, the input channels'
+        counts [N, channels]) → torque [N, dof]."""
+        return self._need_host().readout(counts, prev_tau, input_counts)
+
+    def _input_counts(self, h: HostSide) -> np.ndarray | None:
+        """The input counts of the samples ``counts_for`` just ran, when the readout uses them."""
+        return h.last_input_counts if h.features != "liquid" else None
 
     @property
     def macs_per_sample(self) -> int:
@@ -140,10 +165,12 @@ class ControlSampleMixin:
 
     def step(self, x: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
         """One control sample: raw x [3·dof] and previous torque [dof] → torque [dof]."""
+        h = self._need_host()
         counts = self.counts_for(np.asarray(x, dtype=np.float64)[None])
+        inp = self._input_counts(h)
         self.counters.samples += 1
         self.counters.host_macs += self.macs_per_sample
-        return self.readout(counts, np.asarray(prev_tau, dtype=np.float64)[None])[0]
+        return self.readout(counts, np.asarray(prev_tau, dtype=np.float64)[None], inp)[0]
 
     def run_dataset(
         self, x: np.ndarray, prev_tau: np.ndarray, episode: np.ndarray | None = None
@@ -155,9 +182,12 @@ class ControlSampleMixin:
         if episode.shape != (len(x),):
             raise NircError(f"episode has shape {episode.shape}, expected ({len(x)},)")
         counts = np.zeros((len(x), int(self.art.manifest["populations"][h.window]["size"])))
+        inp = np.zeros((len(x), h.encoder.channels)) if h.features != "liquid" else None
         for s, e in episode_slices(episode):
             self.reset()
             counts[s:e] = self.counts_for(x[s:e])
+            if inp is not None:
+                inp[s:e] = h.last_input_counts
         self.counters.samples += len(x)
         self.counters.host_macs += self.macs_per_sample * len(x)
-        return self.readout(counts, np.asarray(prev_tau, dtype=np.float64))
+        return self.readout(counts, np.asarray(prev_tau, dtype=np.float64), inp)

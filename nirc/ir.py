@@ -163,10 +163,15 @@ class HostProgram:
     feat_std: np.ndarray
     delta_std: np.ndarray  # per-joint std of τ[k] − τ[k−1] (residual readout output scale)
     layers: list[tuple[np.ndarray, np.ndarray]]
-    prev_torque: bool = True
+    prev_torque: str | bool = "applied"  # nirc.readout.PREV_TORQUE_MODES (older files: a bool)
     residual: bool = True
     rate_gain: float = 0.5
     encoder_seed: int = 0
+    # every registry parameter of the encoder (nirc.encoding): per-value arrays (θ, the population
+    # code's training range) and scalars; empty for older models (θ, rate_gain, encoder_seed then)
+    encoder_params: dict[str, Any] = field(default_factory=dict)
+    features: str = "liquid"  # nirc.readout.FEATURES: window counts, input counts, or both
+    base: str = "none"  # nirc.readout.BASES: what the host adds to the readout's torque
     reset_per_sample: bool = False
     window_population: str = "liquid"
     plant: str = ""

@@ -38,7 +38,7 @@ from onnx import TensorProto, helper, numpy_helper
 
 from nirc.artifact import Artifact
 from nirc.errors import NircError
-from nirc.readout import ReadoutSpec
+from nirc.readout import ReadoutSpec, prev_torque_mode
 from nirc.targets import FLOAT_TARGETS
 
 ONNX_OPSET = 17  # every op used exists in opset 13+; 17 is run by onnxruntime ≥ 1.12
@@ -95,7 +95,7 @@ def initial_state(art: Artifact) -> dict[str, np.ndarray]:
 def needs_prev_tau(art: Artifact) -> bool:
     """Whether the sample graph takes ``prev_tau`` (the readout sees it or adds it as a residual)."""
     h = art.manifest.get("host")
-    return bool(h) and (bool(h["prev_torque"]) or bool(h["residual"]))
+    return bool(h) and (prev_torque_mode(h["prev_torque"]) != "none" or bool(h["residual"]))
 
 
 class _Builder:
@@ -335,7 +335,11 @@ def _readout(art: Artifact, g: _Builder, host: dict, spikes: dict[str, list[str]
         "ReduceSum", g.op("Cast", f"spikes/{win}", to=TensorProto.DOUBLE), ax0, keepdims=0, out="counts"
     )
     spec = ReadoutSpec.from_host(host, lambda name: art.array(f"host/{name}"))
-    torque = spec.forward(_Sym(g, counts), _Sym(g, "prev_tau"), ns=_onnx_namespace(g))
+    inp = None
+    if spec.features != "liquid":  # the skip path: the sample's input raster summed over its T rows
+        (name,) = art.manifest["inputs"]
+        inp = _Sym(g, g.op("ReduceSum", f"input/{name}", ax0, keepdims=0))
+    torque = spec.forward(_Sym(g, counts), _Sym(g, "prev_tau"), ns=_onnx_namespace(g), input_counts=inp)
     g.op("Identity", torque.name, out="torque")
     return [
         helper.make_tensor_value_info("torque", TensorProto.DOUBLE, [dof]),

@@ -1,11 +1,20 @@
 """The readout of DESIGN §2 (host side), written once: features → normalized input → MLP → torque.
 
-    f  = readout_features(counts)                           today: the window population's counts
-    z0 = [(f − μ_f)/σ_f, (τ_prev − μ_τ)/σ_τ]                (τ_prev only with prev_torque on)
-    z_{l+1} = relu(W_l z_l + b_l)  (linear last layer)
+    f  = readout_features(c_liquid, c_input, features)     the window population's counts, the
+                                                            input channels' counts (skip path), or both
+    z0 = [(f − μ_f)/σ_f, (τ_prev − μ_τ)/σ_τ]                (τ_prev unless prev_torque is "none")
+    z_{l+1} = relu(W_l z_l + b_l)  (linear last layer; a linear readout is one layer)
     τ̂ = z_L·σ_τ + μ_τ                     (direct)
     τ̂ = τ_prev + z_L·σ_Δ                   (residual: the MLP predicts the change, scaled by the
                                              training split's per-joint std of τ[k] − τ[k−1])
+
+``c_input`` are the per-sample sums of the encoded raster's rows (spike counts of the input
+channels; for the current-injecting direct encoder the summed current): the host computes them
+from the raster it sends to the cores. The previous torque is ``prev_torque`` ∈
+:data:`PREV_TORQUE_MODES` (none: the readout never sees a torque; applied / feedforward: which
+torque the loop feeds back — training uses the logged applied torque for both). ``base`` ∈
+:data:`BASES` says what the host adds to the readout's torque (``rnea``: the nominal rigid-body
+torque at x, a grey-box model that learned τ − RNEA(x)); the readout itself never computes it.
 
 The equations are written with Python operators and two namespace functions (``concat``,
 ``relu``), so the same code runs on numpy arrays (host program, float backends), torch tensors
@@ -23,6 +32,8 @@ from typing import Any
 
 import numpy as np
 
+from nirc.errors import NircError
+
 NUMPY = SimpleNamespace(
     concat=lambda xs: np.concatenate(xs, axis=-1),
     relu=lambda z: np.maximum(z, 0.0),
@@ -36,13 +47,45 @@ def torch_namespace() -> SimpleNamespace:
     return SimpleNamespace(concat=lambda xs: torch.cat(xs, dim=-1), relu=torch.relu)
 
 
-def readout_features(counts: Any) -> Any:
-    """The readout's feature vector per sample: today the window population's spike counts.
+FEATURES = ("liquid", "input", "both")
+PREV_TORQUE_MODES = ("none", "applied", "feedforward")
+BASES = ("none", "rnea")
+READOUTS = ("linear", "mlp")
 
-    The one place that assembles features (the skip path of the learning issue adds the input
-    channels' counts here); the previous torque is not a feature, it joins in
+
+def prev_torque_mode(value: Any) -> str:
+    """A recorded ``prev_torque`` as one of :data:`PREV_TORQUE_MODES` (files written before the
+    modes recorded a bool: True meant the paper's applied torque)."""
+    if isinstance(value, bool | np.bool_):
+        return "applied" if value else "none"
+    if value not in PREV_TORQUE_MODES:
+        raise NircError(f"prev_torque {value!r}: valid values are {', '.join(PREV_TORQUE_MODES)}")
+    return str(value)
+
+
+def check_choice(kind: str, value: Any, valid: tuple[str, ...]) -> str:
+    if value not in valid:
+        raise NircError(f"{kind} {value!r}: valid values are {', '.join(valid)}")
+    return str(value)
+
+
+def feature_width(features: str, liquid: int, inputs: int) -> int:
+    """Length of the feature vector for ``liquid`` neurons and ``inputs`` input channels."""
+    check_choice("readout features", features, FEATURES)
+    return {"liquid": liquid, "input": inputs, "both": liquid + inputs}[features]
+
+
+def readout_features(counts: Any, input_counts: Any = None, features: str = "liquid", ns: Any = NUMPY) -> Any:
+    """The readout's feature vector per sample, the one place that assembles it: the window
+    population's spike counts (``liquid``), the input channels' counts (``input``, the skip
+    path), or both, liquid first. The previous torque is not a feature, it joins in
     :meth:`ReadoutSpec.normalized_input`."""
-    return counts
+    check_choice("readout features", features, FEATURES)
+    if features == "liquid":
+        return counts
+    if input_counts is None:
+        raise NircError(f"readout features {features!r} need the input channels' counts")
+    return input_counts if features == "input" else ns.concat([counts, input_counts])
 
 
 def mlp_activations(layers: list[tuple[Any, Any]], z: Any, ns: Any = NUMPY) -> list[Any]:
@@ -75,14 +118,26 @@ class ReadoutSpec:
     feat_std: np.ndarray
     tau_mean: np.ndarray
     tau_std: np.ndarray
-    prev_torque: bool
+    prev_torque: str | bool  # a mode of PREV_TORQUE_MODES (a bool from older files is converted)
     residual: bool
     delta_std: np.ndarray | None = None  # σ_Δ, needed when residual
+    features: str = "liquid"
+    base: str = "none"
+
+    def __post_init__(self) -> None:
+        self.prev_torque = prev_torque_mode(self.prev_torque)
+        check_choice("readout features", self.features, FEATURES)
+        check_choice("base", self.base, BASES)
+
+    @property
+    def sees_torque(self) -> bool:
+        """Whether the previous torque is a readout input."""
+        return self.prev_torque != "none"
 
     def normalized_input(self, features: Any, prev_tau: Any, ns: Any = NUMPY) -> Any:
         """z0 of the module docstring, from assembled features (:func:`readout_features`)."""
         f = (features - self.feat_mean) / self.feat_std
-        if not self.prev_torque:
+        if not self.sees_torque:
             return f
         return ns.concat([f, (prev_tau - self.tau_mean) / self.tau_std])
 
@@ -92,9 +147,11 @@ class ReadoutSpec:
             return prev_tau + out_norm * self.delta_std
         return out_norm * self.tau_std + self.tau_mean
 
-    def forward(self, counts: Any, prev_tau: Any, ns: Any = NUMPY, mlp: Any = None) -> Any:
+    def forward(
+        self, counts: Any, prev_tau: Any, ns: Any = NUMPY, mlp: Any = None, input_counts: Any = None
+    ) -> Any:
         """The whole readout; ``mlp`` (z0 → z_L) replaces the float MLP (the int8 program)."""
-        z0 = self.normalized_input(readout_features(counts), prev_tau, ns)
+        z0 = self.normalized_input(readout_features(counts, input_counts, self.features, ns), prev_tau, ns)
         out = mlp_forward(self.layers, z0, ns) if mlp is None else mlp(z0)
         return self.output(out, prev_tau)
 
@@ -112,19 +169,31 @@ class ReadoutSpec:
             array("feat_std"),
             array("tau_mean"),
             array("tau_std"),
-            bool(host["prev_torque"]),
+            host["prev_torque"],
             bool(host["residual"]),
             array("delta_std"),
+            features=str(host.get("features", "liquid")),
+            base=str(host.get("base") or "none"),
         )
 
     # numpy conveniences (float64)
-    def inputs(self, counts: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
+    def inputs(
+        self, counts: np.ndarray, prev_tau: np.ndarray, input_counts: np.ndarray | None = None
+    ) -> np.ndarray:
         """z0 from spike counts (features assembled here)."""
         prev = np.asarray(prev_tau, np.float64)
-        return self.normalized_input(readout_features(np.asarray(counts, np.float64)), prev)
+        inp = None if input_counts is None else np.asarray(input_counts, np.float64)
+        return self.normalized_input(
+            readout_features(np.asarray(counts, np.float64), inp, self.features), prev
+        )
 
     def finish(self, out_norm: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
         return self.output(np.asarray(out_norm, np.float64), np.asarray(prev_tau, np.float64))
 
-    def __call__(self, counts: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
-        return self.forward(np.asarray(counts, np.float64), np.asarray(prev_tau, np.float64))
+    def __call__(
+        self, counts: np.ndarray, prev_tau: np.ndarray, input_counts: np.ndarray | None = None
+    ) -> np.ndarray:
+        inp = None if input_counts is None else np.asarray(input_counts, np.float64)
+        return self.forward(
+            np.asarray(counts, np.float64), np.asarray(prev_tau, np.float64), input_counts=inp
+        )

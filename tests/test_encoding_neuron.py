@@ -193,7 +193,7 @@ def test_encoder_from_config_reads_model_and_host_configs():
     d = encoder_from_config({"encoding": "delta", "steps": 4}, 2, theta)
     assert np.array_equal(d.theta, theta) and d.input_kind == "spikes"
     assert encoder_from_config({"encoding": "direct", "steps": 4}, 2, theta).input_kind == "current"
-    assert ENCODINGS == tuple(ENCODERS) == ("delta", "direct", "rate")
+    assert ENCODINGS == tuple(ENCODERS) == ("delta", "direct", "rate", "population", "hybrid")
 
 
 def test_episode_slices_restart_the_encoder():

@@ -148,10 +148,13 @@ class FixedPointExecutor(ControlSampleMixin):
         h = self._need_host()
         x_raw = np.atleast_2d(np.asarray(x_raw, dtype=np.float64))
         if self.reset_per_sample:
-            rows = []
+            rows, inp = [], []
             for x in x_raw:
                 self.core.reset()  # the liquid restarts; the encoder keeps its previous sample
                 rows.append(self._counts(h, x[None]))
+                inp.append(h.last_input_counts)
+            if inp:
+                h.last_input_counts = np.concatenate(inp)
             return np.concatenate(rows) if rows else np.zeros((0, self.net.populations[h.window].size))
         return self._counts(h, x_raw)
 
@@ -159,10 +162,13 @@ class FixedPointExecutor(ControlSampleMixin):
         spikes = self.run_raster(h.encode(x_raw), record_uv=False)[f"spikes/{h.window}"]
         return spikes.reshape(-1, h.steps, spikes.shape[1]).sum(1)
 
-    def readout(self, counts: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
-        """Counts [N, n] and previous torque [N, dof] → torque [N, dof] (int8 or float MLP)."""
+    def readout(
+        self, counts: np.ndarray, prev_tau: np.ndarray, input_counts: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Counts [N, n] and previous torque [N, dof] (and the input counts for skip features) →
+        torque [N, dof] (int8 or float MLP)."""
         spec = self._need_host().readout
-        z0 = spec.inputs(counts, prev_tau)
+        z0 = spec.inputs(counts, prev_tau, input_counts)
         if self.quant_readout is not None:
             out = run_readout(self.quant_readout, z0)
         else:

@@ -386,6 +386,8 @@ class TorchExecutor(ControlSampleMixin):
         if self._batch_encoder is None or self._batch_encoder.batch_size != B:
             self._batch_encoder = h.encoder.batch(B)  # the registry's batched form
         raster = self._batch_encoder.encode((x - h.x_mean) / h.x_std)
+        # the skip path's input counts [B, N, channels] (nirc.readout.readout_features)
+        self.last_input_counts_batch = raster.reshape(B, N, h.steps, -1).sum(2).astype(np.float64)
         name = self._single_input()[0]
         with torch.inference_mode():
             spikes = self._run(st, {name: self._t(raster)})[h.window]
@@ -403,9 +405,10 @@ class TorchExecutor(ControlSampleMixin):
                 f"got {x.shape} and {prev_tau.shape}"
             )
         counts = self.counts_batch(x[:, None])[:, 0]
+        inp = self.last_input_counts_batch[:, 0] if h.features != "liquid" else None
         self.counters.samples += len(x)
         self.counters.host_macs += h.macs_per_sample * len(x)
-        return h.readout(counts, prev_tau)
+        return h.readout(counts, prev_tau, inp)
 
 
 def load(art: Artifact, threads: int | None = 1, **options) -> TorchExecutor:

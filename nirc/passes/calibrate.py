@@ -68,6 +68,6 @@ class Calibrate:
             if counts.sum() == 0:
                 ctx.warnings.append(f"calibration: population {p.name} produced no spikes in {steps} steps")
         for n, r in rasters.items():
-            ctx.calibration[n] = {"spike_counts": r.sum(0)}
+            ctx.calibration[n] = {"spike_counts": r.sum(0), "raster": r}
         g.reports[self.name] = rep
         return g

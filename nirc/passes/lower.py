@@ -13,6 +13,7 @@ from nirc.artifact import ARTIFACT_FORMAT, ARTIFACT_VERSION, Artifact, content_h
 from nirc.ir import Graph
 from nirc.jsonutil import plain as jsonable
 from nirc.passes.base import CompileContext
+from nirc.readout import prev_torque_mode
 from nirc.targets import target_spec
 
 
@@ -60,16 +61,23 @@ def lower(g: Graph, ctx: CompileContext) -> Artifact:
             arrays[f"host/{q}"] = np.asarray(getattr(h, q), dtype=np.float64)
         for k, (w, b) in enumerate(h.layers):
             arrays[f"host/readout/{k}/weight"], arrays[f"host/readout/{k}/bias"] = w, b
+        enc_arrays = sorted(k for k, v in h.encoder_params.items() if np.ndim(v) > 0)
+        for k in enc_arrays:
+            arrays[f"host/encoder/{k}"] = np.asarray(h.encoder_params[k], dtype=np.float64)
         if fixed and h.quant_readout is not None:
             for key, val in h.quant_readout["arrays"].items():
                 arrays[f"host/readout_int8/{key}"] = val
         host_manifest = {
             "encoding": h.encoding,
             "dof": h.dof,
-            "prev_torque": h.prev_torque,
+            "prev_torque": prev_torque_mode(h.prev_torque),
             "residual": h.residual,
+            "features": h.features,
+            "base": h.base,
             "rate_gain": h.rate_gain,
             "encoder_seed": h.encoder_seed,
+            "encoder_params": {k: v for k, v in h.encoder_params.items() if np.ndim(v) == 0},
+            "encoder_arrays": enc_arrays,
             "reset_per_sample": h.reset_per_sample,
             "window_population": h.window_population,
             "readout_layers": len(h.layers),

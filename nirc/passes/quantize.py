@@ -472,11 +472,25 @@ def readout_calibration_inputs(graph: Graph, ctx: CompileContext, seed: int = 0)
 
     counts = spikes[: samples * T].reshape(samples, T, -1).sum(1)
     spec = ReadoutSpec(
-        h.layers, h.feat_mean, h.feat_std, h.tau_mean, h.tau_std, h.prev_torque, h.residual, h.delta_std
+        h.layers,
+        h.feat_mean,
+        h.feat_std,
+        h.tau_mean,
+        h.tau_std,
+        h.prev_torque,
+        h.residual,
+        h.delta_std,
+        features=h.features,
+        base=h.base,
     )
+    inp = None
+    if h.features != "liquid":  # skip features: the calibration raster's input counts
+        (name,) = graph.inputs
+        raster = np.asarray(ctx.calibration[name]["raster"])
+        inp = raster[: samples * T].reshape(samples, T, -1).sum(1)
     tau_mean, tau_std = np.asarray(h.tau_mean, np.float64), np.asarray(h.tau_std, np.float64)
     prev = tau_mean + tau_std * np.random.default_rng(seed).standard_normal((samples, int(h.dof)))
-    return spec.inputs(counts, prev)  # the readout's own normalization (nirc.readout)
+    return spec.inputs(counts, prev, inp)  # the readout's own normalization (nirc.readout)
 
 
 class Quantize:

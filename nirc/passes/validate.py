@@ -15,6 +15,7 @@ import numpy as np
 from nirc.errors import DesignRuleError
 from nirc.ir import Graph
 from nirc.passes.base import CompileContext
+from nirc.readout import feature_width, prev_torque_mode
 from nirc.targets import target_spec
 
 Check = Callable[[Graph, CompileContext], list[str]]
@@ -89,11 +90,13 @@ def check_host(g: Graph, ctx: CompileContext) -> list[str]:
     win = g.populations.get(h.window_population)
     if win is None:
         return [f"host: window population {h.window_population!r} does not exist"]
-    n_in = win.size + (h.dof if h.prev_torque else 0)
+    torques = h.dof if prev_torque_mode(h.prev_torque) != "none" else 0
+    n_feat = feature_width(h.features, win.size, sum(i.size for i in g.inputs.values()))
+    n_in = n_feat + torques
     if h.layers and h.layers[0][0].shape[1] != n_in:
         out.append(
             f"host readout: first layer takes {h.layers[0][0].shape[1]} inputs, expected {n_in} "
-            f"({win.size} counts + {h.dof if h.prev_torque else 0} previous torques)"
+            f"({n_feat} {h.features} features + {torques} previous torques)"
         )
     if h.layers and h.layers[-1][0].shape[0] != h.dof:
         out.append(
