@@ -169,13 +169,16 @@ def _skip(rng: np.random.Generator, draws: int) -> np.random.Generator:
 ROW_CHUNK = 256  # rows of the recurrent matrix drawn at once: a 10,000-neuron liquid needs no n×n temporaries
 
 
-def build_liquid(cfg: LiquidConfig, channels: int) -> Liquid:
+def build_liquid(cfg: LiquidConfig, channels: int, signs: np.ndarray | None = None) -> Liquid:
     """Draw the fixed liquid from ``cfg.seed`` (same seed → same liquid).
 
     The random stream is: the inhibitory choice, then n² uniforms deciding the connections, then
     n² weight jitters (both in row-major [post, pre] order), then the input synapses. The rows are
     drawn in chunks from generators positioned on that stream, so memory stays O(chunk·n)
-    beside the result and the liquid is the same as one drawn all at once."""
+    beside the result and the liquid is the same as one drawn all at once.
+
+    ``signs`` (+1/−1 per input channel, the encoder's :meth:`nirc.encoding.Encoder.signs`) sets
+    the input synapse signs when ``signed_input``; by default the paper's '+'/'−' pairs."""
     cfg.validate(strict_paper_bounds=False)
     rng = np.random.default_rng(cfg.seed)
     n = int(cfg.neurons)
@@ -200,7 +203,11 @@ def build_liquid(cfg: LiquidConfig, channels: int) -> Liquid:
         w_rec[post] = connected * w_tab[pre_i[None, :], post_i] * jitter * np.where(inhib[None, :], -1.0, 1.0)
     in_mask = (rng.random((n, channels)) < cfg.p_input) & ~inhib[:, None]
     w_in = in_mask * cfg.w_in * rng.uniform(0.5, 1.5, size=(n, channels))
-    w_in = w_in * input_signs(channels, cfg.signed_input)
+    if signs is None or not cfg.signed_input:
+        signs = input_signs(channels, cfg.signed_input)
+    elif np.shape(signs) != (channels,):
+        raise NircError(f"liquid: {np.shape(signs)} input signs for {channels} channels")
+    w_in = w_in * np.asarray(signs, dtype=np.float64)
     liq = Liquid(w_in=w_in, w_rec=w_rec, positions=pos, inhibitory=inhib)
     # per-neuron decays last, so that they leave the synapses of the seed unchanged
     if cfg.delta_i_range is not None:

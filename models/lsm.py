@@ -1,4 +1,6 @@
-"""The paper's controller: encoder → liquid → spike counts → MLP readout with the previous torque.
+"""The paper's controller and its absolute-state variants: encoder → liquid → spike counts (and,
+with skip features, the input channels' counts) → linear or MLP readout, with or without the
+previous torque, optionally on top of the nominal rigid-body torque (grey box, ``base="rnea"``).
 
 ``train_lsm`` fits it on a dataset and returns the plain-data model of ``nirc.modelfile``.
 The liquid is simulated by the float reference (``nirc.floatsim``, the same code that runs
@@ -28,11 +30,20 @@ data seeds 0/7/3, and on the real Baxter recording; ratios to the best trivial b
   (``nirc.protocol``), which every learned baseline shares:
   0.91 / 0.98 / 0.96, real Baxter 0.96 (persistence 0.0096). Over training seeds 0–7 on data
   seed 7 the ratio spreads 0.975–1.008: the margin there is within the spread.
+
+Features at scale (:func:`extract_features`): a long recording is cut into streams of
+:data:`STREAM_SAMPLES` samples that run side by side on the torch backend; each stream starts
+:data:`BURN_IN_SAMPLES` samples early from a fresh state (the encoder and liquid forget their
+start within a few samples in the input-driven regime) and those warm-up samples are dropped, so a
+stream's features are the continuous run's up to the rare spike the warm-up did not settle.
+Streams never cross an episode start (where the deployed network restarts, so a fresh state is
+exact there). Small problems run the exact sequential float reference instead.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
@@ -40,10 +51,15 @@ import numpy as np
 from models.liquid import Liquid, LiquidConfig, build_liquid
 from models.readout import fit_mlp
 from nirc import protocol
-from nirc.encoding import Encoder, encode_episodes, encoder_from_config, encoder_params, encoder_spec
+from nirc.dataset import Dataset
+from nirc.encoding import Encoder, encode_episodes, encoder_from_config, encoder_spec, training_range
 from nirc.errors import NircError
 from nirc.floatsim import FloatConnection, FloatNetwork, FloatPopulation
-from nirc.readout import readout_features
+from nirc.readout import BASES, FEATURES, READOUTS, check_choice, prev_torque_mode, readout_features
+
+BaseTorque = Callable[[Dataset], np.ndarray]
+"""``base(ds) -> [N, dof]``: the nominal torque of every sample (the grey box's RNEA), passed in
+by the caller (``models`` never imports the plant)."""
 
 
 @dataclass
@@ -52,8 +68,11 @@ class TrainConfig:
     steps: int = 10  # T: chip timesteps per control sample
     liquid: LiquidConfig = field(default_factory=LiquidConfig)
     hidden: list[int] = field(default_factory=lambda: [128, 64])
-    prev_torque: bool = True
-    residual: bool = True  # output = previous torque + MLP (needs prev_torque)
+    readout: str = "mlp"  # READOUTS: "linear" is one layer (``hidden`` ignored)
+    features: str = "liquid"  # FEATURES: liquid counts, input counts (skip path), or both
+    prev_torque: str = "applied"  # PREV_TORQUE_MODES (a bool is read as applied / none)
+    residual: bool = True  # output = previous torque + MLP (needs the previous torque)
+    base: str = "none"  # BASES: "rnea" learns τ − RNEA(x); the host adds RNEA back
     # the learning protocol's settings (nirc.protocol.Settings), shared with every learned baseline
     epochs: int = protocol.DEFAULT.epochs
     lr: float | None = None  # one readout learning rate; None: the protocol's (by target)
@@ -63,7 +82,22 @@ class TrainConfig:
     val_fraction: float = protocol.DEFAULT.val_fraction  # validation tail (early stopping, PSO)
     theta_quantile: float = 0.95  # |Δx| quantile that yields T spikes (delta encoder θ)
     rate_gain: float = 0.5
+    # the population code (nirc.encoding "population" / "hybrid"): fields per value, field width
+    # in centre spacings, peak rate, the training-range quantile the centres span, Bernoulli spikes
+    fields: int = 8
+    width: float = 1.0
+    gain: float = 1.0
+    range_quantile: float = 0.0
+    stochastic: bool = False
     seed: int = 0
+
+    @property
+    def sees_torque(self) -> bool:
+        return prev_torque_mode(self.prev_torque) != "none"
+
+    def layer_sizes(self) -> list[int]:
+        """The hidden sizes of the readout (none for a linear readout)."""
+        return [] if self.readout == "linear" else [int(h) for h in self.hidden]
 
     def settings(self) -> protocol.Settings:
         """The protocol settings of this run (the shared defaults unless overridden here)."""
@@ -82,10 +116,19 @@ class TrainConfig:
 
     def validate(self) -> None:
         encoder_spec(self.encoding)
+        self.prev_torque = prev_torque_mode(self.prev_torque)
+        check_choice("--readout", self.readout, READOUTS)
+        check_choice("--features", self.features, FEATURES)
+        check_choice("--base", self.base, BASES)
         if int(self.steps) != self.steps or self.steps < 1:
             raise NircError(f"--steps must be an integer ≥ 1, got {self.steps}")
-        if self.residual and not self.prev_torque:
+        if self.residual and not self.sees_torque:
             raise NircError("a residual readout needs the previous-torque input (use --no-residual)")
+        if self.base != "none" and self.sees_torque:
+            raise NircError(
+                f"--base {self.base} learns τ − {self.base.upper()}(x) without torque input; "
+                "use it with --prev-torque none"
+            )
         if self.lr is not None and not (np.isfinite(self.lr) and self.lr > 0):
             raise NircError(f"readout learning rate must be > 0, got {self.lr}")
         self.settings().check()
@@ -95,13 +138,37 @@ class TrainConfig:
             raise NircError(f"theta_quantile must be in (0, 1], got {self.theta_quantile}")
         if not (np.isfinite(self.rate_gain) and self.rate_gain > 0):
             raise NircError(f"rate_gain must be > 0, got {self.rate_gain}")
+        if not 0 <= self.range_quantile < 0.5:
+            raise NircError(f"population range quantile must be in [0, 0.5), got {self.range_quantile}")
         self.liquid.validate(strict_paper_bounds=False)
+        # the registry checks the encoder's own parameters (names, ranges)
+        encoder_spec(self.encoding).check(1, self._encoder_scalars())
 
-    def encoder_params(self, theta: np.ndarray) -> dict:
-        """The registry parameters of this config's encoder (``nirc.encoding.encoder_params``)."""
-        return encoder_params(
-            {"encoding": self.encoding, "rate_gain": self.rate_gain, "seed": self.seed}, theta
-        )
+    def _encoder_scalars(self) -> dict:
+        """This config's scalar encoder parameters, for the registry (per-value ones come from data)."""
+        have = {
+            "rate_gain": self.rate_gain,
+            "seed": self.seed,
+            "fields": self.fields,
+            "width": self.width,
+            "gain": self.gain,
+            "stochastic": int(bool(self.stochastic)),
+        }
+        names = {q.name for q in encoder_spec(self.encoding).params}
+        return {k: v for k, v in have.items() if k in names}
+
+    def encoder_params(self, theta: np.ndarray, x_train: np.ndarray | None = None) -> dict:
+        """Every registry parameter of this config's encoder: θ (delta), the scalars, and the
+        population code's training range from the training rows ``x_train`` (normalized)."""
+        names = {q.name for q in encoder_spec(self.encoding).params}
+        p = self._encoder_scalars()
+        if "theta" in names:
+            p["theta"] = np.asarray(theta, dtype=np.float64)
+        if "lo" in names:
+            if x_train is None:
+                raise NircError(f"the {self.encoding} encoder needs the training rows for its range")
+            p["lo"], p["hi"] = training_range(x_train, self.range_quantile)
+        return p
 
 
 def default_theta(
@@ -110,6 +177,8 @@ def default_theta(
     """Per-dimension delta threshold: a change at the ``quantile`` of |Δx| (train split) fires T spikes."""
     dx = np.diff(x_norm[:train_end], axis=0)
     same = episode[1:train_end] == episode[: train_end - 1]
+    if not same.any():
+        return np.full(x_norm.shape[1], 1e-6)
     q = np.quantile(np.abs(dx[same]), quantile, axis=0)
     return np.maximum(q / steps, 1e-6)
 
@@ -130,12 +199,117 @@ def liquid_counts(
     net: FloatNetwork, encoder: Encoder, x_norm: np.ndarray, episode: np.ndarray, steps: int
 ) -> np.ndarray:
     """Spike counts [N, n] per sample; encoder and liquid restart at every episode start."""
+    return _exact_features(net, encoder, x_norm, episode, steps)[0]
+
+
+def _exact_features(
+    net: FloatNetwork, encoder: Encoder, x_norm: np.ndarray, episode: np.ndarray, steps: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(liquid counts [N, n], input counts [N, channels]) by the sequential float reference."""
     n = net.populations[0].size
     counts = np.zeros((len(x_norm), n))
+    inp = np.zeros((len(x_norm), encoder.channels))
     for s, e, raster in encode_episodes(encoder, x_norm, episode):
         spikes = net.run({"input": raster}, net.initial_state())["spikes/liquid"]
         counts[s:e] = spikes.reshape(e - s, steps, n).sum(1)
-    return counts
+        inp[s:e] = np.asarray(raster).reshape(e - s, steps, -1).sum(1)
+    return counts, inp
+
+
+STREAM_SAMPLES = 1000  # samples per stream of the batched feature extraction
+BURN_IN_SAMPLES = 50  # warm-up samples a stream runs (and drops) before its first own sample
+BATCH_STREAMS = 64  # streams per torch call
+BATCHED_MIN_WORK = 4_000_000  # samples x neurons from which the batched torch path is used
+BATCHED_MAX_NEURONS = 2048  # the torch target is dense; larger (sparse) liquids stay on the reference
+
+
+def stream_plan(
+    episode: np.ndarray, stream: int = STREAM_SAMPLES, burn_in: int = BURN_IN_SAMPLES
+) -> list[tuple[int, int, int]]:
+    """``(warm_start, start, end)`` per stream: samples [start, end) are kept, the stream runs from
+    ``warm_start`` (≥ its episode's start, ``start − burn_in`` otherwise) from a fresh state."""
+    from nirc.encoding import episode_slices
+
+    plan = []
+    for s, e in episode_slices(episode):
+        for a in range(s, e, stream):
+            plan.append((max(s, a - burn_in), a, min(e, a + stream)))
+    return plan
+
+
+def _batched_features(
+    liq: Liquid,
+    cfg: TrainConfig,
+    encoder: Encoder,
+    x_norm: np.ndarray,
+    episode: np.ndarray,
+    dt: float,
+    progress: bool,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(liquid counts, input counts) on the torch backend, streams side by side (module docstring)."""
+    from tqdm import tqdm
+
+    from backends.torch.executor import TorchExecutor
+    from nirc.compiler import compile_graph
+    from nirc.frontend import liquid_graph
+
+    state = {"liquid.w_in": liq.w_in, "liquid.w_rec": liq.w_rec}
+    for q in ("delta_i", "delta_v"):
+        if getattr(liq, q) is not None:
+            state[f"liquid.{q}"] = getattr(liq, q)
+    T = int(cfg.steps)
+    g = liquid_graph(cfg.liquid.as_dict(), state, cfg.encoding, T, dt)
+    calib = encoder.batch(1).encode(x_norm[None, : max(1, 200 // T)])[0]
+    art = compile_graph(g, "torch", calibration_raster=calib)
+    ex = TorchExecutor(art, dtype="float64", count_events=False)
+    n = liq.w_rec.shape[0]
+    counts = np.zeros((len(x_norm), n))
+    inp = np.zeros((len(x_norm), encoder.channels))
+    plan = stream_plan(episode)
+    bar = tqdm(total=len(x_norm), desc="liquid features", unit="sample", disable=not progress, leave=False)
+    for b in range(0, len(plan), BATCH_STREAMS):
+        group = plan[b : b + BATCH_STREAMS]
+        L = max(e - w for w, _, e in group)
+        xb = np.zeros((len(group), L, x_norm.shape[1]))
+        for j, (w, _, e) in enumerate(group):
+            xb[j, : e - w] = x_norm[w:e]
+            xb[j, e - w :] = x_norm[e - 1]  # padding after a stream's end never reaches its samples
+        enc = encoder.batch(len(group))
+        ex.reset()
+        # time chunks keep the per-call tensors small; state carries from chunk to chunk
+        chunk = max(1, min(L, int(2e8 // max(1, len(group) * T * (n + encoder.channels) * 8))))
+        cb = np.zeros((len(group), L, n))
+        ib = np.zeros((len(group), L, encoder.channels))
+        for c0 in range(0, L, chunk):
+            raster = enc.encode(xb[:, c0 : c0 + chunk])  # [B, chunk·T, C]
+            m = raster.shape[1] // T
+            ib[:, c0 : c0 + m] = raster.reshape(len(group), m, T, -1).sum(2)
+            spikes = ex.run_batch(raster, to_numpy=False)["spikes/liquid"]
+            cb[:, c0 : c0 + m] = spikes.reshape(len(group), m, T, n).sum(2).double().cpu().numpy()
+        for j, (w, a, e) in enumerate(group):
+            counts[a:e] = cb[j, a - w : e - w]
+            inp[a:e] = ib[j, a - w : e - w]
+            bar.update(e - a)
+    bar.close()
+    return counts, inp
+
+
+def extract_features(
+    liq: Liquid,
+    cfg: TrainConfig,
+    encoder: Encoder,
+    x_norm: np.ndarray,
+    episode: np.ndarray,
+    dt: float = 0.01,
+    progress: bool = False,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(liquid counts [N, n], input counts [N, channels]) of the samples ``x_norm`` (normalized);
+    the batched torch path for large problems, the exact float reference otherwise."""
+    n = liq.w_rec.shape[0]
+    if len(x_norm) * n >= BATCHED_MIN_WORK and n <= BATCHED_MAX_NEURONS:
+        return _batched_features(liq, cfg, encoder, x_norm, episode, dt, progress)
+    net = liquid_network(liq, cfg.liquid, encoder.channels)
+    return _exact_features(net, encoder, x_norm, episode, cfg.steps)
 
 
 CALIBRATION_STEPS = 2000  # chip steps of the compiler's calibration run
@@ -147,28 +321,60 @@ def calibration_raster(model: dict, ds) -> np.ndarray:
     norm = model["norm"]
     n = min(ds.train_end, CALIBRATION_STEPS // int(cfg["steps"]))
     x = (ds.x[:n] - norm["x_mean"]) / norm["x_std"]
-    enc = encoder_from_config(cfg, x.shape[1], model["encoder"]["theta"])
+    enc = encoder_from_config(cfg, x.shape[1], model["encoder"])
     r = enc.encode(x)
     return r.astype(np.uint8) if enc.input_kind == "spikes" else r.astype(np.float32)
 
 
-def train_lsm(ds, cfg: TrainConfig, progress: bool = True, history: dict | None = None) -> dict:
-    """Fit the LSM controller on ``ds``; returns the model dict of ``nirc.modelfile`` (not yet saved)."""
+def target_dataset(ds: Dataset, base: np.ndarray | None) -> Dataset:
+    """The dataset whose torque the network learns: τ, or τ − base (grey box)."""
+    if base is None:
+        return ds
+    base = np.asarray(base, dtype=np.float64)
+    if base.shape != ds.tau.shape:
+        raise NircError(f"base torque has shape {base.shape}, the dataset's torque {ds.tau.shape}")
+    return replace(ds, tau=ds.tau - base)
+
+
+def train_lsm(
+    ds,
+    cfg: TrainConfig,
+    progress: bool = True,
+    history: dict | None = None,
+    base_torque: BaseTorque | np.ndarray | None = None,
+) -> dict:
+    """Fit the LSM controller on ``ds``; returns the model dict of ``nirc.modelfile`` (not yet saved).
+
+    With ``cfg.base == "rnea"`` the caller passes ``base_torque`` (the nominal torque of every
+    sample, [N, dof], or a function of the dataset giving it); the readout learns the remainder."""
     from tqdm import tqdm
 
     cfg.validate()
     settings = cfg.settings()
+    protocol.check_size(ds, settings)
     t0 = time.perf_counter()
-    norm = protocol.normalization(ds)
-    x_norm = protocol.normalized_state(ds, norm)
+    base = None
+    if cfg.base != "none":
+        if base_torque is None:
+            raise NircError(f"--base {cfg.base}: no nominal model was given for {ds.plant}")
+        base = np.asarray(base_torque(ds) if callable(base_torque) else base_torque, dtype=np.float64)
+    learn = target_dataset(ds, base)
+    norm = protocol.normalization(learn)
+    x_norm = protocol.normalized_state(learn, norm)
     dims = x_norm.shape[1]
     theta = default_theta(x_norm, ds.episode, ds.train_end, cfg.steps, cfg.theta_quantile)
-    encoder = Encoder(cfg.encoding, dims, cfg.steps, **cfg.encoder_params(theta))
-    liq = build_liquid(cfg.liquid, encoder.channels)
-    net = liquid_network(liq, cfg.liquid, encoder.channels)
-    counts = liquid_counts(net, encoder, x_norm, ds.episode, cfg.steps)
+    enc_params = cfg.encoder_params(theta, x_norm[: ds.train_end])
+    encoder = Encoder(cfg.encoding, dims, cfg.steps, **enc_params)
+    liq = build_liquid(cfg.liquid, encoder.channels, encoder.signs)
+    # features of the training split only: the readout never sees the test samples
+    rows = ds.train_end
+    counts, inp = np.zeros((ds.n, liq.w_rec.shape[0])), np.zeros((ds.n, encoder.channels))
+    counts[:rows], inp[:rows] = extract_features(
+        liq, cfg, encoder, x_norm[:rows], ds.episode[:rows], float(ds.dt), progress
+    )
     t_feat = time.perf_counter() - t0
-    p = protocol.prepare(ds, readout_features(counts), cfg.prev_torque, cfg.residual, settings)
+    feats = readout_features(counts, inp, cfg.features)
+    p = protocol.prepare(learn, feats, cfg.sees_torque, cfg.residual, settings)
     tr, va = p.tr, p.va
     bar = tqdm(total=cfg.epochs, desc="readout", unit="epoch", disable=not progress, leave=False)
     fit = fit_mlp(
@@ -176,7 +382,7 @@ def train_lsm(ds, cfg: TrainConfig, progress: bool = True, history: dict | None 
         p.y[tr],
         p.z[va],
         p.y[va],
-        hidden=list(cfg.hidden),
+        hidden=cfg.layer_sizes(),
         residual=p.residual,
         settings=settings,
         seed=cfg.seed,
@@ -184,8 +390,12 @@ def train_lsm(ds, cfg: TrainConfig, progress: bool = True, history: dict | None 
     )
     bar.close()
     spec = p.spec(fit.layers)
-    val_nmse = p.val_nmse_per_joint(ds, spec(counts[va], p.prev[va]))
-    norm, feat_mean, feat_std = p.norm, p.feat_mean, p.feat_std
+    spec.features = cfg.features
+    pred_va = spec(counts[va], p.prev[va], inp[va])
+    if base is not None:  # validation on the whole torque, as deployed (base added back)
+        pred_va = pred_va + base[va]
+    train_var = np.maximum(ds.tau[: ds.train_end].var(0), 1e-18)
+    val_nmse = ((pred_va - ds.tau[va]) ** 2).mean(0) / train_var
     state = {
         "liquid.w_in": liq.w_in,
         "liquid.w_rec": liq.w_rec,
@@ -205,14 +415,21 @@ def train_lsm(ds, cfg: TrainConfig, progress: bool = True, history: dict | None 
             "best_epoch": fit.best_epoch,
             "val_nmse": val_nmse.tolist(),
             "val_nmse_mean": float(val_nmse.mean()),
-            "mean_spikes_per_sample": float(counts.sum(1).mean()),
+            "mean_spikes_per_sample": float(counts[:rows].sum(1).mean()),
+            "mean_input_spikes_per_sample": float(inp[:rows].sum(1).mean()),
             "feature_seconds": t_feat,
             "train_seconds": time.perf_counter() - t0,
         }
     )
     cfg_d = asdict(cfg)
     cfg_d["lr"] = cfg.readout_lr()
-    cfg_d["readout"] = {"hidden": list(cfg.hidden), "prev_torque": cfg.prev_torque, "residual": cfg.residual}
+    cfg_d["readout"] = {
+        "kind": cfg.readout,
+        "hidden": cfg.layer_sizes(),
+        "features": cfg.features,
+        "prev_torque": cfg.prev_torque,
+        "residual": cfg.residual,
+    }
     cfg_d.update(
         {
             "plant": ds.meta.get("plant", ""),
@@ -220,12 +437,13 @@ def train_lsm(ds, cfg: TrainConfig, progress: bool = True, history: dict | None 
             "dof": ds.dof,
             "dt": float(ds.dt),
             "liquid": cfg.liquid.as_dict(),
+            "input_channels": encoder.channels,
         }
     )
     return {
         "config": cfg_d,
         "state": state,
-        "norm": {**norm, "feat_mean": feat_mean, "feat_std": feat_std},
-        "encoder": {"theta": theta},
+        "norm": {**norm, "feat_mean": p.feat_mean, "feat_std": p.feat_std, "delta_std": p.norm["delta_std"]},
+        "encoder": {"theta": theta, **enc_params},
         "history": hist,
     }

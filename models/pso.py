@@ -22,6 +22,7 @@ KEYS = ("neurons", "p_input", "c_ee", "c_ei", "c_ie", "c_ii")
 
 _DS = None
 _CFG: TrainConfig | None = None
+_BASE = None
 
 
 def particle_config(base: TrainConfig, pos: np.ndarray) -> TrainConfig:
@@ -32,16 +33,16 @@ def particle_config(base: TrainConfig, pos: np.ndarray) -> TrainConfig:
     )
 
 
-def _init_worker(ds, cfg):
-    global _DS, _CFG
+def _init_worker(ds, cfg, base=None):
+    global _DS, _CFG, _BASE
     import torch
 
     torch.set_num_threads(1)
-    _DS, _CFG = ds, cfg
+    _DS, _CFG, _BASE = ds, cfg, base
 
 
 def _evaluate(pos: np.ndarray) -> float:
-    model = train_lsm(_DS, particle_config(_CFG, pos), progress=False)
+    model = train_lsm(_DS, particle_config(_CFG, pos), progress=False, base_torque=_BASE)
     return float(model["history"]["val_nmse_mean"])
 
 
@@ -61,6 +62,7 @@ def pso_search(
     seed: int = 0,
     bounds: dict | None = None,
     progress: bool = True,
+    base_torque=None,
 ) -> tuple[TrainConfig, dict]:
     """Returns the best config found and a history dict (best-so-far per iteration, all costs)."""
     import pyswarms as ps
@@ -81,7 +83,7 @@ def pso_search(
     t0 = time.perf_counter()
     bar = tqdm(total=iterations * particles, desc="PSO", unit="particle", disable=not progress)
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
-    with ctx.Pool(workers, initializer=_init_worker, initargs=(ds, base)) as pool:
+    with ctx.Pool(workers, initializer=_init_worker, initargs=(ds, base, base_torque)) as pool:
 
         def cost(swarm: np.ndarray) -> np.ndarray:
             out = []

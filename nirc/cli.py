@@ -9,8 +9,10 @@ from __future__ import annotations
 import argparse
 import sys
 
+from nirc.encoding import ENCODINGS
 from nirc.errors import NircError
 from nirc.plants import PLANT_NAMES as PLANTS
+from nirc.readout import BASES, FEATURES, PREV_TORQUE_MODES, READOUTS
 from nirc.targets import TARGET_NAMES as TARGETS
 
 
@@ -22,6 +24,59 @@ def _positive_float(s: str) -> float:
     if not v > 0:
         raise argparse.ArgumentTypeError(f"must be > 0, got {s}")
     return v
+
+
+def _sizes(s: str) -> list[int]:
+    try:
+        v = [int(x) for x in s.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{s!r} is not a comma-separated list of integers") from None
+    if not v or min(v) < 1:
+        raise argparse.ArgumentTypeError(f"hidden sizes must be integers ≥ 1, got {s}")
+    return v
+
+
+# The model configuration `nirc train` uses for each --prev-torque, unless a flag sets a part:
+# the one place this rule lives (make_pretrained and reproduce parse through this parser).
+# With the previous applied torque the paper's configuration (delta code, 256-neuron liquid, MLP
+# on the liquid's counts) beats persistence; without any torque input delta spikes cannot carry
+# the absolute state, so the profile is a population code, a larger liquid and a readout on the
+# liquid's and the input channels' counts (measurements: models/lsm.py, DESIGN §2).
+TRAIN_PROFILES: dict[str, dict] = {
+    "applied": {
+        "encoding": "delta",
+        "neurons": 256,
+        "features": "liquid",
+        "readout": "mlp",
+        "hidden": [128, 64],
+    },
+    "feedforward": {
+        "encoding": "delta",
+        "neurons": 256,
+        "features": "liquid",
+        "readout": "mlp",
+        "hidden": [128, 64],
+    },
+    "none": {
+        "encoding": "population",
+        "neurons": 1024,
+        "fields": 8,
+        "width": 1.0,
+        "gain": 1.0,
+        "features": "both",
+        "readout": "mlp",
+        "hidden": [256, 128],
+    },
+}
+
+
+def profile_text(p: dict) -> str:
+    return ", ".join(f"{k} {','.join(map(str, v)) if isinstance(v, list) else v}" for k, v in p.items())
+
+
+def train_profile(prev_torque: str, base: str = "none") -> dict:
+    """The configuration defaults of ``nirc train`` for a torque input and base (TRAIN_PROFILES)."""
+    return dict(TRAIN_PROFILES["none" if base != "none" else prev_torque])
 
 
 def _positive_int(s: str) -> int:
@@ -142,18 +197,56 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser(
         "train",
         help="train the LSM controller on a dataset",
-        description="Delta-encode the dataset, run the fixed random liquid, train the MLP readout "
-        "(with the previous torque) with Adam; optionally search the liquid by PSO.",
+        description="Encode the dataset, run the fixed random liquid, train the readout with Adam; "
+        "optionally search the liquid by PSO. The model's configuration follows --prev-torque "
+        "unless set by the flags below: "
+        + "; ".join(f"{k}: {profile_text(v)}" for k, v in TRAIN_PROFILES.items())
+        + " (--base rnea uses the 'none' profile).",
     )
     s.add_argument("data", help="dataset (.npz from `nirc data`, or a .mat recording)")
     s.add_argument("-o", "--output", required=True, help="output model.pt")
-    # becomes tuple(nirc.encoding.ENCODERS) once the encoder registry lands (issue 9, another part)
-    s.add_argument("--encoding", choices=("delta", "direct", "rate"), default="delta")
-    s.add_argument("--neurons", type=_positive_int, default=None, help="liquid size (paper range 100–512)")
-    s.add_argument("--steps", type=_positive_int, default=None, help="chip timesteps per control sample (T)")
     s.add_argument(
-        "--no-prev-torque", action="store_true", help="ablation: readout without the previous torque"
+        "--prev-torque",
+        choices=PREV_TORQUE_MODES,
+        default="applied",
+        help="the readout's torque input: none (it must know the dynamics), applied (the paper's: "
+        "the previous applied torque), feedforward (its own previous output; trained on the logged "
+        "applied torque). Default applied",
     )
+    s.add_argument(
+        "--no-prev-torque",
+        action="store_true",
+        help="deprecated alias of --prev-torque none",
+    )
+    s.add_argument(
+        "--base",
+        choices=BASES,
+        default="none",
+        help="rnea: grey box, the network learns τ − RNEA(x) of the plant's nominal model and the "
+        "host adds RNEA back (needs a simulated plant's dataset and --prev-torque none)",
+    )
+    s.add_argument(
+        "--encoding", choices=ENCODINGS, default=None, help="input encoder (default: the profile's)"
+    )
+    s.add_argument(
+        "--fields", type=_positive_int, default=None, help="population code: receptive fields per value"
+    )
+    s.add_argument(
+        "--width", type=_positive_float, default=None, help="population code: field σ in centre spacings"
+    )
+    s.add_argument(
+        "--gain",
+        type=_positive_float,
+        default=None,
+        help="population code: peak rate in spikes per step (≤ 1)",
+    )
+    s.add_argument(
+        "--features", choices=FEATURES, default=None, help="readout features (default: the profile's)"
+    )
+    s.add_argument("--readout", choices=READOUTS, default=None, help="readout kind (default: the profile's)")
+    s.add_argument("--hidden", type=_sizes, default=None, help="MLP hidden sizes, e.g. 128,64")
+    s.add_argument("--neurons", type=_positive_int, default=None, help="liquid size (default: the profile's)")
+    s.add_argument("--steps", type=_positive_int, default=None, help="chip timesteps per control sample (T)")
     s.add_argument("--epochs", type=_positive_int, default=None)
     s.add_argument("--search", choices=("pso",), default=None, help="search the liquid structure by PSO")
     s.add_argument(

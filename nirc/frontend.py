@@ -29,19 +29,38 @@ def readout_layers(state: dict) -> list[tuple[np.ndarray, np.ndarray]]:
     return layers
 
 
+def liquid_graph(
+    liquid: dict, state: dict, encoding: str, steps: int, control_dt: float, host: HostProgram | None = None
+) -> Graph:
+    """The spiking part: input → liquid (recurrent), the liquid's counts as the output. ``liquid``
+    is the model config's liquid section, ``state`` holds ``liquid.w_in`` / ``liquid.w_rec`` (and
+    per-neuron decays). Training runs this graph on the torch target to extract its features."""
+    n = int(liquid["neurons"])
+    w_in = np.asarray(state["liquid.w_in"], dtype=np.float64)
+    disc = Discretization(dt=control_dt / int(steps), steps_per_sample=int(steps))
+    # per-neuron parameters (heterogeneous liquids) live in the state; scalars in the config
+    per = {q: state.get(f"liquid.{q}", liquid.get(q, 0.0)) for q in ("delta_i", "delta_v", "v_th", "bias")}
+    pop = Population(LIQUID, n, **per, refractory=int(liquid.get("refractory", 0)))
+    kind = encoder_spec(str(encoding)).kind  # what the chip's input receives
+    return Graph(
+        inputs={INPUT: InputNode(INPUT, w_in.shape[1], kind)},
+        populations={LIQUID: pop},
+        connections={
+            "input_to_liquid": Connection("input_to_liquid", INPUT, LIQUID, w_in),
+            "liquid_to_liquid": Connection(
+                "liquid_to_liquid", LIQUID, LIQUID, np.asarray(state["liquid.w_rec"], dtype=np.float64)
+            ),
+        },
+        outputs={"counts": OutputNode("counts", LIQUID)},
+        discretization=disc,
+        host=host,
+    )
+
+
 def model_to_graph(model: dict, source: str = "") -> Graph:
     cfg, st, norm = model["config"], model["state"], model["norm"]
-    lq = cfg["liquid"]
-    n = int(lq["neurons"])
-    w_in = np.asarray(st["liquid.w_in"], dtype=np.float64)
-    channels = w_in.shape[1]
     steps = int(cfg["steps"])
     control_dt = float(cfg.get("dt", 0.01))
-    disc = Discretization(dt=control_dt / steps, steps_per_sample=steps)
-    # per-neuron parameters (heterogeneous liquids) live in the state; scalars in the config
-    per = {q: st.get(f"liquid.{q}", lq.get(q, 0.0)) for q in ("delta_i", "delta_v", "v_th", "bias")}
-    pop = Population(LIQUID, n, **per, refractory=int(lq.get("refractory", 0)))
-    kind = encoder_spec(str(cfg["encoding"])).kind  # what the chip's input receives
     readout = cfg.get("readout", {}) if isinstance(cfg.get("readout"), dict) else {}
     host = HostProgram(
         encoding=cfg["encoding"],
@@ -66,20 +85,9 @@ def model_to_graph(model: dict, source: str = "") -> Graph:
         plant=str(cfg.get("plant", "")),
         joints=list(cfg.get("joints", [])),
     )
-    return Graph(
-        inputs={INPUT: InputNode(INPUT, channels, kind)},
-        populations={LIQUID: pop},
-        connections={
-            "input_to_liquid": Connection("input_to_liquid", INPUT, LIQUID, w_in),
-            "liquid_to_liquid": Connection(
-                "liquid_to_liquid", LIQUID, LIQUID, np.asarray(st["liquid.w_rec"])
-            ),
-        },
-        outputs={"counts": OutputNode("counts", LIQUID)},
-        discretization=disc,
-        host=host,
-        meta={"source": source, "source_kind": "model.pt", "control_dt": control_dt},
-    )
+    g = liquid_graph(cfg["liquid"], st, str(cfg["encoding"]), steps, control_dt, host)
+    g.meta = {"source": source, "source_kind": "model.pt", "control_dt": control_dt}
+    return g
 
 
 def load_model_graph(path: str) -> Graph:

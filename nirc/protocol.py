@@ -39,6 +39,8 @@ from nirc.readout import ReadoutSpec
 
 TRIVIAL = ("persistence", "extrapolation")
 MIN_TRAIN_ROWS = 10  # usable training samples beside the validation tail
+MIN_VAL_ROWS = 20  # samples of the validation tail (early stopping, model choice, PSO)
+MIN_TEST_ROWS = 10  # samples of the test split
 
 
 @dataclass(frozen=True)
@@ -89,8 +91,7 @@ def split(ds: Dataset, val_fraction: float = DEFAULT.val_fraction) -> tuple[np.n
     """(training rows, validation tail rows); see the module docstring."""
     if not 0 < val_fraction < 0.5:
         raise NircError(f"val_fraction must be in (0, 0.5), got {val_fraction}")
-    k = np.arange(1, ds.train_end)
-    k = k[ds.episode[k] == ds.episode[k - 1]]
+    k = usable_training_rows(ds)
     n_val = max(1, int(round(len(k) * val_fraction)))
     if len(k) - n_val < MIN_TRAIN_ROWS:
         raise NircError(
@@ -98,6 +99,31 @@ def split(ds: Dataset, val_fraction: float = DEFAULT.val_fraction) -> tuple[np.n
             f"a learned model needs at least {MIN_TRAIN_ROWS} beside the validation tail"
         )
     return k[:-n_val], k[-n_val:]
+
+
+def usable_training_rows(ds: Dataset) -> np.ndarray:
+    """Training samples k in [1, train_end) whose predecessor is in the same episode."""
+    k = np.arange(1, ds.train_end)
+    return k[ds.episode[k] == ds.episode[k - 1]]
+
+
+def check_size(ds: Dataset, settings: Settings = DEFAULT) -> None:
+    """The size rule for a learned model, said once: at least :data:`MIN_VAL_ROWS` samples in the
+    validation tail, :data:`MIN_TRAIN_ROWS` beside it, and :data:`MIN_TEST_ROWS` test samples.
+    A NircError says what the dataset has and what is needed."""
+    have = len(usable_training_rows(ds))
+    need = max(
+        int(np.ceil(MIN_VAL_ROWS / settings.val_fraction)),
+        int(np.ceil(MIN_TRAIN_ROWS / (1 - settings.val_fraction))) + 1,
+    )
+    test = len(metrics.test_indices(ds))
+    if have < need or test < MIN_TEST_ROWS:
+        raise NircError(
+            f"dataset {ds.meta.get('source', ds.plant)} is too small to train on: {have} usable "
+            f"training samples and {test} test samples; a learned model needs at least {need} "
+            f"training samples (a validation tail of {settings.val_fraction:.0%} with ≥ {MIN_VAL_ROWS} "
+            f"samples) and {MIN_TEST_ROWS} test samples (train_end {ds.train_end} of {ds.n})"
+        )
 
 
 def normalization(ds: Dataset) -> dict[str, np.ndarray]:
@@ -312,6 +338,7 @@ __all__ = [
     "Prepared",
     "Settings",
     "best_trivial",
+    "check_size",
     "describe",
     "extrapolation",
     "feature_stats",

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import sys
 
+import numpy as np
+
 from nirc.artifact import Artifact
 from nirc.compiler import artifact_for
 from nirc.dataset import Dataset, load_dataset
@@ -40,9 +42,20 @@ def evaluate(art: Artifact, ds: Dataset, executor_options: dict | None = None) -
 
     ex = load_executor(art, **(executor_options or {}))
     pred = ex.run_dataset(ds.x, ds.prev_tau, ds.episode)
+    rnea = nominal_rnea_for(ds)
+    model_base = str((art.manifest.get("host") or {}).get("base") or "none")
+    if model_base == "rnea":  # a grey box learned τ − RNEA(x): the host adds the nominal model back
+        if rnea is None:
+            raise NircError(
+                f"{art.path}: a grey-box model (base rnea) needs the plant's nominal model, and the "
+                f"dataset {ds.meta.get('source', '')!r} (plant {ds.meta.get('plant', '?')!r}) has none"
+            )
+        from models.baselines import nominal_rnea
+
+        pred = pred + nominal_rnea(ds, rnea, np.arange(ds.n))
     idx = test_indices(ds)
     res = score(ds, pred[idx], idx)
-    base = baseline_table(ds, nominal_rnea_for(ds))
+    base = baseline_table(ds, rnea)
     c = ex.counters
     return {
         "target": art.target,
@@ -52,6 +65,8 @@ def evaluate(art: Artifact, ds: Dataset, executor_options: dict | None = None) -
         "baselines": base,
         "beats_best_trivial": res["nmse_mean"] < base["best_trivial"]["nmse_mean"],
         "test_samples": int(len(idx)),
+        "prev_torque": (art.manifest.get("host") or {}).get("prev_torque"),
+        "base": model_base,
         "counters": c.as_dict(),
         "spikes_per_sample": c.spikes / max(1, c.samples),
     }

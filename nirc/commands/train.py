@@ -5,57 +5,103 @@ from __future__ import annotations
 import sys
 from dataclasses import replace
 
+import numpy as np
+
 from models.liquid import LiquidConfig
 from models.lsm import TrainConfig, calibration_raster, train_lsm
-from nirc.dataset import load_dataset
+from nirc.dataset import Dataset, load_dataset
 from nirc.errors import NircError
 from nirc.modelfile import save_model
 
 
+def prev_torque_arg(a) -> str:
+    """--prev-torque, with the deprecated --no-prev-torque read as none."""
+    mode = getattr(a, "prev_torque", "applied") or "applied"
+    if getattr(a, "no_prev_torque", False):
+        print("nirc: warning: --no-prev-torque is deprecated; use --prev-torque none", file=sys.stderr)
+        if mode not in ("applied", "none"):
+            raise NircError(f"--no-prev-torque conflicts with --prev-torque {mode}")
+        mode = "none"
+    return mode
+
+
 def config_from_args(a) -> TrainConfig:
-    liquid = LiquidConfig(seed=a.seed)
-    if a.neurons is not None:
-        liquid = replace(liquid, neurons=a.neurons)
-    cfg = TrainConfig(encoding=a.encoding, liquid=liquid, seed=a.seed)
+    """The training config: the --prev-torque profile (``nirc.cli.train_profile``), then the flags."""
+    from nirc.cli import train_profile
+
+    mode = prev_torque_arg(a)
+    base = getattr(a, "base", "none") or "none"
+    prof = train_profile(mode, base)
+    for k in ("encoding", "neurons", "fields", "width", "gain", "features", "readout", "hidden"):
+        v = getattr(a, k, None)
+        if v is not None:
+            prof[k] = v
+    liquid = replace(LiquidConfig(seed=a.seed), neurons=int(prof.pop("neurons")))
+    cfg = TrainConfig(liquid=liquid, seed=a.seed, prev_torque=mode, residual=mode != "none", base=base)
+    for k, v in prof.items():
+        setattr(cfg, k, list(v) if k == "hidden" else v)
     if a.steps is not None:
         cfg.steps = a.steps
     if a.epochs is not None:
         cfg.epochs = a.epochs
-    if a.no_prev_torque:
-        cfg.prev_torque, cfg.residual = False, False
     if a.search is None and (a.particles is not None or a.iterations is not None):
         raise NircError("--particles/--iterations apply to a search; add --search pso")
     if a.search and a.neurons is not None:
         raise NircError("--neurons conflicts with --search pso (the search chooses the liquid size)")
+    cfg.validate()
     return cfg
+
+
+def base_torque_for(ds: Dataset, base: str, where: str):
+    """``ds -> [N, dof]`` of the grey box's base (the plant's nominal RNEA), or a NircError for a
+    dataset without a robot model."""
+    if base == "none":
+        return None
+    from nirc.commands.evaluate import nominal_rnea_for
+
+    rnea = nominal_rnea_for(ds)
+    if rnea is None:
+        raise NircError(
+            f"{where}: --base {base} needs the plant's nominal rigid-body model, and this dataset "
+            f"(plant {ds.meta.get('plant', '?')!r}, source {ds.meta.get('source', '?')!r}) has none; "
+            "grey-box models train on datasets from `nirc data`"
+        )
+
+    def base_torque(d: Dataset) -> np.ndarray:
+        from models.baselines import nominal_rnea
+
+        return nominal_rnea(d, rnea, np.arange(d.n))
+
+    return base_torque
 
 
 def run_train_command(a) -> None:
     ds = load_dataset(a.data)
     cfg = config_from_args(a)
-    min_len = 200
-    if ds.train_end < min_len or ds.n - ds.train_end < 10:
-        raise NircError(
-            f"{a.data}: dataset too short for training: {ds.train_end} training and "
-            f"{ds.n - ds.train_end} test samples (need ≥ {min_len} and ≥ 10)"
-        )
+    from nirc import protocol
+
+    protocol.check_size(ds, cfg.settings())
+    base_fn = base_torque_for(ds, cfg.base, a.data)
+    base = None if base_fn is None else base_fn(ds)  # computed once, shared by every PSO particle
     history = {}
     if a.search == "pso":
         from models.pso import pso_search
 
         swarm = {k: v for k, v in (("particles", a.particles), ("iterations", a.iterations)) if v is not None}
-        cfg, pso_hist = pso_search(ds, cfg, workers=a.workers, seed=a.seed, **swarm)
+        cfg, pso_hist = pso_search(ds, cfg, workers=a.workers, seed=a.seed, base_torque=base, **swarm)
         history["pso"] = pso_hist
         print(
             f"PSO best validation nMSE {pso_hist['best_cost']:.5f} with {pso_hist['best_liquid']}",
             file=sys.stderr,
         )
-    model = train_lsm(ds, cfg, progress=True, history=history)
+    model = train_lsm(ds, cfg, progress=True, history=history, base_torque=base)
     model["calibration"] = {"raster": calibration_raster(model, ds)}
     save_model(a.output, model)
     h = model["history"]
     print(
-        f"wrote {a.output}: {cfg.liquid.neurons}-neuron liquid, {cfg.encoding} encoding, T={cfg.steps}; "
-        f"validation nMSE {h['val_nmse_mean']:.5f}; {h['mean_spikes_per_sample']:.0f} spikes/sample; "
-        f"{h['train_seconds']:.1f} s"
+        f"wrote {a.output}: {cfg.liquid.neurons}-neuron liquid, {cfg.encoding} encoding, T={cfg.steps}, "
+        f"{cfg.readout} readout on {cfg.features} features, previous torque {cfg.prev_torque}"
+        f"{', base ' + cfg.base if cfg.base != 'none' else ''}; validation nMSE {h['val_nmse_mean']:.5f}; "
+        f"{h['mean_spikes_per_sample']:.0f} spikes/sample; {h['feature_seconds']:.1f} s features, "
+        f"{h['train_seconds']:.1f} s in all"
     )

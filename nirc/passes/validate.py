@@ -12,7 +12,8 @@ from collections.abc import Callable
 import networkx as nx
 import numpy as np
 
-from nirc.errors import DesignRuleError
+from nirc.encoding import encoder_spec
+from nirc.errors import DesignRuleError, NircError
 from nirc.ir import Graph
 from nirc.loihi1 import MIN_DECAY_I, VTH_MAX
 from nirc.passes.base import CompileContext
@@ -106,8 +107,14 @@ def check_host(g: Graph, ctx: CompileContext) -> list[str]:
             f"host readout: last layer gives {h.layers[-1][0].shape[0]} outputs, expected {h.dof} joints"
         )
     ch = sum(i.size for i in g.inputs.values())
-    if ch != 2 * 3 * h.dof:
-        out.append(f"host encoder: {ch} input channels, expected 2 x 3 x {h.dof} = {6 * h.dof}")
+    try:  # the encoder registry says how many channels the host's encoder emits
+        want = encoder_spec(h.encoding).channels(3 * h.dof, h.encoder_params or None)
+    except NircError as e:
+        return [*out, f"host encoder: {e}"]
+    if ch != want:
+        out.append(
+            f"host encoder: {ch} input channels, the {h.encoding} encoder of 3 x {h.dof} values emits {want}"
+        )
     return out
 
 
