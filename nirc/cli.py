@@ -60,6 +60,8 @@ TRAIN_PROFILES: dict[str, dict] = {
     "none": {
         "encoding": "population",
         "neurons": 1024,
+        "w_in": 0.05,
+        "p_input": 0.05,
         "fields": 8,
         "width": 1.0,
         "gain": 1.0,

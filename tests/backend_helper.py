@@ -250,8 +250,18 @@ def synthetic_dataset(n: int = 240, dof: int = 7, seed: int = 0):
 
 
 @cache
-def trained_model(encoding: str = "delta", neurons: int = 64, steps: int = 8, seed: int = 0) -> dict:
-    """A small trained LSM model dict (a few epochs: accuracy is irrelevant, the program is what counts)."""
+def trained_model(
+    encoding: str = "delta",
+    neurons: int = 64,
+    steps: int = 8,
+    seed: int = 0,
+    features: str = "liquid",
+    prev_torque: str = "applied",
+    readout: str = "mlp",
+) -> dict:
+    """A small trained LSM model dict (a few epochs: accuracy is irrelevant, the program is what
+    counts). ``features``/``prev_torque``/``readout`` select the absolute-state variants (e.g. a
+    population code with skip features and no torque input)."""
     from models.liquid import LiquidConfig
     from models.lsm import TrainConfig, train_lsm
 
@@ -260,16 +270,29 @@ def trained_model(encoding: str = "delta", neurons: int = 64, steps: int = 8, se
         steps=steps,
         epochs=3,
         hidden=[32, 16],
-        liquid=LiquidConfig(neurons=neurons, seed=seed),
+        readout=readout,
+        features=features,
+        prev_torque=prev_torque,
+        residual=prev_torque != "none",
+        fields=5,
+        liquid=LiquidConfig(neurons=neurons, seed=seed, w_in=0.3),
         seed=seed,
     )
     return train_lsm(synthetic_dataset(seed=seed), cfg, progress=False)
 
 
-def model_graph(encoding: str = "delta", neurons: int = 64, steps: int = 8):
+def model_graph(encoding: str = "delta", neurons: int = 64, steps: int = 8, **variant: str):
     from nirc.frontend import model_to_graph
 
-    return model_to_graph(trained_model(encoding, neurons, steps))
+    return model_to_graph(trained_model(encoding, neurons, steps, **variant))
+
+
+def population_skip_graph(readout: str = "mlp"):
+    """A population-coded model without torque input whose readout sees the liquid's and the input
+    channels' counts (the no-torque profile of `nirc train`, small)."""
+    return model_graph(
+        "population", neurons=40, steps=6, features="both", prev_torque="none", readout=readout
+    )
 
 
 def rich_graph(host: bool = True):

@@ -8,7 +8,15 @@ from __future__ import annotations
 import numpy as np
 import onnx
 import pytest
-from backend_helper import check_backends, compiler, load_backend, model_graph, rich_graph, seeded_inputs
+from backend_helper import (
+    check_backends,
+    compiler,
+    load_backend,
+    model_graph,
+    population_skip_graph,
+    rich_graph,
+    seeded_inputs,
+)
 
 from nirc.artifact import Artifact, load_artifact, save_artifact
 from nirc.errors import NircError
@@ -18,6 +26,8 @@ FIXTURES = {
     "delta": lambda: model_graph("delta", neurons=64, steps=8),
     "rate": lambda: model_graph("rate", neurons=40, steps=7),
     "direct": lambda: model_graph("direct", neurons=40, steps=5),
+    "population-skip": population_skip_graph,  # no torque input, readout on liquid + input counts
+    "hybrid-linear": lambda: model_graph("hybrid", neurons=40, steps=5, features="input", readout="linear"),
     "rich": rich_graph,  # refractory 2, two populations, connection biases, T = 6
     "hostless": lambda: rich_graph(host=False),  # a bare spiking graph (e.g. from .nir): rasters only
 }

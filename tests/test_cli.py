@@ -102,3 +102,108 @@ def test_dt_flag_is_refused_for_model_files(tiny_model, capsys):
 def test_conflicting_train_flags(icub_small, tmp_path, capsys):
     code, _, err = run(["train", icub_small[0], "-o", tmp_path / "m.pt", "--particles", "3"], capsys)
     assert code == 2 and "add --search pso" in err
+
+
+def test_train_profiles_follow_prev_torque_and_flags_override():
+    from nirc.cli import TRAIN_PROFILES, build_parser
+    from nirc.commands.train import config_from_args
+
+    def cfg(*args):
+        return config_from_args(build_parser().parse_args(["train", "d.npz", "-o", "m.pt", *args]))
+
+    paper = cfg()
+    assert paper.prev_torque == "applied" and paper.residual and paper.encoding == "delta"
+    assert paper.liquid.neurons == TRAIN_PROFILES["applied"]["neurons"] and paper.features == "liquid"
+    none = cfg("--prev-torque", "none")
+    p = TRAIN_PROFILES["none"]
+    assert (none.prev_torque, none.residual, none.encoding, none.features) == (
+        "none",
+        False,
+        p["encoding"],
+        p["features"],
+    )
+    assert none.liquid.neurons == p["neurons"] and none.liquid.w_in == p["w_in"]
+    grey = cfg("--prev-torque", "none", "--base", "rnea", "--neurons", "64", "--readout", "linear")
+    assert grey.base == "rnea" and grey.liquid.neurons == 64 and grey.layer_sizes() == []
+    assert cfg("--no-prev-torque").prev_torque == "none"  # the deprecated alias
+    ff = cfg("--prev-torque", "feedforward", "--encoding", "hybrid", "--fields", "5", "--features", "both")
+    assert (ff.prev_torque, ff.encoding, ff.fields, ff.features) == ("feedforward", "hybrid", 5, "both")
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--encoding", "population", "--fields", "1"], "fields (receptive fields per value) = 1 is outside"),
+        (["--encoding", "population", "--gain", "2"], "gain (peak rate"),
+        (["--base", "rnea"], "use it with --prev-torque none"),
+        (["--encoding", "nope"], "invalid choice"),
+        (["--prev-torque", "sometimes"], "invalid choice"),
+    ],
+)
+def test_bad_encoder_and_mode_flags_exit_2(icub_small, tmp_path, capsys, args, needle):
+    with pytest.raises(SystemExit) if "invalid choice" in needle else _nothing():
+        code, _, err = run(["train", icub_small[0], "-o", tmp_path / "m.pt", *args], capsys)
+        assert code == 2 and needle in err, err
+        assert not (tmp_path / "m.pt").exists()
+    if "invalid choice" in needle:
+        assert needle in capsys.readouterr().err
+
+
+class _nothing:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+def test_grey_box_train_and_eval_add_rnea_back(icub_small, tmp_path, capsys):
+    from nirc.modelfile import load_model
+
+    data, ds = icub_small
+    out = tmp_path / "g.pt"
+    args = ["train", data, "-o", out, "--prev-torque", "none", "--base", "rnea"]
+    code, _, err = run([*args, "--neurons", "40", "--epochs", "3"], capsys)
+    assert code == 0, err
+    m = load_model(out)
+    assert m["config"]["base"] == "rnea" and m["config"]["prev_torque"] == "none"
+    code, _, err = run(["eval", out, data, "--json", tmp_path / "e.json"], capsys)
+    assert code == 0, err
+    r = json.loads((tmp_path / "e.json").read_text())
+    assert r["base"] == "rnea" and r["prev_torque"] == "none"
+    # what eval scores is the network's output plus the plant's nominal RNEA
+    from backends.registry import load_executor
+    from models.baselines import nominal_rnea
+    from nirc import metrics
+    from nirc.commands.evaluate import nominal_rnea_for
+    from nirc.compiler import artifact_for
+
+    net = load_executor(artifact_for(str(out), None)).run_dataset(ds.x, ds.prev_tau, ds.episode)
+    idx = metrics.test_indices(ds)
+    whole = net + nominal_rnea(ds, nominal_rnea_for(ds), np.arange(ds.n))
+    assert r["nmse_mean"] == pytest.approx(metrics.score(ds, whole[idx], idx)["nmse_mean"], rel=1e-9)
+    # a dataset without a robot model: a clear error, nothing written
+    from nirc.dataset import save_dataset
+
+    alien = tmp_path / "alien.npz"
+    save_dataset(
+        type(ds)(ds.q, ds.qd, ds.qdd, ds.tau, ds.episode, ds.dt, {**ds.meta, "plant": "other"}), alien
+    )
+    code, _, err = run(
+        ["train", alien, "-o", tmp_path / "x.pt", "--prev-torque", "none", "--base", "rnea"], capsys
+    )
+    assert code == 2 and "needs the plant's nominal rigid-body model" in err
+    assert not (tmp_path / "x.pt").exists()
+
+
+def test_too_small_a_dataset_is_one_clear_line(icub_small, tmp_path, capsys):
+    from nirc.dataset import save_dataset
+
+    _, ds = icub_small
+    n = 60
+    small = type(ds)(
+        ds.q[:n], ds.qd[:n], ds.qdd[:n], ds.tau[:n], ds.episode[:n], ds.dt, {**ds.meta, "train_end": 40}
+    )
+    save_dataset(small, tmp_path / "s.npz")
+    code, _, err = run(["train", tmp_path / "s.npz", "-o", tmp_path / "m.pt"], capsys)
+    assert code == 2 and "too small to train on" in err and "at least 80 training samples" in err

@@ -139,7 +139,10 @@ def test_bad_theta_is_a_user_error():
 
 
 def _registry_params(name: str, dims: int) -> dict:
-    return {"theta": np.linspace(0.05, 0.2, dims)} if name == "delta" else {}
+    p = {"theta": np.linspace(0.05, 0.2, dims)} if name in ("delta", "hybrid") else {}
+    if name in ("population", "hybrid"):
+        p.update(fields=5, lo=np.full(dims, -2.0), hi=np.linspace(1.0, 2.0, dims))
+    return p
 
 
 @pytest.mark.parametrize("name", sorted(ENCODERS))
@@ -163,7 +166,7 @@ def test_channels_and_spike_bound_hold(name):
     enc = Encoder(name, 3, 6, **_registry_params(name, 3))
     x = rng.normal(0, 3, (50, 3))
     r = enc.encode(x)
-    assert r.shape == (50 * 6, enc.channels) == (300, ENCODERS[name].channels(3))
+    assert r.shape == (50 * 6, enc.channels) == (300, ENCODERS[name].channels(3, _registry_params(name, 3)))
     per_sample = (r != 0).reshape(50, 6, -1).sum((1, 2))
     assert per_sample.max() <= enc.max_spikes_per_sample()
 
@@ -176,11 +179,79 @@ def test_channels_and_spike_bound_hold(name):
         ("rate", {"theta": 0.1}, "unknown parameter 'theta'"),
         ("direct", {"rate_gain": 0.5}, "unknown parameter 'rate_gain'; valid: none"),
         ("delta", {"theta": [0.1, 0.2, 0.3]}, r"theta has shape \(3,\), expected a scalar or \[2\]"),
+        ("population", {"fields": 1}, r"fields .*= 1 is outside the allowed range an integer in \[2, 256\]"),
+        ("population", {"gain": 1.5}, r"gain .*= 1.5 is outside the allowed range \(0, 1\]"),
+        ("population", {"width": 0}, r"width .*= 0 is outside the allowed range \(0, 16\]"),
+        (
+            "population",
+            {"lo": [0.0, 1.0], "hi": [1.0, 1.0]},
+            r"value 1's range \[lo, hi\] = \[1, 1\] is empty",
+        ),
+        ("population", {"stochastic": 2}, "stochastic .*outside"),
+        ("hybrid", {"theta": -1.0}, "theta .*= -1 is outside"),
+        ("hybrid", {"rate_gain": 0.5}, "unknown parameter 'rate_gain'"),
     ],
 )
 def test_bad_encoder_parameters_name_parameter_value_and_range(name, params, match):
     with pytest.raises(NircError, match=match):
         Encoder(name, 2, 5, **params)
+
+
+def test_population_code_is_gaussian_fields_as_evenly_spread_counts():
+    """DESIGN §2: k fields per value, centres spanning [lo, hi], rate gain·exp(−½((x−c)/σ)²) with
+    σ = width·spacing, round(r·T) spikes per channel spread evenly over the T steps."""
+    T, lo, hi = 10, np.array([-1.0, 0.0]), np.array([1.0, 4.0])
+    enc = Encoder("population", 2, T, fields=5, width=0.8, gain=0.9, lo=lo, hi=hi)
+    assert enc.channels == 10 and np.all(enc.signs == 1.0)
+    x = np.array([[0.0, 4.0], [-3.0, 1.5], [0.25, 2.0]])
+    r = enc.encode(x).reshape(3, T, 10)
+    centres = [np.linspace(-1, 1, 5), np.linspace(0, 4, 5)]
+    for k in range(3):
+        for d in range(2):
+            sigma = 0.8 * (hi[d] - lo[d]) / 4
+            rate = 0.9 * np.exp(-0.5 * ((x[k, d] - centres[d]) / sigma) ** 2)
+            want = np.floor(rate * T + 0.5)
+            np.testing.assert_array_equal(r[k, :, d * 5 : d * 5 + 5].sum(0), want)
+            for j in range(5):  # evenly spread: spikes at floor(i·T/n)
+                n = int(want[j])
+                if n:
+                    assert list(np.flatnonzero(r[k, :, d * 5 + j])) == [i * T // n for i in range(n)]
+    # the value itself, not its change: the same x gives the same raster whatever came before
+    np.testing.assert_array_equal(enc.encode(x[2:]), r[2].reshape(T, 10))
+    assert enc.max_spikes_per_sample() == 2 * 5 * 9
+
+
+def test_population_bernoulli_is_seeded_and_has_the_rate():
+    kw = {"fields": 4, "stochastic": 1, "seed": 3, "lo": [-1.0], "hi": [1.0]}
+    x = np.zeros((4000, 1))
+    a, b = Encoder("population", 1, 5, **kw).encode(x), Encoder("population", 1, 5, **kw).encode(x)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, Encoder("population", 1, 5, **{**kw, "seed": 4}).encode(x))
+    want = np.exp(-0.5 * (np.linspace(-1, 1, 4) / (2 / 3)) ** 2)
+    np.testing.assert_allclose(a.mean(0), want, atol=0.02)
+
+
+def test_hybrid_is_delta_then_population_channels():
+    theta, lo, hi = np.array([0.1, 0.2]), np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+    x = np.random.default_rng(4).normal(0, 0.5, (9, 2))
+    h = Encoder("hybrid", 2, 6, theta=theta, fields=3, lo=lo, hi=hi)
+    d = Encoder("delta", 2, 6, theta=theta)
+    p = Encoder("population", 2, 6, fields=3, lo=lo, hi=hi)
+    np.testing.assert_array_equal(h.encode(x), np.concatenate([d.encode(x), p.encode(x)], axis=1))
+    assert h.channels == 4 + 6 and list(h.signs) == [1, -1, 1, -1] + [1] * 6
+    assert h.max_spikes_per_sample() == d.max_spikes_per_sample() + p.max_spikes_per_sample()
+
+
+def test_training_range_spans_the_training_rows():
+    from nirc.encoding import training_range
+
+    x = np.c_[np.linspace(-2, 3, 101), np.full(101, 0.5)]
+    lo, hi = training_range(x)
+    np.testing.assert_allclose(lo, [-2, -0.5]) and np.testing.assert_allclose(hi, [3, 1.5])
+    lo, hi = training_range(x, 0.1)
+    np.testing.assert_allclose([lo[0], hi[0]], [-1.5, 2.5])
+    with pytest.raises(NircError, match="quantile"):
+        training_range(x, 0.5)
 
 
 def test_encoder_from_config_reads_model_and_host_configs():

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from backend_helper import model_graph, rich_graph, synthetic_dataset
+from backend_helper import model_graph, population_skip_graph, rich_graph, synthetic_dataset
 
 from backends.fixedpoint import FixedPointExecutor, load
 from backends.fixedpoint.core import (
@@ -135,6 +135,30 @@ def test_int8_readout_close_to_float_readout_and_to_the_float_target(model_art):
     assert rms_per_sigma(y8, yf).max() < 0.03
     assert rms_per_sigma(y8, y_ref).max() < 0.05
     assert rms_per_sigma(yf, y_ref).max() < 0.03
+
+
+def test_population_skip_model_on_fixed_point_matches_the_float_reference():
+    """A population-coded model with skip features (no torque input): the int8 readout sees the
+    liquid's and the input channels' counts, and tracks the float64 reference."""
+    from backends.numpy import load as load_numpy
+    from nirc.compiler import compile_graph
+
+    art, _ = compile_fixedpoint(population_skip_graph())
+    assert art.manifest["host"]["features"] == "both" and art.manifest["host"]["prev_torque"] == "none"
+    n_in = art.manifest["populations"]["liquid"]["size"] + art.manifest["inputs"]["input"]["size"]
+    assert load(art).quant_readout.weight[0].shape[1] == n_in  # features only, no torque columns
+    x, prev, episode = dataset_inputs()
+    ex = load(art)
+    y8 = ex.run_dataset(x, prev, episode)
+    assert ex.counters.host_macs == len(x) * ex.macs_per_sample
+    y_ref = load_numpy(compile_graph(population_skip_graph(), "numpy")).run_dataset(x, prev, episode)
+    # the previous torque is not an input: any torque gives the same prediction
+    np.testing.assert_array_equal(load(art).run_dataset(x, prev * 0 + 5.0, episode), y8)
+    sigma = np.std(y_ref, axis=0)
+    assert (np.sqrt(np.mean((y8 - y_ref) ** 2, axis=0)) / sigma).max() < 0.1
+    first = np.flatnonzero(episode == episode[0])
+    ex2 = load(art)
+    np.testing.assert_array_equal(np.array([ex2.step(x[k], prev[k]) for k in first]), y8[first])
 
 
 def test_errors(model_art, rich):

@@ -14,7 +14,7 @@ from models.liquid import PSO_BOUNDS, LiquidConfig, build_liquid, grid_positions
 from models.lsm import TrainConfig, default_theta, liquid_counts, liquid_network, train_lsm
 from models.readout import fit_mlp
 from nirc.dataset import Dataset
-from nirc.encoding import encoder_from_config
+from nirc.encoding import encode_episodes, encoder_from_config
 from nirc.errors import NircError
 from nirc.protocol import normalization
 from nirc.readout import ReadoutSpec
@@ -214,10 +214,13 @@ def _model_predict(model: dict, ds: Dataset) -> np.ndarray:
     cfg, norm, st = model["config"], model["norm"], model["state"]
     lc = LiquidConfig.from_dict(cfg["liquid"])
     x = (ds.x - norm["x_mean"]) / norm["x_std"]
-    enc = encoder_from_config(cfg, x.shape[1], model["encoder"]["theta"])
-    liq = build_liquid(lc, enc.channels)
+    enc = encoder_from_config(cfg, x.shape[1], model["encoder"])
+    liq = build_liquid(lc, enc.channels, enc.signs)
     assert np.array_equal(liq.w_in, st["liquid.w_in"]) and np.array_equal(liq.w_rec, st["liquid.w_rec"])
     counts = liquid_counts(liquid_network(liq, lc, enc.channels), enc, x, ds.episode, cfg["steps"])
+    inp = np.concatenate(
+        [r.reshape(e - s, cfg["steps"], -1).sum(1) for s, e, r in encode_episodes(enc, x, ds.episode)]
+    )
     k = 0
     layers = []
     while f"readout.{k}.weight" in st:
@@ -232,8 +235,9 @@ def _model_predict(model: dict, ds: Dataset) -> np.ndarray:
         cfg["prev_torque"],
         cfg["residual"],
         norm.get("delta_std"),
+        features=cfg.get("features", "liquid"),
     )
-    return spec(counts, ds.prev_tau)
+    return spec(counts, ds.prev_tau, inp)
 
 
 @pytest.mark.parametrize(
@@ -305,3 +309,109 @@ def test_normalization_uses_the_training_split_only():
     a, b = normalization(ds), normalization(ds2)
     for k in a:
         assert np.array_equal(a[k], b[k])
+
+
+# ------------------------------------------------------------------ absolute-state models
+def _two_episode_ds(n: int = 900) -> Dataset:
+    ds = synthetic_ds(n=n, dof=2, seed=3)
+    ds.episode = (np.arange(n) >= 420).astype(np.int64)
+    return ds
+
+
+def _features(cfg: TrainConfig, ds: Dataset, batched: bool):
+    from models import lsm
+    from nirc.encoding import Encoder
+    from nirc.protocol import normalized_state
+
+    x = normalized_state(ds, normalization(ds))
+    theta = default_theta(x, ds.episode, ds.train_end, cfg.steps, cfg.theta_quantile)
+    enc = Encoder(cfg.encoding, x.shape[1], cfg.steps, **cfg.encoder_params(theta, x[: ds.train_end]))
+    liq = build_liquid(cfg.liquid, enc.channels, enc.signs)
+    if batched:
+        return lsm._batched_features(liq, cfg, enc, x, ds.episode, 0.01, False)
+    return lsm._exact_features(liquid_network(liq, cfg.liquid, enc.channels), enc, x, ds.episode, cfg.steps)
+
+
+@pytest.mark.parametrize("encoding", ["delta", "hybrid"])
+def test_batched_torch_features_equal_the_reference(monkeypatch, encoding):
+    """Streams side by side on the torch backend: one stream per episode gives the reference's
+    features; streams cut from an episode with a warm-up give them up to a few samples."""
+    from models import lsm
+
+    ds = _two_episode_ds()
+    cfg = small_cfg(encoding=encoding, fields=4, liquid=LiquidConfig(neurons=64, seed=1, w_in=0.5))
+    ref_c, ref_i = _features(cfg, ds, batched=False)
+    assert ref_c.sum() > 0
+    monkeypatch.setattr(lsm, "STREAM_SAMPLES", 10_000)
+    c, i = _features(cfg, ds, batched=True)
+    np.testing.assert_array_equal(i, ref_i)
+    assert np.mean(np.all(c == ref_c, axis=1)) > 0.999
+    monkeypatch.setattr(lsm, "STREAM_SAMPLES", 100)
+    monkeypatch.setattr(lsm, "BURN_IN_SAMPLES", 30)
+    monkeypatch.setattr(lsm, "BATCH_STREAMS", 4)  # several torch calls
+    c, i = _features(cfg, ds, batched=True)
+    np.testing.assert_array_equal(i, ref_i)
+    same = np.all(c == ref_c, axis=1)
+    assert same.mean() > 0.95, same.mean()
+
+
+def test_stream_plan_covers_every_sample_once_within_episodes():
+    from models.lsm import stream_plan
+
+    ep = np.r_[np.zeros(250), np.ones(40), np.full(130, 2)].astype(np.int64)
+    plan = stream_plan(ep, stream=100, burn_in=20)
+    kept = np.concatenate([np.arange(a, e) for _, a, e in plan])
+    np.testing.assert_array_equal(kept, np.arange(len(ep)))
+    for w, a, e in plan:
+        assert ep[w] == ep[e - 1] and a - w <= 20 and (a - w == 20 or w == np.flatnonzero(ep == ep[a])[0])
+
+
+def test_population_model_without_torque_records_its_configuration():
+    ds = synthetic_ds()
+    cfg = small_cfg(
+        encoding="population",
+        fields=6,
+        features="both",
+        prev_torque="none",
+        residual=False,
+        readout="linear",
+        epochs=300,
+        liquid=LiquidConfig(neurons=40, seed=1, w_in=0.3),
+    )
+    model = train_lsm(ds, cfg, progress=False)
+    c = model["config"]
+    assert c["prev_torque"] == "none" and c["readout"]["features"] == "both"
+    assert c["readout"]["kind"] == "linear" and c["readout"]["hidden"] == []
+    assert c["input_channels"] == 6 * 6
+    w = model["state"]["readout.0.weight"]
+    assert w.shape == (2, 40 + 36)  # liquid counts + input counts, no torque column
+    enc = model["encoder"]
+    x = (ds.x[: ds.train_end] - model["norm"]["x_mean"]) / model["norm"]["x_std"]
+    np.testing.assert_allclose(enc["lo"], x.min(0)) and np.testing.assert_allclose(enc["hi"], x.max(0))
+    assert np.all(model["state"]["liquid.w_in"] >= 0)  # population channels are excitatory
+    pred = _model_predict(model, ds)
+    idx = np.arange(ds.train_end + 2, ds.n)
+    from nirc import metrics
+
+    assert metrics.score(ds, pred[idx], idx)["nmse_mean"] < 0.8
+
+
+def test_grey_box_learns_the_remainder_of_the_base():
+    ds = synthetic_ds()
+    base = 0.8 * ds.qd + 0.3 * ds.q  # most of the synthetic torque
+    cfg = small_cfg(encoding="population", features="input", prev_torque="none", residual=False, base="rnea")
+    with pytest.raises(NircError, match="no nominal model"):
+        train_lsm(ds, cfg, progress=False)
+    model = train_lsm(ds, cfg, progress=False, base_torque=base)
+    assert model["config"]["base"] == "rnea"
+    resid = ds.tau - base
+    np.testing.assert_allclose(model["norm"]["tau_mean"], resid[: ds.train_end].mean(0))
+    assert model["history"]["val_nmse_mean"] < 0.2  # scored on τ, with the base added back
+    with pytest.raises(NircError, match="use it with --prev-torque none"):
+        small_cfg(base="rnea").validate()
+
+
+def test_too_small_a_dataset_says_what_is_needed():
+    ds = synthetic_ds(n=90)
+    with pytest.raises(NircError, match=r"too small to train on: 62 usable training samples .* at least 80"):
+        train_lsm(ds, small_cfg(), progress=False)

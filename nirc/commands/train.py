@@ -36,7 +36,8 @@ def config_from_args(a) -> TrainConfig:
         v = getattr(a, k, None)
         if v is not None:
             prof[k] = v
-    liquid = replace(LiquidConfig(seed=a.seed), neurons=int(prof.pop("neurons")))
+    liquid_keys = {k: prof.pop(k) for k in ("neurons", "w_in", "p_input") if k in prof}
+    liquid = replace(LiquidConfig(seed=a.seed), **liquid_keys)
     cfg = TrainConfig(liquid=liquid, seed=a.seed, prev_torque=mode, residual=mode != "none", base=base)
     for k, v in prof.items():
         setattr(cfg, k, list(v) if k == "hidden" else v)
