@@ -1,7 +1,9 @@
-"""Particle-swarm search of the liquid structure (pyswarms), over the paper's Table I ranges.
+"""Particle-swarm search of the liquid structure (pyswarms), over the search space of
+``models/search_space.py`` (the paper's Table I ranges for the paper's encoders).
 
-Each particle is (n, P_input, C_ee, C_ei, C_ie, C_ii); its cost is the validation nMSE on the
-tail of the training split of an LSM trained with that liquid. Particles of one iteration are
+Each particle is one point of that space, e.g. (n, P_input, C_ee, C_ei, C_ie, C_ii); its cost
+is the validation nMSE on the tail of the training split of an LSM trained with that liquid.
+Particles of one iteration are
 evaluated in parallel worker processes. The best cost so far is recorded per iteration.
 """
 
@@ -10,15 +12,13 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import time
-from dataclasses import replace
 
 import numpy as np
 
-from models.liquid import PSO_BOUNDS
+from models import search_space
 from models.lsm import TrainConfig, train_lsm
-from nirc.errors import NircError
 
-KEYS = ("neurons", "p_input", "c_ee", "c_ei", "c_ie", "c_ii")
+KEYS = tuple(d.key for d in search_space.PAPER_SPACE)  # the paper's dimensions
 
 _DS = None
 _CFG: TrainConfig | None = None
@@ -26,11 +26,7 @@ _BASE = None
 
 
 def particle_config(base: TrainConfig, pos: np.ndarray) -> TrainConfig:
-    vals = dict(zip(KEYS, pos, strict=True))
-    vals["neurons"] = int(round(vals["neurons"]))
-    return replace(
-        base, liquid=replace(base.liquid, **{k: (v if k == "neurons" else float(v)) for k, v in vals.items()})
-    )
+    return search_space.apply(base, search_space.space_for(base), pos)
 
 
 def _init_worker(ds, cfg, base=None):
@@ -44,13 +40,6 @@ def _init_worker(ds, cfg, base=None):
 def _evaluate(pos: np.ndarray) -> float:
     model = train_lsm(_DS, particle_config(_CFG, pos), progress=False, base_torque=_BASE)
     return float(model["history"]["val_nmse_mean"])
-
-
-def check_bounds(bounds: dict[str, tuple[float, float]]) -> None:
-    for k, (lo, hi) in bounds.items():
-        plo, phi = PSO_BOUNDS[k]
-        if lo < plo or hi > phi or lo > hi:
-            raise NircError(f"PSO range for {k} [{lo}, {hi}] is outside the paper's bounds [{plo}, {phi}]")
 
 
 def pso_search(
@@ -68,15 +57,17 @@ def pso_search(
     import pyswarms as ps
     from tqdm import tqdm
 
-    bounds = dict(PSO_BOUNDS, **(bounds or {}))
-    check_bounds(bounds)
-    lo = np.array([bounds[k][0] for k in KEYS], dtype=float)
-    hi = np.array([bounds[k][1] for k in KEYS], dtype=float)
+    space = search_space.with_bounds(search_space.space_for(base), bounds)
+    lo = np.array([d.lo for d in space], dtype=float)
+    hi = np.array([d.hi for d in space], dtype=float)
     workers = workers or min(particles, os.cpu_count() or 1)
     rng_state = np.random.get_state()
     np.random.seed(seed)  # pyswarms draws its initial swarm and velocities from numpy's global generator
     opt = ps.single.GlobalBestPSO(
-        n_particles=particles, dimensions=len(KEYS), options={"c1": 1.5, "c2": 1.5, "w": 0.7}, bounds=(lo, hi)
+        n_particles=particles,
+        dimensions=len(space),
+        options={"c1": 1.5, "c2": 1.5, "w": 0.7},
+        bounds=(lo, hi),
     )
     all_costs: list[list[float]] = []
     best_so_far: list[float] = []
@@ -98,14 +89,14 @@ def pso_search(
         best_cost, best_pos = opt.optimize(cost, iters=iterations, verbose=False)
     bar.close()
     np.random.set_state(rng_state)
-    best_cfg = particle_config(base, np.asarray(best_pos))
+    best_cfg = search_space.apply(base, space, np.asarray(best_pos))
     hist = {
         "particles": particles,
         "iterations": iterations,
         "best_so_far": best_so_far,
         "costs": all_costs,
         "best_cost": float(best_cost),
-        "best_liquid": {k: getattr(best_cfg.liquid, k) for k in KEYS},
+        "best_liquid": search_space.describe(best_cfg, space),
         "seconds": time.perf_counter() - t0,
         "workers": workers,
     }

@@ -12,6 +12,7 @@ import sys
 from nirc.encoding import ENCODINGS
 from nirc.errors import NircError
 from nirc.plants import PLANT_NAMES as PLANTS
+from nirc.profiles import TRAIN_PROFILES, profile_text
 from nirc.readout import BASES, FEATURES, PREV_TORQUE_MODES, READOUTS
 from nirc.targets import TARGET_NAMES as TARGETS
 
@@ -34,51 +35,6 @@ def _sizes(s: str) -> list[int]:
     if not v or min(v) < 1:
         raise argparse.ArgumentTypeError(f"hidden sizes must be integers ≥ 1, got {s}")
     return v
-
-
-# The model configuration `nirc train` uses for each --prev-torque, unless a flag sets a part:
-# the one place this rule lives (make_pretrained and reproduce parse through this parser).
-# With the previous applied torque the paper's configuration (delta code, 256-neuron liquid, MLP
-# on the liquid's counts) beats persistence; without any torque input delta spikes cannot carry
-# the absolute state, so the profile is a population code, a larger liquid and a readout on the
-# liquid's and the input channels' counts (measurements: models/lsm.py, DESIGN §2).
-TRAIN_PROFILES: dict[str, dict] = {
-    "applied": {
-        "encoding": "delta",
-        "neurons": 256,
-        "features": "liquid",
-        "readout": "mlp",
-        "hidden": [128, 64],
-    },
-    "feedforward": {
-        "encoding": "delta",
-        "neurons": 256,
-        "features": "liquid",
-        "readout": "mlp",
-        "hidden": [128, 64],
-    },
-    "none": {
-        "encoding": "population",
-        "neurons": 1024,
-        "w_in": 0.05,
-        "p_input": 0.05,
-        "fields": 8,
-        "width": 1.0,
-        "gain": 1.0,
-        "features": "both",
-        "readout": "mlp",
-        "hidden": [256, 128],
-    },
-}
-
-
-def profile_text(p: dict) -> str:
-    return ", ".join(f"{k} {','.join(map(str, v)) if isinstance(v, list) else v}" for k, v in p.items())
-
-
-def train_profile(prev_torque: str, base: str = "none") -> dict:
-    """The configuration defaults of ``nirc train`` for a torque input and base (TRAIN_PROFILES)."""
-    return dict(TRAIN_PROFILES["none" if base != "none" else prev_torque])
 
 
 def _positive_int(s: str) -> int:

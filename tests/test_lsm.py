@@ -415,3 +415,23 @@ def test_too_small_a_dataset_says_what_is_needed():
     ds = synthetic_ds(n=90)
     with pytest.raises(NircError, match=r"too small to train on: 62 usable training samples .* at least 80"):
         train_lsm(ds, small_cfg(), progress=False)
+
+
+def test_search_space_is_data_pso_reads():
+    from models import search_space
+    from models.pso import particle_config
+
+    paper, absolute = TrainConfig(), TrainConfig(encoding="population")
+    assert search_space.space_for(paper) == search_space.PAPER_SPACE
+    assert [d.key for d in search_space.PAPER_SPACE] == ["neurons", "p_input", "c_ee", "c_ei", "c_ie", "c_ii"]
+    space = search_space.space_for(absolute)
+    assert {"fields", "gain", "w_in", "readout", "neurons"} <= {d.key for d in space}
+    pos = np.array([(d.lo + d.hi) / 2 for d in space])
+    pos[[d.key for d in space].index("readout")] = 0.1
+    cfg = particle_config(absolute, pos)
+    assert cfg.readout == "linear" and isinstance(cfg.fields, int) and isinstance(cfg.liquid.neurons, int)
+    assert cfg.liquid.neurons == round((100 + 2048) / 2)
+    with pytest.raises(NircError, match="outside the search space"):
+        search_space.with_bounds(search_space.PAPER_SPACE, {"neurons": (50, 200)})
+    with pytest.raises(NircError, match="no search dimension 'fields'"):
+        search_space.with_bounds(search_space.PAPER_SPACE, {"fields": (4, 8)})

@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import sys
-from dataclasses import replace
 
 import numpy as np
 
-from models.liquid import LiquidConfig
-from models.lsm import TrainConfig, calibration_raster, train_lsm
+from models.lsm import TrainConfig, calibration_raster, config_for, train_lsm
 from nirc.dataset import Dataset, load_dataset
 from nirc.errors import NircError
 from nirc.modelfile import save_model
@@ -26,31 +24,29 @@ def prev_torque_arg(a) -> str:
 
 
 def config_from_args(a) -> TrainConfig:
-    """The training config: the --prev-torque profile (``nirc.cli.train_profile``), then the flags."""
-    from nirc.cli import train_profile
-
-    mode = prev_torque_arg(a)
-    base = getattr(a, "base", "none") or "none"
-    prof = train_profile(mode, base)
-    for k in ("encoding", "neurons", "fields", "width", "gain", "features", "readout", "hidden"):
-        v = getattr(a, k, None)
-        if v is not None:
-            prof[k] = v
-    liquid_keys = {k: prof.pop(k) for k in ("neurons", "w_in", "p_input") if k in prof}
-    liquid = replace(LiquidConfig(seed=a.seed), **liquid_keys)
-    cfg = TrainConfig(liquid=liquid, seed=a.seed, prev_torque=mode, residual=mode != "none", base=base)
-    for k, v in prof.items():
-        setattr(cfg, k, list(v) if k == "hidden" else v)
-    if a.steps is not None:
-        cfg.steps = a.steps
-    if a.epochs is not None:
-        cfg.epochs = a.epochs
+    """The training config: the --prev-torque profile (``nirc.profiles``), then the flags."""
+    flags = (
+        "encoding",
+        "neurons",
+        "fields",
+        "width",
+        "gain",
+        "features",
+        "readout",
+        "hidden",
+        "steps",
+        "epochs",
+    )
     if a.search is None and (a.particles is not None or a.iterations is not None):
         raise NircError("--particles/--iterations apply to a search; add --search pso")
     if a.search and a.neurons is not None:
         raise NircError("--neurons conflicts with --search pso (the search chooses the liquid size)")
-    cfg.validate()
-    return cfg
+    return config_for(
+        prev_torque_arg(a),
+        getattr(a, "base", "none") or "none",
+        a.seed,
+        **{k: getattr(a, k, None) for k in flags},
+    )
 
 
 def base_torque_for(ds: Dataset, base: str, where: str):
