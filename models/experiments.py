@@ -18,7 +18,7 @@ from typing import Any
 
 from models.baselines import Rnea, baseline_table
 from models.learned_baselines import esn_baseline, lstm_baseline, mlp_baseline
-from models.lsm import TrainConfig, calibration_raster, train_lsm
+from models.lsm import TrainConfig, calibration_raster, config_for, train_lsm
 from nirc import metrics, protocol
 from nirc.dataset import Dataset
 from nirc.encoding import ENCODINGS
@@ -69,6 +69,9 @@ class Plan:
     pso_iterations: int
     pso_epochs: int | None
     pso_neurons: tuple[int, int] | None  # PSO range of n; None: the paper's [100, 512]
+    curve_samples: int = 80_000  # the learning curve's dataset (the largest training size + test)
+    curve_fractions: tuple[float, ...] = (0.05, 0.1, 0.25, 0.5, 1.0)  # of its training split
+    curve_neurons: int | None = None  # None: the no-torque profile's liquid
 
 
 def plan_for(quick: bool) -> Plan:
@@ -86,6 +89,9 @@ def plan_for(quick: bool) -> Plan:
             pso_iterations=2,
             pso_epochs=10,
             pso_neurons=(100, 110),
+            curve_samples=2400,
+            curve_fractions=(0.3, 1.0),
+            curve_neurons=60,
         )
     return Plan(
         quick=False,
@@ -120,24 +126,21 @@ def dataset_info(ds: Dataset) -> dict:
 def lsm_config(
     plan: Plan, seed: int, prev_torque: bool = True, encoding: str = "delta", epochs: int | None = None
 ) -> TrainConfig:
-    """TrainConfig of the run: the training defaults, sized by the plan (liquid size, epochs)."""
-    base = TrainConfig()
-    liquid = replace(base.liquid, seed=seed)
-    if plan.lsm_neurons is not None:
-        liquid = replace(liquid, neurons=plan.lsm_neurons)
-    cfg = replace(
-        base,
-        encoding=encoding,
-        liquid=liquid,
-        seed=seed,
-        prev_torque=prev_torque,
-        residual=base.residual and prev_torque,
-    )
+    """TrainConfig of the run: `nirc train`'s profile (``models.lsm.config_for``) sized by the plan.
+
+    The paper's encoders take the paper's profile; the absolute-state encoders (population,
+    hybrid) take the no-torque profile's liquid and readout. ``prev_torque`` then sets the torque
+    input (applied, the paper's, or none) for the same configuration."""
+    from models.search_space import ABSOLUTE_ENCODERS
+
+    profile = "none" if encoding in ABSOLUTE_ENCODERS else "applied"
+    cfg = config_for(profile, seed=seed, encoding=encoding, neurons=plan.lsm_neurons)
+    cfg = replace(cfg, prev_torque="applied" if prev_torque else "none", residual=bool(prev_torque))
     ep = epochs if epochs is not None else plan.lsm_epochs
     return replace(cfg, epochs=ep) if ep is not None else cfg
 
 
-def score_lsm(ds: Dataset, cfg: TrainConfig, progress: bool = True) -> dict:
+def score_lsm(ds: Dataset, cfg: TrainConfig, progress: bool = True, base=None) -> dict:
     """Train the LSM, compile it for the numpy reference target and score its teacher-forced
     predictions on the test split (what ``nirc eval`` does): the deployed encoder, liquid and
     readout, not the training-side copy."""
@@ -145,7 +148,7 @@ def score_lsm(ds: Dataset, cfg: TrainConfig, progress: bool = True) -> dict:
     from nirc.compiler import compile_graph
     from nirc.frontend import model_to_graph
 
-    model = train_lsm(ds, cfg, progress=progress)
+    model = train_lsm(ds, cfg, progress=progress, base_torque=base)
     art = compile_graph(model_to_graph(model), "numpy", calibration_raster=calibration_raster(model, ds))
     ex = load_executor(art)
     pred = ex.run_dataset(ds.x, ds.prev_tau, ds.episode)
@@ -165,6 +168,8 @@ def score_lsm(ds: Dataset, cfg: TrainConfig, progress: bool = True) -> dict:
             "epochs": cfg.epochs,
             "prev_torque": cfg.prev_torque,
             "residual": cfg.residual,
+            "features": cfg.features,
+            "readout": cfg.readout,
             "best_epoch": h.get("best_epoch"),
             "seed": cfg.seed,
         },
@@ -328,3 +333,59 @@ def pso_curves(ds: Dataset, key: str, plan: Plan, seed: int, log: Log) -> dict:
         "neurons_range": list(plan.pso_neurons or (100, 512)),
         "runs": runs,
     }
+
+
+# ---------------------------------------------------------------- learning curve
+def training_prefix(ds: Dataset, m: int) -> Dataset:
+    """The first ``m`` training samples of ``ds`` with its whole test split (the same test samples:
+    the test part keeps its own episode ids, shifted past the prefix's)."""
+    import numpy as np
+
+    k = ds.train_end
+    if not 0 < m <= k:
+        raise NircError(f"learning curve: {m} training samples is outside (0, {k}]")
+    keep = np.r_[np.arange(m), np.arange(k, ds.n)]
+    ep = ds.episode[keep].copy()
+    ep[m:] += int(ep[:m].max()) + 1 - int(ep[m:].min())  # the test part never continues the prefix
+    return Dataset(
+        ds.q[keep], ds.qd[keep], ds.qdd[keep], ds.tau[keep], ep, ds.dt, {**ds.meta, "train_end": m}
+    )
+
+
+def learning_curve(ds: Dataset, key: str, plan: Plan, seed: int, log: Log, rnea: Rnea | None = None) -> dict:
+    """Test nMSE against the number of training samples, without any torque input: the LSM (the
+    no-torque profile), the MLP on x = (q, q̇, q̈), and the nominal RNEA (a constant: it learns
+    nothing). Every point is scored on the same test samples."""
+    sizes = sorted({max(1, int(round(f * ds.train_end))) for f in plan.curve_fractions})
+    out: dict[str, Any] = {"dataset": key, "sizes": sizes, "lsm": [], "mlp": [], "test_samples": 0}
+    base = baseline_table(ds, rnea)
+    out["rnea"] = base["nominal_rnea"]["nmse_mean"] if "nominal_rnea" in base else None
+    out["persistence"] = base["persistence"]["nmse_mean"]
+    for m in sizes:
+        d = training_prefix(ds, m)
+        out["test_samples"] = int(len(metrics.test_indices(d)))
+        for name, job in (
+            (
+                "lsm",
+                lambda d=d: score_lsm(
+                    d,
+                    replace(
+                        config_for("none", seed=seed, neurons=plan.curve_neurons),
+                        **({"epochs": plan.lsm_epochs} if plan.lsm_epochs else {}),
+                    ),
+                    progress=False,
+                ),
+            ),
+            (
+                "mlp",
+                lambda d=d: _learned(mlp_baseline, d, prev_torque=False, epochs=plan.mlp_epochs, seed=seed),
+            ),
+        ):
+            try:
+                r = job()
+                out[name].append(float(r["nmse_mean"]))
+            except NircError as e:
+                out[name].append(None)
+                out.setdefault("failures", []).append(f"{name} at {m}: {e}")
+        log(f"{key}: learning curve at {m} training samples: LSM {out['lsm'][-1]}, MLP on x {out['mlp'][-1]}")
+    return out

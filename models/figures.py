@@ -111,3 +111,27 @@ def plot_pso(pso: dict, path: Path) -> None:
     ax.grid(alpha=0.3)
     ax.legend()
     _save_png(fig, path)
+
+
+def plot_learning_curve(curves: list[dict], path: Path) -> None:
+    """Test nMSE against training samples without torque input: the LSM, the MLP on x, and the
+    nominal RNEA (flat), one panel per dataset."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(5.6 * max(1, len(curves)), 4.2))
+    axes = np.atleast_1d(fig.subplots(1, max(1, len(curves))))
+    for ax, c in zip(axes, curves, strict=False):
+        n = np.asarray(c["sizes"], dtype=float)
+        for key, label, style in (("lsm", "LSM (no torque input)", "o-"), ("mlp", "MLP on x", "s--")):
+            y = np.array([np.nan if v is None else v for v in c[key]], dtype=float)
+            ax.plot(n, y, style, label=label)
+        if c.get("rnea") is not None:
+            ax.axhline(c["rnea"], color="k", lw=1, ls=":", label="nominal RNEA")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("training samples")
+        ax.set_ylabel("test nMSE (mean over joints)")
+        ax.set_title(f"Learning curve ({DATASETS[c['dataset']][0]})")
+        ax.grid(which="both", alpha=0.3)
+        ax.legend()
+    _save_png(fig, path)

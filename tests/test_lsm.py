@@ -435,3 +435,16 @@ def test_search_space_is_data_pso_reads():
         search_space.with_bounds(search_space.PAPER_SPACE, {"neurons": (50, 200)})
     with pytest.raises(NircError, match="no search dimension 'fields'"):
         search_space.with_bounds(search_space.PAPER_SPACE, {"fields": (4, 8)})
+
+
+def test_training_prefix_keeps_the_test_samples():
+    from models.experiments import training_prefix
+    from nirc import metrics
+
+    ds = _two_episode_ds()
+    d = training_prefix(ds, 200)
+    assert d.train_end == 200 and d.n == 200 + ds.n - ds.train_end
+    np.testing.assert_array_equal(d.tau[metrics.test_indices(d)], ds.tau[metrics.test_indices(ds)])
+    assert d.episode[199] != d.episode[200]  # the test part does not continue the prefix
+    with pytest.raises(NircError, match="outside"):
+        training_prefix(ds, ds.train_end + 1)

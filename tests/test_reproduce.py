@@ -107,3 +107,13 @@ def test_without_shared_datasets_and_one_plant(tmp_path, monkeypatch):
     for name in ROWS:
         assert report.count(f"| {name} |") == 1
     assert set(res["encoding"]) == {"icub"} and res["pso"]["dataset"] == "icub"
+
+
+def test_learning_curve_section(quick_run):
+    out, report, res = quick_run
+    assert "## 4. Learning curve without torque input" in report
+    assert (out / res["curve_figure"]).read_bytes()[:8] == PNG_MAGIC
+    for c in res["curves"]:
+        assert c["sizes"] == sorted(c["sizes"]) and len(c["lsm"]) == len(c["mlp"]) == len(c["sizes"])
+        assert all(v is not None and v > 0 for v in c["lsm"] + c["mlp"]), c.get("failures")
+        assert c["rnea"] is not None and f"| {c['sizes'][-1]} |" in report

@@ -38,6 +38,7 @@ from models.experiments import (
     accuracy_rows,
     dataset_info,
     encoding_table,
+    learning_curve,
     plan_for,
     pso_curves,
     verdict,
@@ -216,6 +217,28 @@ def _pso_markdown(pso: dict) -> list[str]:
     return L
 
 
+def _curve_markdown(curves: list[dict]) -> list[str]:
+    L = [
+        "Test nMSE (mean over joints) against the number of training samples, none of the models "
+        "seeing a torque: the LSM in `nirc train --prev-torque none`'s configuration (population "
+        "code, readout on the liquid's and the input channels' counts), the MLP on the exact state "
+        "x = (q, q̇, q̈), and the nominal rigid-body model (RNEA, which learns nothing). Each point "
+        "trains on the first n samples of the training split and is scored on the same test samples.",
+        "",
+    ]
+    for c in curves:
+        title = DATASETS[c["dataset"]][0]
+        L += [f"**{title}** ({c['test_samples']} test samples; persistence {_f(c['persistence'])})", ""]
+        L += ["| training samples | LSM | MLP on x | nominal RNEA |", "|---|---|---|---|"]
+        rn = "n/a" if c.get("rnea") is None else _f(c["rnea"])
+        for n, a, b in zip(c["sizes"], c["lsm"], c["mlp"], strict=True):
+            L.append(
+                f"| {n} | {'failed' if a is None else _f(a)} | {'failed' if b is None else _f(b)} | {rn} |"
+            )
+        L.append("")
+    return L
+
+
 def report_markdown(res: dict) -> str:
     """The whole ``report.md``: the three experiments, their figures and the measured verdicts."""
     quick = res["plan"]["quick"]
@@ -256,6 +279,12 @@ def report_markdown(res: dict) -> str:
         L += ["", f"![pso]({res['pso']['figure']})"]
     else:
         L.append("Not run: no simulated dataset in this run.")
+    L += ["", "## 4. Learning curve without torque input", ""]
+    if res.get("curves"):
+        L += _curve_markdown(res["curves"])
+        L += ["", f"![learning curve]({res['curve_figure']})"]
+    else:
+        L.append("Not run: no simulated dataset in this run.")
     L += ["", "## Models, as run", "", *MODEL_NOTES]
     L += ["", "## Learning protocol (`nirc.protocol`)", "", *res["protocol"]]
     return "\n".join(L) + "\n"
@@ -290,7 +319,7 @@ def run_reproduce(
 
 
 def _run(out: Path, plants: tuple[str, ...], plan: Plan, seed: int) -> dict:
-    from models.figures import plot_accuracy, plot_encoding, plot_pso, plot_summary
+    from models.figures import plot_accuracy, plot_encoding, plot_learning_curve, plot_pso, plot_summary
     from nirc.commands.evaluate import nominal_rnea_for
 
     real_present = sum((shared_datasets_dir() / f).is_file() for f in REAL_FILES.values())
@@ -301,6 +330,7 @@ def _run(out: Path, plants: tuple[str, ...], plan: Plan, seed: int) -> dict:
         + n_sets * (len(ROWS) - 2)
         + len(plants) * 4
         + (len(plan.pso_particles) if plants else 0)
+        + len(plants)
     )
     log = Progress(total)
     mode = "quick" if plan.quick else "full"
@@ -330,6 +360,20 @@ def _run(out: Path, plants: tuple[str, ...], plan: Plan, seed: int) -> dict:
         pso["figure"] = "pso.png"
         plot_pso(pso, out / "pso.png")
 
+    curves = []
+    for key in SIM_PLANTS:
+        if "ds" not in datasets[key]:
+            continue
+        ds = datasets[key]["ds"]
+        if plan.curve_samples != ds.n:
+            from runtime.collect import collect_dataset
+
+            log.step(f"{key}: simulating {plan.curve_samples} samples for the learning curve")
+            ds = collect_dataset(key, samples=plan.curve_samples, seed=seed, progress=False)
+        curves.append(learning_curve(ds, key, plan, seed, log.line, rnea=nominal_rnea_for(ds)))
+    if curves:
+        plot_learning_curve(curves, out / "learning_curve.png")
+
     res = {
         "format": "nirc-reproduce",
         "version": 1,
@@ -341,6 +385,8 @@ def _run(out: Path, plants: tuple[str, ...], plan: Plan, seed: int) -> dict:
         "encoding": enc,
         "encoding_figure": "encoding.png" if enc else None,
         "pso": pso,
+        "curves": curves,
+        "curve_figure": "learning_curve.png" if curves else None,
         "protocol": protocol.describe(),
         "seconds": log.elapsed(),
     }
