@@ -83,7 +83,7 @@ def test_verdicts_follow_the_measured_numbers(quick_run):
 def test_encoding_and_pso_results(quick_run):
     _, _, res = quick_run
     for plant in ("icub", "baxter"):
-        for enc in ("delta", "direct", "rate"):
+        for enc in ("delta", "direct", "rate", "population", "hybrid"):
             for sfx in ("prev torque", "no prev torque"):
                 assert res["encoding"][plant][enc][sfx]["nmse_mean"] > 0
     runs = res["pso"]["runs"]

@@ -1,11 +1,15 @@
-"""Rebuild the shipped default models ``models/pretrained/{icub,baxter}.pt`` deterministically.
+"""Rebuild the shipped models ``models/pretrained/`` deterministically.
 
-For each plant this does what these commands do, through the Python APIs::
+Two per plant (:data:`RECIPES`): ``P.pt``, the default of ``nirc run`` (no torque input: it learns
+the dynamics), and ``P-paper.pt``, the paper's configuration (previous applied torque). For each
+this does what these commands do, through the Python APIs::
 
-    nirc data  --plant P --seed 0 -o P.npz          # default profile and size
-    nirc train P.npz --seed 0 -o models/pretrained/P.pt
+    nirc data  --plant P --seed 0 --samples 80000 -o P.npz
+    nirc train P.npz --prev-torque none --seed 0 -o models/pretrained/P.pt
+    nirc data  --plant P --seed 0 -o P-paper.npz     # the paper's size (iCub 7,958)
+    nirc train P-paper.npz --prev-torque applied --seed 0 -o models/pretrained/P-paper.pt
 
-(the training recipe is whatever ``models.lsm.TrainConfig`` defaults to when the tool runs), then
+(the training recipe is the profile `nirc train` applies for the torque input, ``nirc.profiles``), then
 scores the model on the dataset's test split with the numpy backend (``nirc eval``) and writes a
 JSON sidecar ``P.json`` plus ``README.md`` recording how each file was made: seeds, sizes, the
 equivalent commands, validation and test nMSE beside the trivial baselines, versions and the
@@ -37,17 +41,23 @@ from nirc.plants import PLANT_NAMES as PLANTS  # noqa: E402  (after the checkout
 DATA_SEED = 0
 TRAIN_SEED = 0
 PROFILE = "default"
-MAX_BYTES = 2 * 2**20  # shipped files stay small (package data)
+MAX_BYTES = 6 * 2**20  # shipped files stay small (package data)
+
+# name suffix -> (samples of the dataset, None: the plant's paper size; extra `nirc train` flags)
+RECIPES: dict[str, tuple[int | None, list[str]]] = {
+    "": (80_000, ["--prev-torque", "none"]),
+    "-paper": (None, ["--prev-torque", "applied"]),
+}
 
 
-def train_args(seed: int) -> Namespace:
-    """The argument namespace `nirc train DATA --seed S` produces (so the recipe is the CLI's)."""
+def train_args(seed: int, extra: list[str] | None = None) -> Namespace:
+    """The argument namespace `nirc train DATA --seed S [extra]` produces (the recipe is the CLI's)."""
     from nirc.cli import build_parser
 
-    return build_parser().parse_args(["train", "DATA", "-o", "MODEL.pt", "--seed", str(seed)])
+    return build_parser().parse_args(["train", "DATA", "-o", "MODEL.pt", "--seed", str(seed), *(extra or [])])
 
 
-def build(plant: str, out_dir: Path, progress: bool = True) -> tuple[dict, float]:
+def build(plant: str, out_dir: Path, progress: bool = True, recipe: str = "") -> tuple[dict, float]:
     """Collect, train, save ``<plant>.pt``; return its provenance record and the build time (s).
 
     The record holds no wall-clock figure, so a rebuild with the same code rewrites it unchanged."""
@@ -62,15 +72,16 @@ def build(plant: str, out_dir: Path, progress: bool = True) -> tuple[dict, float
     from nirc.modelfile import save_model
     from runtime.collect import collect_dataset
 
+    samples, extra = RECIPES[recipe]
     t0 = time.perf_counter()
-    ds = collect_dataset(plant, seed=DATA_SEED, profile=PROFILE, progress=progress)
-    cfg = config_from_args(train_args(TRAIN_SEED))
+    ds = collect_dataset(plant, samples=samples, seed=DATA_SEED, profile=PROFILE, progress=progress)
+    cfg = config_from_args(train_args(TRAIN_SEED, extra))
     model = train_lsm(ds, cfg, progress=progress)
     model["calibration"] = {"raster": calibration_raster(model, ds)}
     # wall-clock figures would make the file differ from run to run
     for k in ("feature_seconds", "train_seconds"):
         model["history"].pop(k, None)
-    path = out_dir / f"{plant}.pt"
+    path = out_dir / f"{plant}{recipe}.pt"
     save_model(path, model)
     size = path.stat().st_size
     if size > MAX_BYTES:
@@ -84,8 +95,10 @@ def build(plant: str, out_dir: Path, progress: bool = True) -> tuple[dict, float
         "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
         "plant": plant,
         "commands": [
-            f"nirc data --plant {plant} --seed {DATA_SEED} --profile {PROFILE} -o {plant}.npz",
-            f"nirc train {plant}.npz --seed {TRAIN_SEED} -o {plant}.pt",
+            f"nirc data --plant {plant} --seed {DATA_SEED} --profile {PROFILE}"
+            + (f" --samples {samples}" if samples else f" --samples {ds.n}")
+            + f" -o {plant}{recipe}.npz",
+            f"nirc train {plant}{recipe}.npz --seed {TRAIN_SEED} {' '.join(extra)} -o {plant}{recipe}.pt",
         ],
         "data": {
             "profile": PROFILE,
@@ -99,6 +112,8 @@ def build(plant: str, out_dir: Path, progress: bool = True) -> tuple[dict, float
             "encoding": c["encoding"],
             "steps_per_sample": c["steps"],
             "neurons": c["liquid"]["neurons"],
+            "readout": c["readout"].get("kind", "mlp"),
+            "features": c["readout"].get("features", "liquid"),
             "hidden": c["readout"]["hidden"],
             "prev_torque": c["readout"]["prev_torque"],
             "residual": c["readout"]["residual"],
@@ -129,27 +144,29 @@ def write_readme(out_dir: Path, records: dict[str, dict]) -> None:
         "# Shipped default models",
         "",
         "`nirc run --plant P` without a model runs `P.pt` from this folder (compiled for `--target` on",
-        "the fly). Rebuild them with `python tools/make_pretrained.py` (deterministic: fixed seeds);",
-        "each `P.json` sidecar records how its file was made.",
+        "the fly): no torque input, it learns the dynamics. `P-paper.pt` is the paper's configuration",
+        "(previous applied torque). Rebuild them with `python tools/make_pretrained.py` (deterministic:",
+        "fixed seeds); each `.json` sidecar records how its file was made.",
         "",
-        "| plant | neurons | T | readout | data (seed, samples, train) | val nMSE | test nMSE | "
+        "| file | encoding, neurons | T | readout | data (seed, samples, train) | val nMSE | test nMSE | "
         "persistence | extrapolation | nominal RNEA | size |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for plant, r in records.items():
+    for r in records.values():
         b = r["test_baselines_nmse_mean"]
         t = r["train"]
         lines.append(
-            f"| {plant} | {t['neurons']} | {t['steps_per_sample']} | MLP {t['hidden']}, prev torque "
-            f"{'on' if t['prev_torque'] else 'off'}{', residual' if t['residual'] else ''} | "
+            f"| {r['file']} | {t['encoding']}, {t['neurons']} | {t['steps_per_sample']} | "
+            f"{t.get('readout', 'mlp')} {t['hidden']} on {t.get('features', 'liquid')} counts, prev torque "
+            f"{t['prev_torque']}{', residual' if t['residual'] else ''} | "
             f"{r['data']['seed']}, {r['data']['samples']}, {r['data']['train_end']} | "
             f"{r['validation_nmse_mean']:.5f} | {r['test_nmse_mean']:.5f} | "
             f"{b.get('persistence', float('nan')):.5f} | {b.get('extrapolation', float('nan')):.5f} | "
             f"{b.get('nominal_rnea', float('nan')):.4f} | {r['bytes'] / 1024:.0f} KiB |"
         )
     lines += ["", "How each was made (equivalent commands):", ""]
-    for plant, r in records.items():
-        lines += [f"* {plant}: `" + " && ".join(r["commands"]) + "`"]
+    for r in records.values():
+        lines += [f"* {r['file']}: `" + " && ".join(r["commands"]) + "`"]
     lines += [
         "",
         "Test nMSE is `nirc eval` on the numpy target over the dataset's test split (the part of the",
@@ -166,26 +183,31 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--plant", choices=PLANTS, default=None, help="only this plant (default: both)")
     p.add_argument("--out", default=str(REPO / "models" / "pretrained"))
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument(
+        "--recipe", choices=("default", "paper"), default=None, help="only this model kind (default: both)"
+    )
     a = p.parse_args(argv)
     out_dir = Path(a.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     records = {}
-    for plant in (a.plant,) if a.plant else PLANTS:
-        r, secs = build(plant, out_dir, progress=not a.quiet)
-        (out_dir / f"{plant}.json").write_text(json.dumps(r, indent=2) + "\n")
+    recipes = list(RECIPES) if a.recipe is None else ["" if a.recipe == "default" else "-paper"]
+    for plant, recipe in ((p_, r_) for p_ in ((a.plant,) if a.plant else PLANTS) for r_ in recipes):
+        r, secs = build(plant, out_dir, progress=not a.quiet, recipe=recipe)
+        (out_dir / f"{plant}{recipe}.json").write_text(json.dumps(r, indent=2) + "\n")
         print(
             f"wrote {out_dir / r['file']}: {r['train']['neurons']} neurons, {r['bytes'] / 1024:.0f} KiB, "
             f"val nMSE {r['validation_nmse_mean']:.5f}, test nMSE {r['test_nmse_mean']:.5f} "
             f"(persistence {r['test_baselines_nmse_mean'].get('persistence', float('nan')):.5f}) "
             f"[{secs} s]"
         )
-        records[plant] = r
+        records[plant + recipe] = r
     # the README describes every shipped file, also those not rebuilt this time
-    for plant in PLANTS:
-        side = out_dir / f"{plant}.json"
-        if plant not in records and side.is_file():
-            records[plant] = json.loads(side.read_text())
-    write_readme(out_dir, {k: records[k] for k in PLANTS if k in records})
+    names = [p_ + r_ for p_ in PLANTS for r_ in RECIPES]
+    for name in names:
+        side = out_dir / f"{name}.json"
+        if name not in records and side.is_file():
+            records[name] = json.loads(side.read_text())
+    write_readme(out_dir, {k: records[k] for k in names if k in records})
     return 0
 
 
