@@ -18,6 +18,10 @@ Layout (a dict)::
                  data, for the compiler's calibration run (written by ``nirc train``)
 
 The core reads it without importing ``models`` (the frontend of the compiler).
+
+Large sparse state arrays (the recurrent weights of a big liquid: ~12 % of entries nonzero) are
+stored as ``{"sparse_shape": [..], "index": int32 [ndim, nnz], "value": [nnz]}`` (version 2) and
+come back dense from :func:`load_model`, so a 1024-neuron liquid ships in a few MB.
 """
 
 from __future__ import annotations
@@ -33,7 +37,9 @@ from nirc.atomic import atomic_write_bytes
 from nirc.errors import NircError
 
 MODEL_FORMAT = "nirc-model"
-MODEL_VERSION = 1
+MODEL_VERSION = 2
+SPARSE_MIN_SIZE = 65_536  # arrays this large ...
+SPARSE_MAX_DENSITY = 0.25  # ... and at most this dense are stored sparse
 REQUIRED_STATE = ("liquid.w_in", "liquid.w_rec")
 REQUIRED_NORM = ("x_mean", "x_std", "tau_mean", "tau_std", "feat_mean", "feat_std")
 
@@ -43,8 +49,9 @@ def save_model(path: str | os.PathLike, model: dict[str, Any]) -> Path:
 
     model = {"format": MODEL_FORMAT, "version": MODEL_VERSION, **model}
     validate_model(model, str(path))
+    stored = {**model, "state": {k: _pack(v) for k, v in model["state"].items()}}
     buf = io.BytesIO()
-    torch.save(_to_plain(model, torch), buf)
+    torch.save(_to_plain(stored, torch), buf)
     return atomic_write_bytes(path, buf.getvalue())
 
 
@@ -62,8 +69,38 @@ def load_model(path: str | os.PathLike) -> dict[str, Any]:
             f"{path}: not a readable nirc model file ({type(e).__name__}: {str(e)[:200]})"
         ) from None
     model = _to_numpy(raw)
+    if isinstance(model, dict) and isinstance(model.get("state"), dict):
+        model["state"] = {k: _unpack(v, path, k) for k, v in model["state"].items()}
     validate_model(model, path)
     return model
+
+
+def _pack(a: Any) -> Any:
+    """A large, mostly-zero float array as its nonzero entries (see the module docstring)."""
+    a = np.asarray(a)
+    if a.dtype.kind != "f" or a.size < SPARSE_MIN_SIZE:
+        return a
+    nz = np.nonzero(a)
+    if len(nz[0]) > SPARSE_MAX_DENSITY * a.size:
+        return a
+    return {"sparse_shape": list(a.shape), "index": np.stack(nz).astype(np.int32), "value": a[nz]}
+
+
+def _unpack(v: Any, path: str, name: str) -> Any:
+    if not isinstance(v, dict):
+        return v
+    try:
+        shape = tuple(int(n) for n in v["sparse_shape"])
+        idx, val = np.asarray(v["index"], dtype=np.int64), np.asarray(v["value"])
+        if idx.shape != (len(shape), val.shape[0]) or np.any(idx < 0) or np.any(idx.T >= np.array(shape)):
+            raise ValueError("index out of range")
+        if int(np.prod(shape)) > 2**34:
+            raise ValueError(f"shape {shape} too large")
+        out = np.zeros(shape, dtype=val.dtype)
+        out[tuple(idx)] = val
+        return out
+    except (KeyError, TypeError, ValueError) as e:
+        raise NircError(f"{path}: state {name} is a malformed sparse array ({e})") from None
 
 
 def _to_plain(obj: Any, torch) -> Any:

@@ -448,3 +448,21 @@ def test_training_prefix_keeps_the_test_samples():
     assert d.episode[199] != d.episode[200]  # the test part does not continue the prefix
     with pytest.raises(NircError, match="outside"):
         training_prefix(ds, ds.train_end + 1)
+
+
+def test_big_sparse_liquid_is_stored_sparse_and_loads_dense(tmp_path):
+    from nirc.modelfile import load_model, save_model
+
+    ds = synthetic_ds(n=300)
+    model = train_lsm(ds, small_cfg(epochs=1, liquid=LiquidConfig(neurons=300, seed=2)), progress=False)
+    w = model["state"]["liquid.w_rec"]
+    assert 0 < np.count_nonzero(w) < 0.25 * w.size
+    save_model(tmp_path / "m.pt", model)
+    raw = torch.load(tmp_path / "m.pt", weights_only=True)
+    assert set(raw["state"]["liquid.w_rec"]) == {"sparse_shape", "index", "value"}
+    back = load_model(tmp_path / "m.pt")
+    np.testing.assert_array_equal(back["state"]["liquid.w_rec"], w)
+    raw["state"]["liquid.w_rec"]["index"][0, 0] = 10_000
+    torch.save(raw, tmp_path / "bad.pt")
+    with pytest.raises(NircError, match="malformed sparse array"):
+        load_model(tmp_path / "bad.pt")
