@@ -75,6 +75,7 @@ class TrainConfig:
     base: str = "none"  # BASES: "rnea" learns τ − RNEA(x); the host adds RNEA back
     # the learning protocol's settings (nirc.protocol.Settings), shared with every learned baseline
     epochs: int = protocol.DEFAULT.epochs
+    batch: int = protocol.DEFAULT.batch
     lr: float | None = None  # one readout learning rate; None: the protocol's (by target)
     weight_decay: float = protocol.DEFAULT.weight_decay
     patience: int = protocol.DEFAULT.patience  # early stopping: epochs without a better validation loss
@@ -105,6 +106,7 @@ class TrainConfig:
             protocol.DEFAULT,
             val_fraction=float(self.val_fraction),
             epochs=self.epochs,
+            batch=int(self.batch),
             weight_decay=float(self.weight_decay),
             patience=self.patience,
             zero_init_output=bool(self.zero_init_output),
@@ -295,14 +297,14 @@ def _batched_features(
         ex.reset()
         # time chunks keep the per-call tensors small; state carries from chunk to chunk
         chunk = max(1, min(L, int(2e8 // max(1, len(group) * T * (n + encoder.channels) * 8))))
-        cb = np.zeros((len(group), L, n))
-        ib = np.zeros((len(group), L, encoder.channels))
+        cb = np.zeros((len(group), L, n), np.float32)
+        ib = np.zeros((len(group), L, encoder.channels), np.float32)
         for c0 in range(0, L, chunk):
             raster = enc.encode(xb[:, c0 : c0 + chunk])  # [B, chunk·T, C]
             m = raster.shape[1] // T
             ib[:, c0 : c0 + m] = raster.reshape(len(group), m, T, -1).sum(2)
             spikes = ex.run_batch(raster, to_numpy=False)["spikes/liquid"]
-            cb[:, c0 : c0 + m] = spikes.reshape(len(group), m, T, n).sum(2).double().cpu().numpy()
+            cb[:, c0 : c0 + m] = spikes.reshape(len(group), m, T, n).sum(2).float().cpu().numpy()
         for j, (w, a, e) in enumerate(group):
             counts[a:e] = cb[j, a - w : e - w]
             inp[a:e] = ib[j, a - w : e - w]
@@ -385,7 +387,9 @@ def train_lsm(
     liq = build_liquid(cfg.liquid, encoder.channels, encoder.signs)
     # features of the training split only: the readout never sees the test samples
     rows = ds.train_end
-    counts, inp = np.zeros((ds.n, liq.w_rec.shape[0])), np.zeros((ds.n, encoder.channels))
+    # float32 holds the counts exactly (≤ T) in half the memory of 200k samples x 1,000+ features
+    counts = np.zeros((ds.n, liq.w_rec.shape[0]), np.float32)
+    inp = np.zeros((ds.n, encoder.channels), np.float32)
     counts[:rows], inp[:rows] = extract_features(
         liq, cfg, encoder, x_norm[:rows], ds.episode[:rows], float(ds.dt), progress
     )

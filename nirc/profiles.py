@@ -9,9 +9,15 @@ Plain data, so the parser imports it without importing ``models``.
   torque acts as integral action);
 * ``none`` (and every grey box, ``--base rnea``) — the network never sees a torque, so it must
   carry the absolute state: delta spikes cannot (they code changes; gravity and inertia depend on
-  q), so it is a population code, a 1024-neuron liquid whose input synapses are scaled to the
-  code's many spikes (w_in, P_input: the delta liquid's values saturate it), and an MLP readout on
-  the liquid's and the input channels' counts (DESIGN §2: 0.086 on 80k simulated iCub samples).
+  q), so it is a population code (10 fields per value over the training 0.5–99.5 % range, T = 8),
+  a 1024-neuron liquid whose input synapses are scaled to the code's many spikes (w_in 0.02: with
+  the delta liquid's 1.0 every neuron fires every step and the counts carry nothing), and an MLP
+  readout on the liquid's and the input channels' counts. Measured by the research of issue 10
+  (`nirc data --seed 7`, NOTES-issue10): at 80k samples input counts alone 0.119 on iCub, liquid +
+  input counts 0.107 (RNEA 0.131); at 200k input counts 0.060, so `nirc data` defaults to 200k.
+  The grey box (τ − RNEA) reaches 0.024–0.025 (iCub) / 0.038–0.040 (Baxter). Hidden 256,256 (512,512
+  was no better at 80k and would make the shipped file ~10 MB); batches of 1024 and a short
+  early-stopping budget keep the 150k-row readout fit to minutes.
 """
 
 from __future__ import annotations
@@ -35,15 +41,20 @@ TRAIN_PROFILES: dict[str, dict] = {
     },
     "none": {
         "encoding": "population",
-        "neurons": 1024,
-        "w_in": 0.05,
-        "p_input": 0.05,
-        "fields": 8,
+        "fields": 10,
         "width": 1.0,
         "gain": 1.0,
+        "range_quantile": 0.005,
+        "steps": 8,
+        "neurons": 1024,
+        "w_in": 0.02,
+        "p_input": 0.25,
         "features": "both",
         "readout": "mlp",
-        "hidden": [256, 128],
+        "hidden": [256, 256],
+        "batch": 1024,
+        "epochs": 60,
+        "patience": 10,
     },
 }
 

@@ -144,8 +144,8 @@ def normalized_state(ds: Dataset, norm: dict[str, np.ndarray]) -> np.ndarray:
 
 def feature_stats(f_train: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(mean, std) of the training rows' features; a constant feature keeps scale 1."""
-    sd = f_train.std(0)
-    return f_train.mean(0), np.where(sd > 1e-9, sd, 1.0)
+    sd = f_train.std(0, dtype=np.float64)  # float64 statistics whatever the features' dtype
+    return f_train.mean(0, dtype=np.float64), np.where(sd > 1e-9, sd, 1.0)
 
 
 @dataclass

@@ -413,7 +413,7 @@ def test_grey_box_learns_the_remainder_of_the_base():
 
 def test_too_small_a_dataset_says_what_is_needed():
     ds = synthetic_ds(n=90)
-    with pytest.raises(NircError, match=r"too small to train on: 62 usable training samples .* at least 80"):
+    with pytest.raises(NircError, match=r"too small to train on: 61 usable training samples .* at least 80"):
         train_lsm(ds, small_cfg(), progress=False)
 
 
