@@ -4,7 +4,7 @@ Two per plant (:data:`RECIPES`): ``P.pt``, the default of ``nirc run`` (no torqu
 the dynamics), and ``P-paper.pt``, the paper's configuration (previous applied torque). For each
 this does what these commands do, through the Python APIs::
 
-    nirc data  --plant P --seed 0 --samples 80000 -o P.npz
+    nirc data  --plant P --seed 0 -o P.npz            # the default size, 200,000 samples
     nirc train P.npz --prev-torque none --seed 0 -o models/pretrained/P.pt
     nirc data  --plant P --seed 0 -o P-paper.npz     # the paper's size (iCub 7,958)
     nirc train P-paper.npz --prev-torque applied --seed 0 -o models/pretrained/P-paper.pt
@@ -43,9 +43,10 @@ TRAIN_SEED = 0
 PROFILE = "default"
 MAX_BYTES = 6 * 2**20  # shipped files stay small (package data)
 
-# name suffix -> (samples of the dataset, None: the plant's paper size; extra `nirc train` flags)
-RECIPES: dict[str, tuple[int | None, list[str]]] = {
-    "": (80_000, ["--prev-torque", "none"]),
+# name suffix -> (samples of the dataset: "default" is `nirc data`'s default size, None the plant's
+# paper size; extra `nirc train` flags)
+RECIPES: dict[str, tuple[int | str | None, list[str]]] = {
+    "": ("default", ["--prev-torque", "none"]),
     "-paper": (None, ["--prev-torque", "applied"]),
 }
 
@@ -73,6 +74,10 @@ def build(plant: str, out_dir: Path, progress: bool = True, recipe: str = "") ->
     from runtime.collect import collect_dataset
 
     samples, extra = RECIPES[recipe]
+    if samples == "default":
+        from nirc.cli import build_parser
+
+        samples = build_parser().parse_args(["data", "--plant", plant, "-o", "D.npz"]).samples
     t0 = time.perf_counter()
     ds = collect_dataset(plant, samples=samples, seed=DATA_SEED, profile=PROFILE, progress=progress)
     cfg = config_from_args(train_args(TRAIN_SEED, extra))
