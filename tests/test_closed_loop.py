@@ -308,7 +308,7 @@ def test_default_model_is_the_shipped_one():
 
     m = load_model(p)
     assert m["config"]["joints"][0] == "l_shoulder_pitch"
-    assert p.stat().st_size < 2 * 2**20
+    assert p.stat().st_size < 8 * 2**20  # tools/make_pretrained.py MAX_BYTES
 
 
 def test_compare_runs_every_available_target(tiny_model, tmp_path, capsys):

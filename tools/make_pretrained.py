@@ -41,7 +41,7 @@ from nirc.plants import PLANT_NAMES as PLANTS  # noqa: E402  (after the checkout
 DATA_SEED = 0
 TRAIN_SEED = 0
 PROFILE = "default"
-MAX_BYTES = 6 * 2**20  # shipped files stay small (package data)
+MAX_BYTES = 8 * 2**20  # shipped files stay small (package data): a 1024-neuron model is ~6 MB
 
 # name suffix -> (samples of the dataset: "default" is `nirc data`'s default size, None the plant's
 # paper size; extra `nirc train` flags)
