@@ -313,6 +313,18 @@ def _batched_features(
     return counts, inp
 
 
+def uses_batched_path(samples: int, neurons: int) -> bool:
+    """Whether :func:`extract_features` runs streams on the torch backend (else the exact reference)."""
+    return samples * neurons >= BATCHED_MIN_WORK and neurons <= BATCHED_MAX_NEURONS
+
+
+def samples_at_once(samples: int, neurons: int, longest_episode: int) -> int:
+    """How many consecutive samples one stream simulates in one go (the memory check's unit)."""
+    if uses_batched_path(samples, neurons):
+        return min(longest_episode, STREAM_SAMPLES + BURN_IN_SAMPLES)
+    return longest_episode
+
+
 def extract_features(
     liq: Liquid,
     cfg: TrainConfig,
@@ -325,7 +337,7 @@ def extract_features(
     """(liquid counts [N, n], input counts [N, channels]) of the samples ``x_norm`` (normalized);
     the batched torch path for large problems, the exact float reference otherwise."""
     n = liq.w_rec.shape[0]
-    if len(x_norm) * n >= BATCHED_MIN_WORK and n <= BATCHED_MAX_NEURONS:
+    if uses_batched_path(len(x_norm), n):
         return _batched_features(liq, cfg, encoder, x_norm, episode, dt, progress)
     net = liquid_network(liq, cfg.liquid, encoder.channels)
     return _exact_features(net, encoder, x_norm, episode, cfg.steps)

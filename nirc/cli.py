@@ -7,6 +7,7 @@ nirc/plants.py)."""
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from nirc.encoding import ENCODINGS
@@ -267,8 +268,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--convention",
         choices=("nir", "snntorch"),
-        default="nir",
-        help="equations of the exporting framework (.nir input only)",
+        default=None,
+        help="equations of the exporting framework (.nir input only; default: the one the file "
+        "records, else nir)",
     )
     s.set_defaults(func=cmd_compile)
 
@@ -291,8 +293,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--dtype",
         choices=("float64", "float32"),
-        default="float64",
-        help="torch target precision for the trace (default float64, the reference)",
+        default=None,
+        help="torch target precision for the trace (default float64, the reference); "
+        "an error on other targets",
     )
     s.set_defaults(func=cmd_sim)
 
@@ -349,6 +352,14 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("nirc: interrupted", file=sys.stderr)
         return 130
+    except MemoryError:
+        # the limits of nirc/limits.py are estimates; a shortfall still ends in one line, nothing
+        # written (every write is atomic and happens last)
+        print(f"nirc: {a.command}: out of memory; use smaller sizes", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # `nirc inspect ... | head`: the reader left; no traceback
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
 
 
 if __name__ == "__main__":

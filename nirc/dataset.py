@@ -24,7 +24,6 @@ with one line naming the file and the problem.
 
 from __future__ import annotations
 
-import io
 import json
 import math
 import os
@@ -141,6 +140,40 @@ class Dataset:
         """Check shapes, finiteness and meta; raise NircError naming ``name`` on the first problem."""
         _validate(self, name)
         return self
+
+
+MAX_MAGNITUDE = 1e100
+"""Largest |value| a learner accepts: beyond it squares and variances overflow float64."""
+MIN_TORQUE_STD = 1e-9
+"""Per-joint torque standard deviation (N·m) below which a joint's torque is constant: nothing to
+learn, and every normalised error divides by zero."""
+
+
+def check_learnable(ds: Dataset, name: str = "dataset") -> None:
+    """Refuse data a model cannot be trained or scored on: values so large that their variance
+    overflows, or a joint whose torque is constant on the training or the test split."""
+    for k in SIGNALS:
+        a = getattr(ds, k)
+        big = np.abs(a) > MAX_MAGNITUDE
+        if np.any(big):
+            i, j = np.argwhere(big)[0]
+            raise _fail(
+                name,
+                f"array '{k}' holds {a[i, j]:.3g} at row {i}, joint {j}: beyond ±{MAX_MAGNITUDE:g} "
+                "(its variance overflows); fix the units or the recording",
+            )
+    splits = (("training", ds.tau[: ds.train_end]), ("test", ds.tau[ds.train_end :]))
+    for split, tau in splits:
+        std = tau.std(axis=0)
+        flat = np.flatnonzero(~(std > MIN_TORQUE_STD))
+        if len(flat):
+            j = int(flat[0])
+            raise _fail(
+                name,
+                f"torque of joint {j} ({ds.joints[j]}) is constant on the {split} split (std "
+                f"{std[j]:.3g} N·m ≤ {MIN_TORQUE_STD:g}, {len(flat)} joint(s)): there is nothing to "
+                "learn and its normalised error is undefined",
+            )
 
 
 def split_test_indices(episode: np.ndarray, train_end: int) -> np.ndarray:
@@ -261,39 +294,29 @@ def load_dataset(path: str | os.PathLike) -> Dataset:
     if path.is_dir():
         raise _fail(name, "is a folder, not a dataset file")
     try:
-        raw = path.read_bytes()
+        with open(path, "rb") as f:
+            head = f.read(4)
     except OSError as e:
         raise _fail(name, f"cannot read: {e.strerror or e}") from None
-    return _load_npz_bytes(raw, name)
+    if not head.startswith(b"PK"):
+        what = "a single .npy array, not an archive" if head.startswith(b"\x93NUM") else "not a zip archive"
+        raise _fail(name, f"not a dataset .npz ({what})")
+    return _parse_arrays(_read_members(path, name), name)
 
 
-def _load_npz_bytes(raw: bytes, name: str) -> Dataset:
-    """Parse the bytes of a dataset ``.npz``; any failure becomes a NircError naming ``name``."""
-    if not raw.startswith(b"PK"):
-        raise _fail(name, "not a dataset .npz (not a zip archive)")
-    arrays: dict[str, np.ndarray] = {}
-    try:
-        with np.load(io.BytesIO(raw), allow_pickle=False) as z:
-            if not hasattr(z, "files"):
-                raise _fail(name, "not a dataset .npz (a single array, not an archive)")
-            missing = [k for k in ARRAYS if k not in z.files]
-            if missing:
-                raise _fail(
-                    name, f"missing array(s) {', '.join(missing)}; a dataset needs {', '.join(ARRAYS)}"
-                )
-            for k in ARRAYS:
-                arrays[k] = z[k]
-    except NircError:
-        raise
-    except ValueError as e:
-        if "pickle" in str(e).lower():
-            raise _fail(name, "holds object arrays (pickled data); datasets are plain arrays") from None
-        raise _fail(name, f"corrupt dataset archive ({_short(e)})") from None
-    except (zipfile.BadZipFile, OSError, EOFError, KeyError, RuntimeError, MemoryError, TypeError) as e:
-        raise _fail(name, f"corrupt dataset archive ({_short(e)})") from None
-    except Exception as e:  # noqa: BLE001 (numpy/zipfile can raise many types on garbage; never leak them)
-        raise _fail(name, f"corrupt dataset archive ({type(e).__name__}: {_short(e)})") from None
+def _read_members(path: Path, name: str) -> dict[str, np.ndarray]:
+    """The arrays of :data:`ARRAYS`, read streamed with bounded memory (nirc/safezip.py)."""
+    from nirc.safezip import SafeZip
 
+    with SafeZip(path, "dataset .npz", unreadable="corrupt dataset archive ({error})") as z:
+        present = set(z.names())
+        missing = [k for k in ARRAYS if f"{k}.npy" not in present]
+        if missing:
+            raise _fail(name, f"missing array(s) {', '.join(missing)}; a dataset needs {', '.join(ARRAYS)}")
+        return {k: z.read_npy(f"{k}.npy") for k in ARRAYS}
+
+
+def _parse_arrays(arrays: dict[str, np.ndarray], name: str) -> Dataset:
     for k in SIGNALS:
         a = arrays[k]
         if a.dtype.kind not in "fiu":

@@ -49,8 +49,19 @@ def torch_namespace() -> SimpleNamespace:
 
 FEATURES = ("liquid", "input", "both")
 PREV_TORQUE_MODES = ("none", "applied", "feedforward")
-BASES = ("none", "rnea")
+"""What a model takes as its previous-torque input: nothing, the torque applied at the previous control
+step, or its own previous feedforward output (the loop's modes, ``runtime/loop.py``). A host section
+records one of these, or (files written before the modes) a bool: True is ``applied``."""
+READOUT_BASES = ("none", "rnea")
+"""What the host adds to the readout's output (a host section's ``base``): nothing, or nominal RNEA."""
+BASES = READOUT_BASES
 READOUTS = ("linear", "mlp")
+
+
+def takes_prev_torque(value: Any) -> bool:
+    """Whether a recorded ``prev_torque`` (a mode of :data:`PREV_TORQUE_MODES` or a bool) feeds the
+    previous torque into the readout."""
+    return value != "none" if isinstance(value, str) else bool(value)
 
 
 def prev_torque_mode(value: Any) -> str:
