@@ -446,8 +446,15 @@ def validate_artifact(art: Artifact) -> None:
     if h:
         window = int(m["populations"][h["window_population"]]["size"])
         # the encoder's parameters: scalars in the manifest, per-value arrays under host/encoder/
-        enc = dict(h.get("encoder_params") or {}) if isinstance(h.get("encoder_params"), dict) else {}
-        for k in h.get("encoder_arrays") or []:
+        enc_p, enc_a = h.get("encoder_params", {}), h.get("encoder_arrays", [])
+        if not isinstance(enc_p, dict):
+            problems.append(f"host: encoder_params = {str(enc_p)[:40]!r} must be an object")
+            enc_p = {}
+        if not isinstance(enc_a, list) or not all(isinstance(k, str) for k in enc_a):
+            problems.append(f"host: encoder_arrays = {str(enc_a)[:40]!r} must be a list of array names")
+            enc_a = []
+        enc = dict(enc_p)
+        for k in enc_a:
             a = _numeric_or_none(art.arrays.get(f"host/encoder/{k}"))
             if a is None:
                 problems.append(f"host encoder: array host/encoder/{k} is missing or not numeric")
