@@ -229,7 +229,7 @@ def _curve_markdown(curves: list[dict]) -> list[str]:
     for c in curves:
         title = DATASETS[c["dataset"]][0]
         L += [f"**{title}** ({c['test_samples']} test samples; persistence {_f(c['persistence'])})", ""]
-        L += ["| training samples | LSM | MLP on x | nominal RNEA |", "|---|---|---|---|"]
+        L += ["| training samples | LSM | MLP on x | RNEA (nominal) |", "|---|---|---|---|"]
         rn = "n/a" if c.get("rnea") is None else _f(c["rnea"])
         for n, a, b in zip(c["sizes"], c["lsm"], c["mlp"], strict=True):
             L.append(
