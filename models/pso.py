@@ -1,7 +1,9 @@
-"""Particle-swarm search of the liquid structure (pyswarms), over the paper's Table I ranges.
+"""Particle-swarm search of the liquid structure (pyswarms), over the search space of
+``models/search_space.py`` (the paper's Table I ranges for the paper's encoders).
 
-Each particle is (n, P_input, C_ee, C_ei, C_ie, C_ii); its cost is the validation nMSE on the
-tail of the training split of an LSM trained with that liquid. The particles of one iteration are
+Each particle is one point of that space, e.g. (n, P_input, C_ee, C_ei, C_ie, C_ii); its cost
+is the validation nMSE on the tail of the training split of an LSM trained with it. The
+particles of one iteration are
 independent tasks (:class:`nirc.cluster.TaskRunner`: this process, local worker processes, Ray's
 local instance or a Ray cluster); the dataset and the base configuration travel once per search.
 
@@ -30,24 +32,21 @@ from pathlib import Path
 
 import numpy as np
 
-from models.liquid import PSO_BOUNDS
+from models import search_space
 from models.lsm import TrainConfig, train_lsm
 from nirc.errors import NircError
 
-KEYS = ("neurons", "p_input", "c_ee", "c_ei", "c_ie", "c_ii")
+KEYS = tuple(d.key for d in search_space.PAPER_SPACE)  # the paper's dimensions
 PSO_OPTIONS = {"c1": 1.5, "c2": 1.5, "w": 0.7}
 CHECKPOINT_VERSION = 1
 
 
 def particle_config(base: TrainConfig, pos: np.ndarray, seed: int | None = None) -> TrainConfig:
     """The training config of a particle at ``pos`` (and, when given, its evaluation seed)."""
-    vals = dict(zip(KEYS, pos, strict=True))
-    vals["neurons"] = int(round(vals["neurons"]))
-    liquid = {k: (v if k == "neurons" else float(v)) for k, v in vals.items()}
-    if seed is not None:
-        liquid["seed"] = int(seed)
-    cfg = replace(base, liquid=replace(base.liquid, **liquid))
-    return cfg if seed is None else replace(cfg, seed=int(seed))
+    cfg = search_space.apply(base, search_space.space_for(base), pos)
+    if seed is None:
+        return cfg
+    return replace(cfg, seed=int(seed), liquid=replace(cfg.liquid, seed=int(seed)))
 
 
 def evaluation_seed(seed: int, iteration: int, index: int) -> int:
@@ -55,25 +54,21 @@ def evaluation_seed(seed: int, iteration: int, index: int) -> int:
     return int(np.random.SeedSequence([int(seed), int(iteration), int(index)]).generate_state(1)[0] >> 1)
 
 
-def evaluate_particle(ds, base: TrainConfig, pos: np.ndarray, seed: int, iteration: int, index: int) -> float:
-    """One particle's cost (a task: runs in any worker, depends on its arguments only)."""
+def evaluate_particle(
+    ds, base: TrainConfig, pos: np.ndarray, seed: int, iteration: int, index: int, base_torque=None
+) -> float:
+    """One particle's cost (a task: runs in any worker, depends on its arguments only);
+    ``base_torque``: the grey box's nominal torque of every sample (``models.lsm.train_lsm``)."""
     import torch
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # same kernels, same rounding, wherever the task runs
     try:
         cfg = particle_config(base, pos, evaluation_seed(seed, iteration, index))
-        model = train_lsm(ds, cfg, progress=False)
+        model = train_lsm(ds, cfg, progress=False, base_torque=base_torque)
     finally:
         torch.set_num_threads(threads)
     return float(model["history"]["val_nmse_mean"])
-
-
-def check_bounds(bounds: dict[str, tuple[float, float]]) -> None:
-    for k, (lo, hi) in bounds.items():
-        plo, phi = PSO_BOUNDS[k]
-        if lo < plo or hi > phi or lo > hi:
-            raise NircError(f"PSO range for {k} [{lo}, {hi}] is outside the paper's bounds [{plo}, {phi}]")
 
 
 def search_fingerprint(ds, base: TrainConfig, particles: int, seed: int, bounds: dict) -> str:
@@ -97,7 +92,7 @@ class _Swarm:
         np.random.seed(seed)  # pyswarms draws from numpy's global generator
         try:
             self.opt = ps.single.GlobalBestPSO(
-                n_particles=particles, dimensions=len(KEYS), options=dict(PSO_OPTIONS), bounds=(lo, hi)
+                n_particles=particles, dimensions=len(lo), options=dict(PSO_OPTIONS), bounds=(lo, hi)
             )
             self.rng = np.random.get_state()
         finally:
@@ -205,6 +200,7 @@ def pso_search(
     checkpoint: str | os.PathLike | None = None,
     resume: bool = False,
     evaluate=evaluate_particle,
+    base_torque=None,
 ) -> tuple[TrainConfig, dict]:
     """Returns the best config found (its liquid and its evaluation seed) and a history dict
     (best-so-far per iteration, all costs, the best particle's seed).
@@ -220,10 +216,10 @@ def pso_search(
     seed = int(seed)
     if seed < 0:
         raise NircError(f"--seed {seed} must be >= 0 for a search")
-    bounds = dict(PSO_BOUNDS, **(bounds or {}))
-    check_bounds(bounds)
-    lo = np.array([bounds[k][0] for k in KEYS], dtype=float)
-    hi = np.array([bounds[k][1] for k in KEYS], dtype=float)
+    space = search_space.with_bounds(search_space.space_for(base), bounds)
+    bounds = {d.key: (d.lo, d.hi) for d in space}
+    lo = np.array([d.lo for d in space], dtype=float)
+    hi = np.array([d.hi for d in space], dtype=float)
     workers = workers or min(particles, os.cpu_count() or 1)
     fingerprint = search_fingerprint(ds, base, particles, seed, {k: list(v) for k, v in bounds.items()})
 
@@ -279,7 +275,8 @@ def pso_search(
         ) as runner:
             backend_used = runner.backend
             for it in range(start, iterations):
-                tasks = [(pos.copy(), seed, it, j) for j, pos in enumerate(swarm.position)]
+                extra = () if base_torque is None else (base_torque,)  # a grey box's nominal torque
+                tasks = [(pos.copy(), seed, it, j, *extra) for j, pos in enumerate(swarm.position)]
                 costs = [float(c) for c in runner.map(tasks, on_done=tick)]
                 for j, c in enumerate(costs):
                     if c < swarm.opt.swarm.pbest_cost[j]:  # the test of pyswarms' compute_pbest
@@ -309,7 +306,7 @@ def pso_search(
         "best_so_far": best_so_far,
         "costs": all_costs,
         "best_cost": float(best_cost),
-        "best_liquid": {k: getattr(best_cfg.liquid, k) for k in KEYS},
+        "best_liquid": search_space.describe(best_cfg, space),
         "best_seed": best_seed,
         "best_particle": {"iteration": int(pbest_iter[best_j]), "index": best_j},
         "seconds": time.perf_counter() - t0,

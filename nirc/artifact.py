@@ -444,17 +444,35 @@ def validate_artifact(art: Artifact) -> None:
     )
     h = m.get("host")
     if h:
+        window = int(m["populations"][h["window_population"]]["size"])
+        # the encoder's parameters: scalars in the manifest, per-value arrays under host/encoder/
+        enc_p, enc_a = h.get("encoder_params", {}), h.get("encoder_arrays", [])
+        if not isinstance(enc_p, dict):
+            problems.append(f"host: encoder_params = {str(enc_p)[:40]!r} must be an object")
+            enc_p = {}
+        if not isinstance(enc_a, list) or not all(isinstance(k, str) for k in enc_a):
+            problems.append(f"host: encoder_arrays = {str(enc_a)[:40]!r} must be a list of array names")
+            enc_a = []
+        enc = dict(enc_p)
+        for k in enc_a:
+            a = _numeric_or_none(art.arrays.get(f"host/encoder/{k}"))
+            if a is None:
+                problems.append(f"host encoder: array host/encoder/{k} is missing or not numeric")
+            else:
+                enc[str(k)] = a
         problems += host_violations(
-            h,
+            {**h, "encoder_params": enc},
             {q: _numeric_or_none(art.arrays.get(f"host/{q}")) for q in HOST_ARRAYS},
             _readout_layers(art, int(h["readout_layers"])),
-            int(m["populations"][h["window_population"]]["size"]),
+            window,
             channels,
         )
         if fixed:
-            problems += _int8_readout_violations(
-                art, h, int(m["populations"][h["window_population"]]["size"])
-            )
+            from nirc.readout import FEATURES, feature_width
+
+            feats = h.get("features", "liquid")
+            n_feat = feature_width(feats, window, channels) if feats in FEATURES else window
+            problems += _int8_readout_violations(art, h, n_feat)
     if problems:
         more = f" (and {len(problems) - 6} more)" if len(problems) > 6 else ""
         raise NircError(f"{p}: invalid artifact: " + "; ".join(problems[:6]) + more)

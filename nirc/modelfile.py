@@ -12,12 +12,18 @@ Layout (a dict)::
                  (heterogeneous liquids), readout.<k>.weight [out, in] / readout.<k>.bias [out]
     norm         {x_mean, x_std, tau_mean, tau_std, feat_mean, feat_std, delta_std}: tensors
                  (delta_std: σ_Δ of the residual readout's output, per joint)
-    encoder      {theta: tensor [3·dof]} (delta thresholds; stored for every encoder)
+    encoder      {theta: tensor [3·dof]} (delta thresholds; stored for every encoder) and every other
+                 registry parameter of the encoder (nirc.encoding): the population code's training
+                 range lo/hi [3·dof], fields, width, gain, stochastic, seed
     history      plain dict (training curves, validation nMSE, PSO best-so-far per iteration)
     calibration  optional {raster: tensor [steps, channels]}: the encoded start of the training
                  data, for the compiler's calibration run (written by ``nirc train``)
 
 The core reads it without importing ``models`` (the frontend of the compiler).
+
+Large sparse state arrays (the recurrent weights of a big liquid: ~12 % of entries nonzero) are
+stored as ``{"sparse_shape": [..], "index": int32 [ndim, nnz], "value": [nnz]}`` (version 3) and
+come back dense from :func:`load_model`, so a 1024-neuron liquid ships in a few MB.
 """
 
 from __future__ import annotations
@@ -34,7 +40,9 @@ from nirc.atomic import atomic_write_bytes
 from nirc.errors import NircError
 
 MODEL_FORMAT = "nirc-model"
-MODEL_VERSION = 2  # 2: a digest of every tensor and value
+MODEL_VERSION = 3  # 2: a digest of every tensor and value; 3: large sparse arrays stored sparse
+SPARSE_MIN_SIZE = 65_536  # arrays this large ...
+SPARSE_MAX_DENSITY = 0.25  # ... and at most this dense are stored as their nonzeros
 FIRST_DIGEST_VERSION = 2
 """Model files of version 1 predate the digest and are read without one (the shipped models among
 them); from version 2 the digest is required and checked."""
@@ -49,9 +57,13 @@ def save_model(path: str | os.PathLike, model: dict[str, Any]) -> Path:
     body = {k: v for k, v in model.items() if k not in ENVELOPE}
     model = {"format": MODEL_FORMAT, "version": MODEL_VERSION, **body}
     validate_model(model, str(path))
+    # arrays stored sparse come back with +0.0 where they held −0.0: canonicalize them first, so
+    # the digest (of the dense arrays, as load_model returns them) matches
+    model["state"] = {k: (np.asarray(v) + 0.0 if _sparse(v) else v) for k, v in model["state"].items()}
     model["digest"] = {"sha256": model_digest(model)}
+    stored = {**model, "state": {k: _pack(v) for k, v in model["state"].items()}}
     buf = io.BytesIO()
-    torch.save(_to_plain(model, torch), buf)
+    torch.save(_to_plain(stored, torch), buf)
     return atomic_write_bytes(path, buf.getvalue())
 
 
@@ -80,9 +92,49 @@ def load_model(path: str | os.PathLike) -> dict[str, Any]:
         text = " ".join(str(e).split("\n")[0].split())[:200]
         raise NircError(f"{path}: not a readable nirc model file ({type(e).__name__}: {text})") from None
     model = _to_numpy(raw)
+    if isinstance(model, dict) and isinstance(model.get("state"), dict):
+        model["state"] = {k: _unpack(v, path, k) for k, v in model["state"].items()}
     validate_model(model, path)
     _check_digest(model, path)
     return model
+
+
+def _sparse(a: Any) -> bool:
+    """Whether ``a`` is stored as its nonzeros: a large, mostly-zero float array."""
+    a = np.asarray(a)
+    return (
+        a.dtype.kind == "f"
+        and a.size >= SPARSE_MIN_SIZE
+        and np.count_nonzero(a) <= SPARSE_MAX_DENSITY * a.size
+    )
+
+
+def _pack(a: Any) -> Any:
+    """A large, mostly-zero float array as its nonzero entries (see the module docstring)."""
+    a = np.asarray(a)
+    if not _sparse(a):
+        return a
+    nz = np.nonzero(a)
+    return {"sparse_shape": list(a.shape), "index": np.stack(nz).astype(np.int32), "value": a[nz]}
+
+
+def _unpack(v: Any, path: str, name: str) -> Any:
+    if not isinstance(v, dict):
+        return v
+    try:
+        shape = tuple(int(n) for n in v["sparse_shape"])
+        idx, val = np.asarray(v["index"], dtype=np.int64), np.asarray(v["value"])
+        if len(shape) < 1 or idx.shape != (len(shape), val.shape[0]) or val.ndim != 1:
+            raise ValueError("index and value shapes disagree")
+        if np.any(idx < 0) or np.any(idx.T >= np.array(shape)):
+            raise ValueError("index out of range")
+        if int(np.prod(shape)) > 2**32:
+            raise ValueError(f"shape {shape} too large")
+        out = np.zeros(shape, dtype=val.dtype)
+        out[tuple(idx)] = val
+        return out
+    except (KeyError, TypeError, ValueError) as e:
+        raise NircError(f"{path}: state {name} is a malformed sparse array ({e})") from None
 
 
 def model_digest(model: dict[str, Any]) -> str:
@@ -237,6 +289,11 @@ def _check_semantics(model: dict, path: str) -> None:
         "encoder_seed": cfg.get("seed", 0),
         "plant": cfg.get("plant", ""),
         "joints": cfg.get("joints", []),
+        "features": (cfg.get("readout") or {}).get("features", cfg.get("features", "liquid"))
+        if isinstance(cfg.get("readout"), dict)
+        else cfg.get("features", "liquid"),
+        "base": cfg.get("base"),
+        "encoder_params": {k: v for k, v in model["encoder"].items() if k != "theta"},
     }
     vectors = {k: norm.get(k) for k in HOST_VECTORS}
     if vectors["delta_std"] is None and isinstance(cfg["dof"], int):  # older files: unit σ_Δ

@@ -1,4 +1,4 @@
-"""`nirc reproduce`: the report holds all three experiments, every model row and its figures; the
+"""`nirc reproduce`: the report holds every experiment, every model row and its figures; the
 experiments run as tasks, and the result does not depend on the number of workers.
 
 The runs here use a tiny plan (``TINY``: the ``--quick`` plan shrunk further) on the inline and
@@ -19,6 +19,7 @@ from models.experiments import plan_for
 from nirc.cli import main
 from nirc.commands import reproduce
 from nirc.commands.reproduce import DATASETS, ROWS
+from nirc.encoding import ENCODINGS
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -34,6 +35,9 @@ TINY = replace(
     pso_iterations=2,
     pso_epochs=2,
     pso_neurons=(100, 104),
+    curve_samples=800,  # its own dataset, simulated in the task
+    curve_fractions=(0.5, 1.0),
+    curve_neurons=30,
 )
 # what differs between two runs of one seed: timings and where the run ran
 VOLATILE = {"seconds", "train_seconds", "parallel", "workers"}
@@ -119,7 +123,7 @@ def test_report_has_three_experiments_and_every_row(quick_run):
         assert report.count(f"| {name} |") == len(available), name
     assert report.count("Best model overall:") == len(available)
     assert report.count("LSM vs the best trivial baseline") == len(available)
-    assert "| dataset | readout | delta | direct | rate | best |" in report
+    assert "| dataset | readout | " + " | ".join(ENCODINGS) + " | best |" in report
     assert "| Simulated iCub | prev torque |" in report and "| Simulated Baxter | no prev torque |" in report
 
 
@@ -152,7 +156,7 @@ def test_verdicts_follow_the_measured_numbers(quick_run):
 def test_encoding_and_pso_results(quick_run):
     _, _, res = quick_run
     for plant in ("icub", "baxter"):
-        for enc in ("delta", "direct", "rate"):
+        for enc in ("delta", "direct", "rate", "population", "hybrid"):
             for sfx in ("prev torque", "no prev torque"):
                 assert res["encoding"][plant][enc][sfx]["nmse_mean"] > 0
     runs = res["pso"]["runs"]
@@ -196,3 +200,13 @@ def test_on_ray_the_results_are_those_of_one_worker(icub_runs, no_shared, tmp_pa
     assert res["parallel"] == {"backend": "ray", "workers": 2, "cluster": None}
     assert starts == ["local"] and not ray.is_initialized()
     assert json.loads(json.dumps(_stable(res))) == _stable(one)
+
+
+def test_learning_curve_section(quick_run):
+    out, report, res = quick_run
+    assert "## 4. Learning curve without torque input" in report
+    assert (out / res["curve_figure"]).read_bytes()[:8] == PNG_MAGIC
+    for c in res["curves"]:
+        assert c["sizes"] == sorted(c["sizes"]) and len(c["lsm"]) == len(c["mlp"]) == len(c["sizes"])
+        assert all(v is not None and v > 0 for v in c["lsm"] + c["mlp"]), c.get("failures")
+        assert c["rnea"] is not None and f"| {c['sizes'][-1]} |" in report

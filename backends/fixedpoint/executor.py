@@ -160,10 +160,13 @@ class FixedPointExecutor(ControlSampleMixin):
         """Zero the neuron state only (the encoder keeps its memory): a per-sample reset."""
         self.core.reset()
 
-    def readout(self, counts: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
-        """Counts [N, n] and previous torque [N, dof] → torque [N, dof] (int8 or float MLP)."""
+    def readout(
+        self, counts: np.ndarray, prev_tau: np.ndarray, input_counts: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Counts [N, n] and previous torque [N, dof] (and the input counts for skip features) →
+        torque [N, dof] (int8 or float MLP)."""
         spec = self._need_host().readout
-        z0 = spec.inputs(counts, prev_tau)
+        z0 = spec.inputs(counts, prev_tau, input_counts)
         if self.quant_readout is not None:
             out = run_readout(self.quant_readout, z0)
         else:

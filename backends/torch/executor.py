@@ -315,7 +315,10 @@ class TorchExecutor(ControlSampleMixin):
         st = self._batch_state(B)
         if self._batch_encoder is None or self._batch_encoder.batch_size != B:
             self._batch_encoder = h.encoder.batch(B)  # the registry's batched form
-        raster = self._t(self._batch_encoder.encode((x - h.x_mean) / h.x_std))
+        raster_np = self._batch_encoder.encode((x - h.x_mean) / h.x_std)
+        # the skip path's input counts [B, N, channels] (nirc.readout.readout_features)
+        self.last_input_counts_batch = raster_np.reshape(B, N, h.steps, -1).sum(2).astype(np.float64)
+        raster = self._t(raster_np)
         name = self._single_input()[0]
         with torch.inference_mode():
             if self.reset_per_sample:  # every stream restarts at every sample (encoders keep memory)
@@ -340,9 +343,10 @@ class TorchExecutor(ControlSampleMixin):
                 f"got {x.shape} and {prev_tau.shape}"
             )
         counts = self.counts_batch(x[:, None])[:, 0]
+        inp = self.last_input_counts_batch[:, 0] if h.features != "liquid" else None
         self.counters.samples += len(x)
         self.counters.host_macs += h.macs_per_sample * len(x)
-        return h.readout(counts, prev_tau)
+        return h.readout(counts, prev_tau, inp)
 
 
 def load(art: Artifact, threads: int | None = 1, **options) -> TorchExecutor:

@@ -10,7 +10,7 @@
 This module is the command and the report writer: it loads the datasets, runs the pure
 experiment functions of ``models.experiments`` (the plant's nominal rigid-body model passed in),
 draws ``models.figures`` and writes the report. The experiments that are independent per dataset
-(the accuracy rows, the encoding table's entries) run as tasks of one
+(the accuracy rows, the encoding table's entries, the learning curves) run as tasks of one
 :class:`nirc.cluster.TaskRunner` for the whole run (DESIGN §8: this process, local worker
 processes, Ray's local instance or a Ray cluster), the datasets shipped to the workers once, the
 results assembled in a fixed order, so the report does not depend on the number of workers. The
@@ -45,6 +45,7 @@ from models.experiments import (
     accuracy_rows,
     dataset_info,
     encoding_table,
+    learning_curve,
     plan_for,
     pso_curves,
     verdict,
@@ -223,6 +224,28 @@ def _pso_markdown(pso: dict) -> list[str]:
     return L
 
 
+def _curve_markdown(curves: list[dict]) -> list[str]:
+    L = [
+        "Test nMSE (mean over joints) against the number of training samples, none of the models "
+        "seeing a torque: the LSM in `nirc train --prev-torque none`'s configuration (population "
+        "code, readout on the liquid's and the input channels' counts), the MLP on the exact state "
+        "x = (q, q̇, q̈), and the nominal rigid-body model (RNEA, which learns nothing). Each point "
+        "trains on the first n samples of the training split and is scored on the same test samples.",
+        "",
+    ]
+    for c in curves:
+        title = DATASETS[c["dataset"]][0]
+        L += [f"**{title}** ({c['test_samples']} test samples; persistence {_f(c['persistence'])})", ""]
+        L += ["| training samples | LSM | MLP on x | RNEA (nominal) |", "|---|---|---|---|"]
+        rn = "n/a" if c.get("rnea") is None else _f(c["rnea"])
+        for n, a, b in zip(c["sizes"], c["lsm"], c["mlp"], strict=True):
+            L.append(
+                f"| {n} | {'failed' if a is None else _f(a)} | {'failed' if b is None else _f(b)} | {rn} |"
+            )
+        L.append("")
+    return L
+
+
 def report_markdown(res: dict) -> str:
     """The whole ``report.md``: the three experiments, their figures and the measured verdicts."""
     quick = res["plan"]["quick"]
@@ -263,37 +286,57 @@ def report_markdown(res: dict) -> str:
         L += ["", f"![pso]({res['pso']['figure']})"]
     else:
         L.append("Not run: no simulated dataset in this run.")
+    L += ["", "## 4. Learning curve without torque input", ""]
+    if res.get("curves"):
+        L += _curve_markdown(res["curves"])
+        L += ["", f"![learning curve]({res['curve_figure']})"]
+    else:
+        L.append("Not run: no simulated dataset in this run.")
     L += ["", "## Models, as run", "", *MODEL_NOTES]
     L += ["", "## Learning protocol (`nirc.protocol`)", "", *res["protocol"]]
     return "\n".join(L) + "\n"
 
 
 # ---------------------------------------------------------------- experiments as tasks
-def _accuracy_task(ds, key: str, plan: Plan, seed: int, log: Callable[[str], None]) -> dict:
+Log = Callable[[str], None]
+
+
+def _accuracy_task(ds, key: str, plan: Plan, seed: int, step: Log, line: Log) -> dict:
     from nirc.commands.evaluate import nominal_rnea_for
 
-    return accuracy_rows(ds, plan, seed, log, key, rnea=nominal_rnea_for(ds))
+    return accuracy_rows(ds, plan, seed, step, key, rnea=nominal_rnea_for(ds))
 
 
-def _encoding_task(
-    ds, key: str, plan: Plan, seed: int, log: Callable[[str], None], accuracy_entry: dict
-) -> dict:
+def _encoding_task(ds, key: str, plan: Plan, seed: int, step: Log, line: Log, accuracy_entry: dict) -> dict:
     # encoding_table over this one plant: the others marked absent, the delta rows from its accuracy
     one = {k: ({"ds": ds} if k == key else {}) for k in SIM_PLANTS}
-    return encoding_table(one, {key: accuracy_entry}, plan, seed, log)[key]
+    return encoding_table(one, {key: accuracy_entry}, plan, seed, step)[key]
 
 
-# name -> fn(ds, key, plan, seed, log, *args): the experiments that run as tasks, one per dataset
+def _curve_task(ds, key: str, plan: Plan, seed: int, step: Log, line: Log) -> dict:
+    from nirc.commands.evaluate import nominal_rnea_for
+
+    if plan.curve_samples != ds.n:  # its own, larger dataset, simulated in the worker
+        from runtime.collect import collect_dataset
+
+        step(f"{key}: simulating {plan.curve_samples} samples for the learning curve")
+        ds = collect_dataset(key, samples=plan.curve_samples, seed=seed, progress=False)
+    return learning_curve(ds, key, plan, seed, line, rnea=nominal_rnea_for(ds))
+
+
+# name -> fn(ds, key, plan, seed, step, line, *args): the experiments that run as tasks, one per
+# dataset (``step``: a counted progress step, ``line``: a progress note)
 EXPERIMENT_TASKS: dict[str, Callable[..., Any]] = {
     "accuracy": _accuracy_task,
     "encoding": _encoding_task,
+    "curve": _curve_task,
 }
 
 
 def experiment_task(
     datasets: dict, name: str, key: str, plan: Plan, seed: int, *args: Any
-) -> tuple[Any, list[str]]:
-    """One experiment on one dataset, in a worker: ``(result, progress lines)``.
+) -> tuple[Any, list[tuple[bool, str]]]:
+    """One experiment on one dataset, in a worker: ``(result, [(is_step, progress line)])``.
 
     ``datasets`` (``{key: Dataset}``) is the runner's shared object, shipped once per run; the
     progress lines come back with the result and the driver prints them (a Ray worker's stderr
@@ -302,12 +345,13 @@ def experiment_task(
     from threadpoolctl import threadpool_limits
 
     torch.set_num_threads(1)  # a worker's own process: see run_reproduce
-    lines: list[str] = []
+    lines: list[tuple[bool, str]] = []
+    step, line = (lambda m: lines.append((True, m))), (lambda m: lines.append((False, m)))
     # One BLAS thread wherever the task runs: OpenBLAS's sums depend on its thread count (the
     # PC-ESN's linear algebra differed in the 10th digit between this process and a Ray worker,
     # which Ray limits to one thread), and the report must not depend on where a task ran.
     with threadpool_limits(limits=1):
-        return EXPERIMENT_TASKS[name](datasets[key], key, plan, seed, lines.append, *args), lines
+        return EXPERIMENT_TASKS[name](datasets[key], key, plan, seed, step, line, *args), lines
 
 
 # ---------------------------------------------------------------- command
@@ -360,7 +404,7 @@ def _run(
 ) -> dict:
     from threadpoolctl import threadpool_limits
 
-    from models.figures import plot_accuracy, plot_encoding, plot_pso, plot_summary
+    from models.figures import plot_accuracy, plot_encoding, plot_learning_curve, plot_pso, plot_summary
     from nirc.cluster import TaskRunner
 
     real_present = sum((shared_datasets_dir() / f).is_file() for f in REAL_FILES.values())
@@ -371,6 +415,7 @@ def _run(
         + n_sets * (len(ROWS) - 2)
         + len(plants) * 4
         + (len(plan.pso_particles) if plants else 0)
+        + len(plants)
     )
     log = Progress(total)
     mode = "quick" if plan.quick else "full"
@@ -379,14 +424,17 @@ def _run(
     present = {k: d["ds"] for k, d in datasets.items() if "ds" in d}
     sims = [k for k in SIM_PLANTS if k in present]
 
-    def print_lines(_i: int, result: tuple[Any, list[str]]) -> None:
-        for line in result[1]:
-            log.step(line)
+    def print_lines(_i: int, result: tuple[Any, list[tuple[bool, str]]]) -> None:
+        for is_step, line in result[1]:
+            (log.step if is_step else log.line)(line)
 
     # one runner for the whole run: the datasets go to the workers (Ray's object store) once
     with TaskRunner(experiment_task, (present,), workers=workers, cluster=cluster, backend=backend) as runner:
         log.line(f"experiments as tasks on the {runner.backend} backend ({runner.workers} worker(s))")
-        acc = runner.map([("accuracy", k, plan, seed) for k in present], on_done=print_lines)
+        # first round: the accuracy rows of every dataset and the simulated plants' learning curves
+        first = [("accuracy", k, plan, seed) for k in present] + [("curve", k, plan, seed) for k in sims]
+        done = runner.map(first, on_done=print_lines)
+        acc, curves = done[: len(present)], [r for r, _ in done[len(present) :]]
         accuracy: dict[str, dict] = {}
         for key, d in datasets.items():  # the report's order, whatever order the tasks finished in
             if key not in present:
@@ -395,7 +443,7 @@ def _run(
             rows = acc[list(present).index(key)][0]
             accuracy[key] = {"info": dataset_info(present[key]), "rows": rows, "verdict": verdict(rows)}
 
-        # the encoding entries reuse the accuracy rows (delta): a second round of tasks
+        # the encoding entries reuse the accuracy rows (delta): a second round
         parts = runner.map([("encoding", k, plan, seed, accuracy[k]) for k in sims], on_done=print_lines)
         enc = {k: parts[i][0] for i, k in enumerate(sims)}
 
@@ -428,6 +476,9 @@ def _run(
         pso["figure"] = "pso.png"
         plot_pso(pso, out / "pso.png")
 
+    if curves:
+        plot_learning_curve(curves, out / "learning_curve.png")
+
     res = {
         "format": "nirc-reproduce",
         "version": 1,
@@ -439,6 +490,8 @@ def _run(
         "encoding": enc,
         "encoding_figure": "encoding.png" if enc else None,
         "pso": pso,
+        "curves": curves,
+        "curve_figure": "learning_curve.png" if curves else None,
         "protocol": protocol.describe(),
         "parallel": parallel,
         "seconds": log.elapsed(),

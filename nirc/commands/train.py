@@ -4,45 +4,90 @@ from __future__ import annotations
 
 import os
 import sys
-from dataclasses import replace
 
 import numpy as np
 
-from models.liquid import LiquidConfig
-from models.lsm import TrainConfig, calibration_raster, train_lsm
-from nirc.dataset import check_learnable, load_dataset
+from models.lsm import TrainConfig, calibration_raster, config_for, train_lsm
+from nirc.dataset import Dataset, check_learnable, load_dataset
 from nirc.errors import NircError
 from nirc.limits import check_neurons, check_steps
 from nirc.modelfile import save_model
 from nirc.outputs import check_outputs
 
 
+def prev_torque_arg(a) -> str:
+    """--prev-torque, with the deprecated --no-prev-torque read as none."""
+    mode = getattr(a, "prev_torque", "applied") or "applied"
+    if getattr(a, "no_prev_torque", False):
+        print("nirc: warning: --no-prev-torque is deprecated; use --prev-torque none", file=sys.stderr)
+        if mode not in ("applied", "none"):
+            raise NircError(f"--no-prev-torque conflicts with --prev-torque {mode}")
+        mode = "none"
+    return mode
+
+
 def config_from_args(a) -> TrainConfig:
-    liquid = LiquidConfig(seed=a.seed)
-    if a.neurons is not None:
-        liquid = replace(liquid, neurons=a.neurons)
-    cfg = TrainConfig(encoding=a.encoding, liquid=liquid, seed=a.seed)
-    if a.steps is not None:
-        cfg.steps = a.steps
-    if a.epochs is not None:
-        cfg.epochs = a.epochs
-    if a.no_prev_torque:
-        cfg.prev_torque, cfg.residual = False, False
+    """The training config: the --prev-torque profile (``nirc.profiles``), then the flags."""
+    flags = (
+        "encoding",
+        "neurons",
+        "fields",
+        "width",
+        "gain",
+        "features",
+        "readout",
+        "hidden",
+        "steps",
+        "epochs",
+    )
     if a.search is None and (a.particles is not None or a.iterations is not None):
         raise NircError("--particles/--iterations apply to a search; add --search pso")
     if a.search and a.neurons is not None:
         raise NircError("--neurons conflicts with --search pso (the search chooses the liquid size)")
-    return cfg
+    return config_for(
+        prev_torque_arg(a),
+        getattr(a, "base", "none") or "none",
+        a.seed,
+        **{k: getattr(a, k, None) for k in flags},
+    )
+
+
+def base_torque_for(ds: Dataset, base: str, where: str):
+    """``ds -> [N, dof]`` of the grey box's base (the plant's nominal RNEA), or a NircError for a
+    dataset without a robot model."""
+    if base == "none":
+        return None
+    from nirc.commands.evaluate import nominal_rnea_for
+
+    rnea = nominal_rnea_for(ds)
+    if rnea is None:
+        raise NircError(
+            f"{where}: --base {base} needs the plant's nominal rigid-body model, and this dataset "
+            f"(plant {ds.meta.get('plant', '?')!r}, source {ds.meta.get('source', '?')!r}) has none; "
+            "grey-box models train on datasets from `nirc data`"
+        )
+
+    def base_torque(d: Dataset) -> np.ndarray:
+        from models.baselines import nominal_rnea
+
+        return nominal_rnea(d, rnea, np.arange(d.n))
+
+    return base_torque
 
 
 def check_resources(cfg: TrainConfig, ds) -> None:
     """The liquid and the steps per sample must fit this machine's memory (nirc/limits.py);
-    training simulates one episode at a time."""
-    channels = 2 * ds.x.shape[1]  # every encoder has two channels per input dimension
+    training simulates one episode (or one batch of streams) at a time."""
+    from nirc.encoding import encoder_spec
+
+    scalars = cfg._encoder_scalars()
+    channels = encoder_spec(cfg.encoding).channels(ds.x.shape[1], scalars)  # the registry's count
     n = check_neurons(cfg.liquid.neurons, channels, "--neurons")
+    from models.lsm import samples_at_once
+
     starts = ds.episode_starts()
     longest = int(np.max(np.diff(np.r_[starts, ds.n]))) if ds.n else 1
-    check_steps(cfg.steps, channels, n, "--steps", samples=longest)
+    check_steps(cfg.steps, channels, n, "--steps", samples=samples_at_once(ds.train_end, n, longest))
 
 
 def check_trained(model: dict, data: str) -> None:
@@ -68,12 +113,11 @@ def run_train_command(a) -> None:
     cfg = config_from_args(a)
     check_learnable(ds, a.data)
     check_resources(cfg, ds)
-    min_len = 200
-    if ds.train_end < min_len or ds.n - ds.train_end < 10:
-        raise NircError(
-            f"{a.data}: dataset too short for training: {ds.train_end} training and "
-            f"{ds.n - ds.train_end} test samples (need ≥ {min_len} and ≥ 10)"
-        )
+    from nirc import protocol
+
+    protocol.check_size(ds, cfg.settings())  # the one size rule: says what the dataset lacks
+    base_fn = base_torque_for(ds, cfg.base, a.data)
+    base = None if base_fn is None else base_fn(ds)  # computed once, shared by every PSO particle
     history = {}
     if a.search == "pso":
         from models.pso import plot_curve, pso_search
@@ -87,6 +131,7 @@ def run_train_command(a) -> None:
             cluster=a.cluster,
             checkpoint=search_outputs[0][0],  # written after every iteration, for --resume
             resume=a.resume,
+            base_torque=base,
             **swarm,
         )
         history["pso"] = pso_hist
@@ -99,13 +144,15 @@ def run_train_command(a) -> None:
         )
     elif a.resume or a.cluster:
         raise NircError("--resume/--cluster apply to a search; add --search pso")
-    model = train_lsm(ds, cfg, progress=True, history=history)
+    model = train_lsm(ds, cfg, progress=True, history=history, base_torque=base)
     check_trained(model, a.data)
     model["calibration"] = {"raster": calibration_raster(model, ds)}
     save_model(a.output, model)
     h = model["history"]
     print(
-        f"wrote {a.output}: {cfg.liquid.neurons}-neuron liquid, {cfg.encoding} encoding, T={cfg.steps}; "
-        f"validation nMSE {h['val_nmse_mean']:.5f}; {h['mean_spikes_per_sample']:.0f} spikes/sample; "
-        f"{h['train_seconds']:.1f} s"
+        f"wrote {a.output}: {cfg.liquid.neurons}-neuron liquid, {cfg.encoding} encoding, T={cfg.steps}, "
+        f"{cfg.readout} readout on {cfg.features} features, previous torque {cfg.prev_torque}"
+        f"{', base ' + cfg.base if cfg.base != 'none' else ''}; validation nMSE {h['val_nmse_mean']:.5f}; "
+        f"{h['mean_spikes_per_sample']:.0f} spikes/sample; {h['feature_seconds']:.1f} s features, "
+        f"{h['train_seconds']:.1f} s in all"
     )

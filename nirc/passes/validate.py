@@ -141,7 +141,7 @@ def host_violations(
     """
     from nirc.encoding import ENCODERS, encoder_params
     from nirc.errors import NircError
-    from nirc.readout import PREV_TORQUE_MODES, READOUT_BASES, takes_prev_torque
+    from nirc.readout import FEATURES, PREV_TORQUE_MODES, READOUT_BASES, feature_width, takes_prev_torque
 
     out: list[str] = []
     enc, dof = fields.get("encoding"), fields.get("dof")
@@ -179,7 +179,17 @@ def host_violations(
     if window_size is None:
         return out + [f"host: window population {fields.get('window_population')!r} does not exist"]
     dims = 3 * dof
-    lengths = {"dims": dims, "dof": dof, "window": window_size}
+    features = fields.get("features", "liquid")
+    if not isinstance(features, str) or features not in FEATURES:
+        out.append(f"host readout: features = {str(features)[:40]!r} must be one of {', '.join(FEATURES)}")
+        features = "liquid"
+    n_feat = feature_width(features, window_size, channels)  # nirc.readout.readout_features
+    lengths = {"dims": dims, "dof": dof, "window": n_feat}
+    stored = fields.get("encoder_params") or {}
+    if not isinstance(stored, dict):
+        out.append(f"host encoder: encoder_params = {str(stored)[:40]!r} must be a mapping")
+        stored = {}
+    params = None  # the encoder's checked parameters (channel count), once θ and the rest pass
     theta = vectors.get("theta")
     if theta is None or np.shape(theta) not in ((), (dims,)):
         out.append(f"host encoder: theta has shape {np.shape(theta)}, expected ({dims},) for {dof} joints")
@@ -187,9 +197,12 @@ def host_violations(
         out.append("host encoder: theta has non-finite values")
     elif spec is not None:  # the registry's own parameter ranges (θ > 0 for delta, ...)
         try:
-            spec.check(dims, encoder_params(fields, np.asarray(theta, dtype=np.float64)))
-        except NircError as e:
+            params = spec.check(
+                dims, encoder_params(fields, {**stored, "theta": np.asarray(theta, dtype=np.float64)})
+            )
+        except (NircError, TypeError, ValueError) as e:
             out.append(f"host encoder: {e}")
+            spec = None
     for k, (length, positive) in HOST_VECTORS.items():
         v = vectors.get(k)
         want = lengths[length]
@@ -206,7 +219,7 @@ def host_violations(
     if not layers:
         return out + ["host readout: no layers (the readout MLP is missing)"]
     torque_in = dof if takes_prev_torque(prev) else 0
-    n_in = window_size + torque_in
+    n_in = n_feat + torque_in
     for k, (w, b) in enumerate(layers):
         if np.ndim(w) != 2 or np.shape(b) != (np.shape(w)[0],):
             out.append(
@@ -221,7 +234,7 @@ def host_violations(
             out.append(f"host readout: layer {k} has non-finite values")
         if np.shape(w)[1] != n_in:
             what = (
-                f"({window_size} counts + {torque_in} previous torques)"
+                f"({n_feat} {features} counts + {torque_in} previous torques)"
                 if k == 0
                 else "(the previous layer's outputs)"
             )
@@ -229,10 +242,10 @@ def host_violations(
         n_in = np.shape(w)[0]
     if n_in != dof:
         out.append(f"host readout: last layer gives {n_in} outputs, expected {dof} joints")
-    if spec is not None and channels != spec.channels(dims):
+    if spec is not None and params is not None and channels != spec.channels(dims, params):
         out.append(
-            f"host encoder: {channels} input channels, expected {spec.channels(dims)} "
-            f"({spec.channels_per_dim} x 3 x {dof}) for the {enc} encoder"
+            f"host encoder: {channels} input channels, expected {spec.channels(dims, params)} "
+            f"for the {enc} encoder of 3 x {dof} values"
         )
     return out
 
@@ -252,6 +265,9 @@ def check_host(g: Graph, ctx: CompileContext) -> list[str]:
         "window_population": h.window_population,
         "plant": h.plant,
         "joints": list(h.joints),
+        "features": h.features,
+        "base": h.base,
+        "encoder_params": {k: v for k, v in h.encoder_params.items() if k != "theta"},
     }
     vectors = {k: getattr(h, k) for k in ("theta", *HOST_VECTORS)}
     channels = sum(i.size for i in g.inputs.values())
