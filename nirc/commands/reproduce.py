@@ -413,7 +413,7 @@ def _run(
         len(plants)
         + len(REAL_FILES)
         + n_sets * (len(ROWS) - 2)
-        + len(plants) * 4
+        + len(plants) * 2 * (len(ENCODINGS) - 1)  # delta is the accuracy table's
         + (len(plan.pso_particles) if plants else 0)
         + len(plants)
     )
