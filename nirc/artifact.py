@@ -30,6 +30,7 @@ import numpy as np
 
 from nirc.atomic import atomic_write
 from nirc.errors import NircError
+from nirc.ir import POPULATION_KINDS
 from nirc.jsonutil import plain
 from nirc.loihi1 import EXP_RANGE, INT_POP_RANGES, WEIGHT_MANT_BOUNDS
 from nirc.targets import TARGET_NAMES, TARGETS
@@ -98,6 +99,13 @@ class Artifact:
 
     def population_array_or_none(self, pop: str, quantity: str) -> np.ndarray | None:
         return self.arrays.get(population_key(pop, quantity))
+
+    def population_kind(self, pop: str) -> str:
+        """``lif`` (spiking) or ``li`` (non-spiking leaky integrator); older artifacts: ``lif``."""
+        return str(self.manifest["populations"][pop].get("kind", "lif"))
+
+    def population_spiking(self, pop: str) -> bool:
+        return self.population_kind(pop) == "lif"
 
     def population_size(self, pop: str) -> int:
         return int(self.manifest["populations"][pop]["size"])
@@ -228,6 +236,12 @@ def validate_artifact(art: Artifact) -> None:
     fixed = TARGETS[m["target"]].integer
     for name, pop in m["populations"].items():
         n = sizes[name] = int(pop["size"])
+        if pop.get("kind", "lif") not in POPULATION_KINDS:
+            problems.append(
+                f"population {name}: kind {pop.get('kind')!r} is not one of {', '.join(POPULATION_KINDS)}"
+            )
+        elif pop.get("kind") == "li" and int(pop.get("refractory", 0)) != 0:
+            problems.append(f"population {name}: a non-spiking (li) population has refractory 0")
         for q in INT_POP_PARAMS if fixed else FLOAT_POP_PARAMS:
             a = art.arrays.get(population_key(name, q))
             if a is None:

@@ -15,7 +15,9 @@ from nirc.artifact import Artifact, population_key
 from nirc.encoding import Encoder, encoder_from_config, episode_slices
 from nirc.energy.events import EventCounter, Synapses, hops_per_spike, mesh_positions
 from nirc.errors import NircError
-from nirc.readout import ReadoutSpec, mlp_macs
+from nirc.readout import ReadoutSpec
+
+MEMBRANE_CHUNK = 256  # samples per run when a backend records membranes for the window
 
 
 @dataclass
@@ -31,6 +33,20 @@ class HostSide:
     # per-sample sums of the last raster :meth:`encode` produced ([N, channels]): the skip path's
     # input counts (nirc.readout.readout_features), taken from what the host sent to the cores
     last_input_counts: np.ndarray | None = None
+    # the window population is non-spiking (IR kind "li"): its features are the membrane v at
+    # the last step of each sample window, in float units (fixed point: v_int / the
+    # population's scale), not spike counts (DESIGN §2 "Trained spiking networks")
+    membrane: bool = False
+    window_scale: float = 1.0
+
+    def window_features(self, spikes: np.ndarray | None, v: np.ndarray | None) -> np.ndarray:
+        """Per-sample features [N, n] of the window population from a run of N whole windows:
+        spike counts ([N·T, n] spikes summed), or the membranes v [N·T, n] at each window's end."""
+        if self.membrane:
+            v = np.asarray(v, dtype=np.float64)
+            return v.reshape(-1, self.steps, v.shape[-1])[:, -1] / self.window_scale
+        s = np.asarray(spikes)
+        return s.reshape(-1, self.steps, s.shape[-1]).sum(1).astype(np.float64)
 
     @property
     def features(self) -> str:
@@ -68,6 +84,15 @@ def host_side(art: Artifact) -> HostSide:
     for k in h.get("encoder_arrays") or ():
         stored[k] = art.array(f"host/encoder/{k}")
     enc = encoder_from_config({**h, "steps": steps}, len(theta), stored)
+    win = h["window_population"]
+    if win not in art.manifest["populations"]:
+        raise NircError(f"{art.path}: the host's window population {win!r} is not in the graph")
+    if (spec.kind == "membrane") == art.population_spiking(win):
+        raise NircError(
+            f"{art.path}: readout kind {spec.kind!r} does not fit the window population {win!r} "
+            f"({art.population_kind(win)}): a membrane readout reads a non-spiking (li) population, "
+            "a counts readout a spiking one"
+        )
     return HostSide(
         enc,
         spec,
@@ -75,8 +100,10 @@ def host_side(art: Artifact) -> HostSide:
         art.array("host/x_std"),
         int(h["dof"]),
         steps,
-        h["window_population"],
-        mlp_macs(spec.layers),
+        win,
+        spec.macs,
+        membrane=not art.population_spiking(win),
+        window_scale=float(art.manifest["populations"][win].get("scale") or 1.0),
     )
 
 

@@ -19,6 +19,16 @@ from nirc.errors import NircError
 
 # quantities allowed per float population parameter
 LIF_FLOAT_PARAMS = ("delta_i", "delta_v", "v_th", "bias")
+# population kinds: "lif" spikes (DESIGN §2 "Neuron"); "li" is the same neuron without spike and
+# reset, a non-spiking leaky integrator (the output layer of a trained SNN, read at the window's end)
+POPULATION_KINDS = ("lif", "li")
+
+
+def is_spiking(kind: str) -> bool:
+    """Whether a population of this kind compares v with its threshold and spikes."""
+    if kind not in POPULATION_KINDS:
+        raise NircError(f"population kind {kind!r}: valid kinds are {', '.join(POPULATION_KINDS)}")
+    return kind == "lif"
 
 
 def _vec(name: str, owner: str, value: Any, size: int) -> np.ndarray:
@@ -75,6 +85,9 @@ class InputNode:
 class Population:
     """Discrete current-based LIF neurons (DESIGN §2), float parameters per neuron.
 
+    ``kind`` "li": non-spiking (no threshold comparison, no reset, no spike; ``v_th`` unused),
+    its membrane v is what the host reads (DESIGN §3 step 5).
+
     After the quantize pass ``quant`` holds the integer parameters of DESIGN §3
     (du, dv, vth, bias_mant, bias_exp as int arrays) and ``scale`` the float→integer scale.
     """
@@ -89,10 +102,17 @@ class Population:
     quant: dict[str, np.ndarray] | None = None
     scale: float | None = None
     core: np.ndarray | None = None  # core id per neuron after the partition pass
+    kind: str = "lif"  # POPULATION_KINDS
 
     def __post_init__(self):
         if self.size < 1:
             raise NircError(f"population {self.name}: size must be ≥ 1, got {self.size}")
+        is_spiking(self.kind)  # validates the kind
+        if self.kind == "li" and int(self.refractory) != 0:
+            raise NircError(
+                f"population {self.name}: a non-spiking (li) population has no refractory period, "
+                f"got refractory {self.refractory}"
+            )
         for p in LIF_FLOAT_PARAMS:
             setattr(self, p, _vec(p, f"population {self.name}", getattr(self, p), self.size))
         if int(self.refractory) != self.refractory or self.refractory < 0:
@@ -174,6 +194,7 @@ class HostProgram:
     base: str = "none"  # nirc.readout.BASES: what the host adds to the readout's torque
     reset_per_sample: bool = False
     window_population: str = "liquid"
+    readout_kind: str = "counts"  # nirc.readout.READOUT_KINDS
     plant: str = ""
     joints: list[str] = field(default_factory=list)
     quant_readout: dict[str, Any] | None = None  # int8 readout program after quantization
@@ -225,7 +246,7 @@ class Graph:
         for n, p in self.populations.items():
             q = " quantized" if p.quant is not None else ""
             cores = f" cores={len(np.unique(p.core))}" if p.core is not None else ""
-            lines.append(f"population {n}: {p.size} LIF, refractory {p.refractory}{q}{cores}")
+            lines.append(f"population {n}: {p.size} {p.kind.upper()}, refractory {p.refractory}{q}{cores}")
         for c in self.connections.values():
             nnz = int(np.count_nonzero(c.weight))
             lines.append(

@@ -7,6 +7,7 @@ not this code.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -19,7 +20,8 @@ class LIFParams:
 
     ``delta_i``/``delta_v`` are the per-step decay fractions of current and voltage,
     ``v_th`` the threshold, ``bias`` a constant added to v every step, ``refractory`` the
-    number of steps after a spike during which v is held at 0 and cannot spike.
+    number of steps after a spike during which v is held at 0 and cannot spike. ``spiking``
+    False: the non-spiking leaky integrator (IR kind "li"), the same update without spike/reset.
     """
 
     delta_i: Array
@@ -27,10 +29,16 @@ class LIFParams:
     v_th: Array
     bias: Array = 0.0
     refractory: int = 0
+    spiking: bool = True
 
 
 def cuba_lif_step(
-    i: Array, v: Array, refr: Array | None, a: Array, p: LIFParams
+    i: Array,
+    v: Array,
+    refr: Array | None,
+    a: Array,
+    p: LIFParams,
+    surrogate: Callable[[Array], Array] | None = None,
 ) -> tuple[Array, Array, Array, Array | None]:
     """One timestep of the discrete current-based LIF (DESIGN §2).
 
@@ -45,11 +53,24 @@ def cuba_lif_step(
     cannot spike, while i integrates as usual. ``refr`` counts the remaining refractory
     steps (None when r = 0).
 
+    A non-spiking population (``p.spiking`` False) stops after the v update: no comparison,
+    no reset, ``s`` all False.
+
     Works on numpy arrays and torch tensors alike (only arithmetic and comparisons).
-    Returns ``(i, v, s, refr)`` with ``s`` boolean.
+    Returns ``(i, v, s, refr)`` with ``s`` boolean. Training passes ``surrogate``: a function
+    of ``v − θ_v`` that returns the spikes as floats 0/1 (``v − θ_v > 0``) with a surrogate
+    gradient; ``s`` is then that float tensor and the reset multiplies by ``1 − s`` (the same
+    values). Refractory periods are not trained (``surrogate`` requires r = 0).
     """
     i = (1.0 - p.delta_i) * i + a
     v = (1.0 - p.delta_v) * v + i + p.bias
+    if not p.spiking:
+        return i, v, v != v, refr  # v != v: an all-False bool array of v's kind (v is finite)
+    if surrogate is not None:
+        if p.refractory > 0:
+            raise ValueError("cuba_lif_step: a surrogate spike needs refractory 0")
+        s = surrogate(v - p.v_th)
+        return i, v * (1.0 - s), s, refr
     if refr is not None and p.refractory > 0:
         free = refr <= 0
         v = v * free  # held at 0 while refractory

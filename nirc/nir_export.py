@@ -1,7 +1,10 @@
 """IR → NIR: the spiking part of a :class:`nirc.ir.Graph` as a standard NIR graph.
 
 Layout: ``Input → Affine/Linear → CubaLIF ⇄ Linear → Output`` (one NIR node per IR input,
-population, connection and output). Each population becomes a ``CubaLIF`` whose NIR equations,
+population, connection and output). A non-spiking population (IR kind "li", the output layer of a
+trained SNN) becomes an ``LI`` when its current does not persist (δ_i = 1: i[t] = a[t], NIR's LI
+with R = τ/dt), else a ``CubaLI``: the same equations without threshold and reset.
+Each spiking population becomes a ``CubaLIF`` whose NIR equations,
 integrated by forward Euler with the graph's ``dt`` (a spike counting 1 in its step, the
 current updated before the voltage), give exactly nirc's update with unit gain::
 
@@ -105,6 +108,28 @@ def population_to_cubalif(p: Population, dt: float) -> nir.CubaLIF:
     )
 
 
+def population_to_li(p: Population, dt: float) -> nir.LI | nir.CubaLI:
+    """The NIR ``LI`` (δ_i = 1) or ``CubaLI`` of a non-spiking population (module docstring)."""
+    for q in ("delta_i", "delta_v"):
+        a = getattr(p, q)
+        bad = ~((a > 0) & (a <= 1))
+        if np.any(bad):
+            j = int(np.argmax(bad))
+            raise NircError(
+                f"population {p.name}: {q} = {a[j]:.6g} at neuron {j} is outside (0, 1]; "
+                "NIR's LI/CubaLI needs a finite time constant dt/δ"
+            )
+    tau_mem = _exact_inverse(dt, p.delta_v)
+    v_leak = _exact_quotient(p.bias, dt / tau_mem)
+    meta = {"nirc_kind": "population", "nirc_name": p.name}
+    if np.all(p.delta_i == 1.0):
+        return nir.LI(tau=tau_mem, r=tau_mem / dt, v_leak=v_leak, metadata=meta)
+    tau_syn = _exact_inverse(dt, p.delta_i)
+    return nir.CubaLI(
+        tau_syn=tau_syn, tau_mem=tau_mem, r=tau_mem / dt, v_leak=v_leak, w_in=tau_syn / dt, metadata=meta
+    )
+
+
 def _unique_names(graph: Graph) -> dict[tuple[str, str], str]:
     """NIR node name for every (kind, IR name): the IR name if free and well-formed, else a variant."""
     taken: set[str] = set()
@@ -140,7 +165,8 @@ def graph_to_nir(graph: Graph) -> nir.NIRGraph:
             input_type=np.array([node.size]), metadata={"nirc_kind": node.kind, "nirc_name": n}
         )
     for n, p in graph.populations.items():
-        nodes[names[("population", n)]] = population_to_cubalif(p, dt)
+        to_nir = population_to_cubalif if p.kind == "lif" else population_to_li
+        nodes[names[("population", n)]] = to_nir(p, dt)
 
     def endpoint(name: str, conn: str, role: str) -> tuple[str, int]:
         if name in graph.inputs and role == "source":

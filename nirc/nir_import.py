@@ -1,6 +1,6 @@
 """NIR → IR: read a NIR graph (from nirc, snnTorch, Norse, ...) into a :class:`nirc.ir.Graph`.
 
-Supported nodes: Input, Output, Affine, Linear, CubaLIF, LIF, and NIRGraph (subgraphs are
+Supported nodes: Input, Output, Affine, Linear, CubaLIF, LIF, CubaLI, LI and NIRGraph (subgraphs are
 flattened, see :mod:`nirc.nir_flatten`). Affine/Linear become connections (NIR's weight
 ``[out, in]`` is nirc's ``[dst, src]``; an Affine bias becomes the connection bias, a constant
 input that like every input arrives one step after it is sent, i.e. from step 1 on); CubaLIF and
@@ -23,6 +23,10 @@ before the voltage, a spike counting 1 in its step)::
     LIF      τ·v̇ = (v_leak − v) + R·I:   v[t] = (1 − dt/τ)·v[t−1] + (dt/τ)·v_leak + (dt/τ)·R·I[t]
       is exact as nirc's update with δ_i = 1 (the current is this step's input, i[t] = a[t]),
       δ_v = dt/τ, b = (dt/τ)·v_leak, k = (dt/τ)·R.
+
+    LI, CubaLI   the leaky integrators without threshold: as LIF and CubaLIF, read as
+      non-spiking populations (IR kind "li": no comparison, no reset, no spike; the host reads
+      v). LI is the output layer of a trained SNN (snnTorch: ``Leaky`` without reset).
 
 Every δ must lie in (0, 1] (else dt is too large for forward Euler, or τ is not positive);
 v_reset must be 0. Zero-delay simulators (snnTorch, Norse) see the same spikes one step earlier
@@ -70,7 +74,8 @@ from nirc.ir import Connection, Discretization, Graph, InputNode, OutputNode, Po
 from nirc.nir_flatten import FlatGraph, flatten, port_size
 
 CONVENTIONS = ("nir", "snntorch", "norse")
-SUPPORTED_NODES = ("Input", "Output", "Affine", "Linear", "CubaLIF", "LIF", "NIRGraph")
+SUPPORTED_NODES = ("Input", "Output", "Affine", "Linear", "CubaLIF", "LIF", "CubaLI", "LI", "NIRGraph")
+NON_SPIKING_NODES = (nir.LI, nir.CubaLI)
 SNNTORCH_DT = 1e-4  # hard-coded in snntorch.export_nir
 UNIT_GAIN_RTOL = 1e-12
 
@@ -144,7 +149,7 @@ def _kind(where: str, name: str, node: nir.NIRNode) -> str:
         return "output"
     if isinstance(node, (nir.Affine, nir.Linear)):
         return "conn"
-    if isinstance(node, (nir.CubaLIF, nir.LIF)):
+    if isinstance(node, (nir.CubaLIF, nir.LIF, *NON_SPIKING_NODES)):
         return "pop"
     raise NircError(
         f"{where}: node {name!r} is a {type(node).__name__}, which nirc cannot read; "
@@ -182,6 +187,8 @@ def _conn_arrays(where: str, name: str, node: nir.NIRNode) -> tuple[np.ndarray, 
 POP_FIELDS = {
     "CubaLIF": ("tau_syn", "tau_mem", "r", "v_leak", "v_threshold", "v_reset", "w_in"),
     "LIF": ("tau", "r", "v_leak", "v_threshold", "v_reset"),
+    "CubaLI": ("tau_syn", "tau_mem", "r", "v_leak", "w_in"),
+    "LI": ("tau", "r", "v_leak"),
 }
 
 
@@ -233,16 +240,20 @@ def _snap_unit(k: np.ndarray) -> np.ndarray:
 def convert_population(
     where: str, name: str, node: nir.NIRNode, n: int, dt: float, convention: str, self_recurrent: bool
 ) -> tuple[dict[str, Any], np.ndarray]:
-    """Population parameters and the per-neuron input gain k of one CubaLIF/LIF node (module docstring)."""
+    """Population parameters and the per-neuron input gain k of one CubaLIF/LIF/CubaLI/LI node
+    (module docstring)."""
     label = _label(name, node)
     a = _broadcast(where, label, _pop_arrays(where, name, node), n)
+    spiking = not isinstance(node, NON_SPIKING_NODES)
+    if not spiking:  # no threshold, no reset: what the IR stores for a non-spiking population
+        a["v_threshold"], a["v_reset"] = np.zeros(n), np.zeros(n)
     if np.any(a["v_reset"] != 0):
         j = int(np.argmax(a["v_reset"] != 0))
         raise NircError(
             f"{where}: {label}: v_reset = {a['v_reset'][j]:g} at neuron {j}; nirc resets the "
             "voltage to 0 only (re-export with v_reset = 0)"
         )
-    if isinstance(node, nir.CubaLIF):
+    if isinstance(node, (nir.CubaLIF, nir.CubaLI)):
         d_i = _delta(where, label, "tau_syn", dt, a["tau_syn"])
         d_v = _delta(where, label, "tau_mem", dt, a["tau_mem"])
         if convention == "norse":
@@ -255,6 +266,8 @@ def convert_population(
         d_i = np.ones(n)
         k = d_v * a["r"]
         refractory = 1 if convention == "snntorch" and self_recurrent else 0
+    if not spiking:
+        refractory = 0  # nothing to reset
     k = _snap_unit(k)
     if not np.all(np.isfinite(k)):
         raise NircError(f"{where}: {label}: the input gain is not finite")
@@ -264,7 +277,12 @@ def convert_population(
             "reset plus one refractory step only for thresholds ≥ 0"
         )
     params = dict(
-        delta_i=d_i, delta_v=d_v, v_th=a["v_threshold"], bias=d_v * a["v_leak"], refractory=refractory
+        delta_i=d_i,
+        delta_v=d_v,
+        v_th=a["v_threshold"],
+        bias=d_v * a["v_leak"],
+        refractory=refractory,
+        kind="lif" if spiking else "li",
     )
     return params, k
 

@@ -196,12 +196,14 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
         def q(name: str, p=p) -> np.ndarray:
             return np.asarray(art.population_array(p, name), np.float64)
 
+        spiking = art.population_spiking(p)
         params[p] = {
             "keep_i": g.const(1.0 - q("delta_i"), hint=f"keep_i_{p}"),
             "keep_v": g.const(1.0 - q("delta_v"), hint=f"keep_v_{p}"),
-            "v_th": g.const(art.population_array(p, "v_th"), hint=f"vth_{p}"),
+            "v_th": g.const(art.population_array(p, "v_th"), hint=f"vth_{p}") if spiking else None,
             "bias": g.const(art.population_array(p, "bias"), hint=f"bias_{p}"),
             "r": int(info["refractory"]),
+            "spiking": spiking,
         }
     i_cur = {p: state[f"i/{p}"] for p in pops}
     v_cur = {p: state[f"v/{p}"] for p in pops}
@@ -220,6 +222,14 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
             # nirc.neuron.cuba_lif_step, operation for operation (same rounding as numpy)
             i_new = g.op("Add", g.op("Mul", q["keep_i"], i_cur[p]), a)
             v_new = g.op("Add", g.op("Add", g.op("Mul", q["keep_v"], v_cur[p]), i_new), q["bias"])
+            if not q["spiking"]:  # non-spiking (li): no comparison, no reset, no spike
+                n_p = int(m["populations"][p]["size"])
+                s = g.const(np.zeros(n_p, dtype=bool), "bool", hint=f"nospike_{p}")
+                v_cur[p], i_cur[p] = v_new, i_new
+                if f"last/{p}" in state:  # never read (validate forbids it); kept for the state layout
+                    new_spk[p] = g.const(np.zeros(n_p), hint=f"zeros_{p}")
+                spikes[p].append(g.op("Unsqueeze", s, ax0))
+                continue
             if q["r"] > 0:
                 zero_i = g.const(0, "int64", "zero")
                 free = g.op("LessOrEqual", r_cur[p], zero_i)
@@ -238,6 +248,7 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
             spikes[p].append(g.op("Unsqueeze", s, ax0))
         prev_spk = new_spk
 
+    membranes = dict(v_cur)  # after the last step: a non-spiking window's features
     outputs = []
     for p in pops:
         n = int(m["populations"][p]["size"])
@@ -265,7 +276,7 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
         outputs.append(helper.make_tensor_value_info(f"next/{e.key}", _DT[e.dtype], list(e.shape)))
 
     if host:
-        outputs += _readout(art, g, host, spikes, ax0)
+        outputs += _readout(art, g, host, membranes, ax0)
     graph = helper.make_graph(
         g.nodes, f"nirc_{'sample' if readout else 'step'}_{T}", graph_inputs, outputs, initializer=g.inits
     )
@@ -323,15 +334,20 @@ def _onnx_namespace(g: _Builder) -> SimpleNamespace:
     )
 
 
-def _readout(art: Artifact, g: _Builder, host: dict, spikes: dict[str, list[str]], ax0: str) -> list:
-    """Spike-count window, then the readout of ``nirc.readout`` (features, normalization, MLP,
-    residual or de-normalization), built by running its equations on graph values."""
+def _readout(art: Artifact, g: _Builder, host: dict, membranes: dict[str, str], ax0: str) -> list:
+    """Spike-count window (or, for a non-spiking window population, its membrane after the last
+    step), then the readout of ``nirc.readout`` (features, normalization, MLP, residual or
+    de-normalization), built by running its equations on graph values. Output ``counts`` holds
+    the window features either way."""
     win = host["window_population"]
     n = int(art.manifest["populations"][win]["size"])
     dof = int(host["dof"])
-    counts = g.op(
-        "ReduceSum", g.op("Cast", f"spikes/{win}", to=TensorProto.DOUBLE), ax0, keepdims=0, out="counts"
-    )
+    if art.population_spiking(win):
+        counts = g.op(
+            "ReduceSum", g.op("Cast", f"spikes/{win}", to=TensorProto.DOUBLE), ax0, keepdims=0, out="counts"
+        )
+    else:
+        counts = g.op("Identity", membranes[win], out="counts")
     spec = ReadoutSpec.from_host(host, lambda name: art.array(f"host/{name}"))
     inp = None
     if spec.features != "liquid":  # the skip path: the sample's input raster summed over its T rows

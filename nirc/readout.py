@@ -48,6 +48,10 @@ def torch_namespace() -> SimpleNamespace:
 
 
 FEATURES = ("liquid", "input", "both")
+# what the window features are: spike counts of the window population (the LSM), or the
+# window-end membranes of a non-spiking output population (a trained SNN: its one layer is
+# diagonal, τ_norm = scale·v + bias per joint, dof MACs)
+READOUT_KINDS = ("counts", "membrane")
 PREV_TORQUE_MODES = ("none", "applied", "feedforward")
 BASES = ("none", "rnea")
 READOUTS = ("linear", "mlp")
@@ -123,11 +127,30 @@ class ReadoutSpec:
     delta_std: np.ndarray | None = None  # σ_Δ, needed when residual
     features: str = "liquid"
     base: str = "none"
+    kind: str = "counts"  # READOUT_KINDS
 
     def __post_init__(self) -> None:
         self.prev_torque = prev_torque_mode(self.prev_torque)
         check_choice("readout features", self.features, FEATURES)
         check_choice("base", self.base, BASES)
+        check_choice("readout kind", self.kind, READOUT_KINDS)
+        if self.kind == "membrane":
+            w = np.asarray(self.layers[0][0]) if len(self.layers) == 1 else None
+            if w is None or w.shape[0] != w.shape[1] or np.any(w[~np.eye(len(w), dtype=bool)] != 0):
+                raise NircError(
+                    "membrane readout: expected one diagonal layer (τ = scale·v + bias per joint), "
+                    f"got {[np.shape(w) for w, _ in self.layers]}"
+                )
+            if self.features != "liquid" or self.sees_torque:
+                raise NircError(
+                    "membrane readout: the output membranes are the whole readout input "
+                    f"(features 'liquid', prev_torque 'none'), got {self.features!r}, {self.prev_torque!r}"
+                )
+
+    @property
+    def macs(self) -> int:
+        """Multiply-accumulates of one evaluation (a membrane readout: one per joint)."""
+        return len(self.layers[0][1]) if self.kind == "membrane" else mlp_macs(self.layers)
 
     @property
     def sees_torque(self) -> bool:
@@ -174,6 +197,7 @@ class ReadoutSpec:
             array("delta_std"),
             features=str(host.get("features", "liquid")),
             base=str(host.get("base") or "none"),
+            kind=str(host.get("readout_kind", "counts")),
         )
 
     # numpy conveniences (float64)

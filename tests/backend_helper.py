@@ -144,6 +144,9 @@ def run_all(ex, inp: Inputs, steps_per_sample: int, window: str | None) -> dict[
     ex.reset_counters()
     spikes = np.asarray(ex.run_raster(inp.sample_raster)[f"spikes/{window}"])
     out["samples/counts"] = spikes.reshape(len(inp.x), steps_per_sample, -1).sum(1)
+    if ex.host.membrane:  # a non-spiking window: the window-end membranes are the features
+        ex.reset()
+        out["samples/membranes"] = np.asarray(ex.counts_for(inp.x))
     ex.reset()
     ex.reset_counters()
     out["dataset/torque"] = np.asarray(ex.run_dataset(inp.x, inp.prev_tau, inp.episode))
@@ -180,6 +183,13 @@ def compare(
         m["counts_max_abs"] = float(d.max(initial=0))
         if tol.counts_identical:
             assert m["counts_max_abs"] == 0, f"{label}: spike counts differ by up to {m['counts_max_abs']}"
+    if "samples/membranes" in ref:
+        d = np.abs(got["samples/membranes"] - ref["samples/membranes"])
+        m["membranes_max_abs"] = float(d.max(initial=0))
+        scale = np.abs(ref["samples/membranes"]).max(initial=0)
+        assert m["membranes_max_abs"] <= tol.torque_rtol * scale + tol.torque_atol * max(scale, 1e-300), (
+            f"{label}: window-end membranes differ by up to {m['membranes_max_abs']:.3g} (largest {scale:.3g})"
+        )
     for key in ("dataset/torque", "step/torque"):
         if key not in ref:
             continue
@@ -313,3 +323,43 @@ def compiler(graph_fn: Callable[[], Any]) -> Callable[[str], Artifact]:
         return cache[target]
 
     return make
+
+
+def snn_graph(host: bool = True, hidden: int = 24, seed: int = 3, reset_per_sample: bool = False):
+    """A trained-SNN-shaped graph (DESIGN §2 "Trained spiking networks"): the delta model's input
+    → a recurrent LIF layer ``hidden`` → a non-spiking (li) output ``out`` of dof neurons whose
+    window-end membranes the host reads (a diagonal "membrane" readout). T = 6. The output
+    population has a bias and δ_i < 1 (a CubaLI), so every term of the update is exercised."""
+    from nirc.ir import Connection, Population
+
+    g = model_graph("delta", neurons=48, steps=6)
+    rng = np.random.default_rng(seed)
+    ch, dof = g.inputs["input"].size, 7
+    h = Population("hidden", hidden, delta_i=rng.uniform(0.2, 0.6, hidden), delta_v=0.25, v_th=1.0, bias=0.0)
+    out = Population(
+        "out", dof, delta_i=0.5, delta_v=rng.uniform(0.05, 0.3, dof), v_th=0.0, bias=0.02, kind="li"
+    )
+    w_in = rng.normal(0.1, 0.15, (hidden, ch)) * (rng.random((hidden, ch)) < 0.5)
+    w_rec = rng.normal(0, 0.2, (hidden, hidden)) * (rng.random((hidden, hidden)) < 0.3)
+    w_out = rng.normal(0, 0.4, (dof, hidden))
+    g.populations = {"hidden": h, "out": out}
+    g.connections = {
+        "input_to_hidden": Connection("input_to_hidden", "input", "hidden", w_in),
+        "hidden_to_hidden": Connection("hidden_to_hidden", "hidden", "hidden", w_rec),
+        "hidden_to_out": Connection(
+            "hidden_to_out", "hidden", "out", w_out, bias=rng.uniform(-0.05, 0.05, dof)
+        ),
+    }
+    from nirc.ir import OutputNode
+
+    g.outputs = {"torque": OutputNode("torque", "out")}
+    if not host:
+        g.host = None
+        return g
+    hp = g.host
+    hp.window_population, hp.readout_kind = "out", "membrane"
+    hp.layers = [(np.diag(rng.uniform(0.5, 2.0, dof)), rng.normal(0, 0.1, dof))]
+    hp.feat_mean, hp.feat_std = np.zeros(dof), np.ones(dof)
+    hp.prev_torque, hp.residual, hp.features = "none", False, "liquid"
+    hp.reset_per_sample = reset_per_sample
+    return g

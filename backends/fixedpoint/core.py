@@ -12,6 +12,8 @@ All quantities are integers. Per timestep t, for every neuron of a population::
     v[t]  = clip(y + u[t] + (bias_mant << bias_exp), −(2^23 − 1), 2^23 − 1)
     s[t]  = v[t] > (vth << 6);   v[t] = 0 where s[t]
     refractory r > 0: for the r steps after a spike v[t] = 0 and no spike (u integrates as usual)
+    non-spiking population (``IntPopulation.spiking`` False, DESIGN §3 step 5): the s[t] line never
+    runs: no comparison, no reset, no spike; the host reads v at the end of the sample window
 
 The shift applies to each connection's *sum*, not to each synapse's product: Lava's
 ``PyDenseModelBitAcc`` test vectors (``tests/data/loihi1_cuba``, case ``excitatory_only`` with
@@ -99,9 +101,12 @@ class IntPopulation:
     bias_mant: np.ndarray = 0
     bias_exp: np.ndarray = 0
     refractory: int = 0
+    spiking: bool = True  # False: DESIGN §3 step 5, steps 1–3 only (vth unused)
 
     def __post_init__(self):
         owner = f"population {self.name}"
+        if not self.spiking and int(self.refractory) != 0:
+            raise NircError(f"{owner}: a non-spiking population has refractory 0, got {self.refractory}")
         if int(self.size) < 1:
             raise NircError(f"{owner}: size must be ≥ 1, got {self.size}")
         object.__setattr__(self, "size", int(self.size))
@@ -318,6 +323,8 @@ def cuba_int_step(
     free = refr <= 0  # not refractory
     clipped = (np.abs(y) > V_LIMIT) & free
     v = np.where(free, np.clip(y, -V_LIMIT, V_LIMIT), 0)
+    if not pop.spiking:  # step 5: no comparison, no reset, no spike
+        return u, v, np.zeros(pop.size, dtype=bool), refr, int(up.sum() + down.sum()), int(clipped.sum())
     s = v > (pop.vth << VTH_SHIFT)
     v = np.where(s, 0, v)
     if pop.refractory > 0:
@@ -486,6 +493,10 @@ class FixedPointCore:
             np.concatenate([p.bias for p in pops.values()]).astype(np.float64) if pops else np.zeros(0)
         )
         self._threshold = cat("vth") * (1 << VTH_SHIFT)
+        # a non-spiking neuron (step 5) never crosses +inf: no spike, hence no reset
+        for p in pops.values():
+            if not p.spiking:
+                self._threshold[net.slice(p.name)] = np.inf
         self._refr_len = (
             np.concatenate([np.full(p.size, p.refractory) for p in pops.values()])
             if pops

@@ -15,7 +15,7 @@ from backends.fixedpoint.readout import QuantReadout, run_readout
 from nirc.artifact import INT_POP_PARAMS, Artifact
 from nirc.energy import Counters
 from nirc.errors import NircError
-from nirc.hostprog import ControlSampleMixin, check_raster, host_side, reset_per_sample
+from nirc.hostprog import MEMBRANE_CHUNK, ControlSampleMixin, check_raster, host_side, reset_per_sample
 from nirc.readout import mlp_forward
 
 READOUT_PREFIX = "host/readout_int8/"
@@ -35,7 +35,11 @@ def int_network(art: Artifact) -> IntNetwork:
     pops = []
     for name, p in m["populations"].items():
         params = [art.population_array(name, q) for q in INT_POP_PARAMS]
-        pops.append(IntPopulation(name, int(p["size"]), *params, int(p.get("refractory", 0))))
+        pops.append(
+            IntPopulation(
+                name, int(p["size"]), *params, int(p.get("refractory", 0)), art.population_spiking(name)
+            )
+        )
     conns = []
     for c in art.connections():
         w = sp.csr_matrix(c.weight) if c.weight.size > _SPARSE_ENTRIES else c.weight
@@ -132,10 +136,16 @@ class FixedPointExecutor(ControlSampleMixin):
 
     # ----- the host part ------------------------------------------------------------------------
     def window_counts(self, raster: np.ndarray) -> np.ndarray:
-        """Spike counts [N, n] of the window population over the encoded raster of N samples."""
+        """Features [N, n] of the window population over the encoded raster of N samples: spike
+        counts, or the window-end membranes v_int / scale of a non-spiking window."""
         h = self._need_host()
-        spikes = self.run_raster(raster, record_uv=False)[f"spikes/{h.window}"]
-        return spikes.reshape(-1, h.steps, spikes.shape[1]).sum(1)
+        if not h.membrane:
+            return h.window_features(self.run_raster(raster)[f"spikes/{h.window}"], None)
+        rows = []  # membranes are recorded for every step: bound the memory by whole-window chunks
+        for k in range(0, len(raster), MEMBRANE_CHUNK * h.steps):
+            out = self.run_raster(raster[k : k + MEMBRANE_CHUNK * h.steps], record_uv=True)
+            rows.append(h.window_features(None, out[f"v/{h.window}"]))
+        return np.concatenate(rows) if rows else np.zeros((0, self.art.population_size(h.window)))
 
     def reset_state(self) -> None:
         """Zero the neuron state only (the encoder keeps its memory): a per-sample reset."""

@@ -8,7 +8,14 @@ from nirc.artifact import Artifact
 from nirc.energy import Counters
 from nirc.errors import NircError
 from nirc.floatsim import FloatConnection, FloatNetwork, FloatPopulation
-from nirc.hostprog import ControlSampleMixin, check_raster, event_counter, host_side, reset_per_sample
+from nirc.hostprog import (
+    MEMBRANE_CHUNK,
+    ControlSampleMixin,
+    check_raster,
+    event_counter,
+    host_side,
+    reset_per_sample,
+)
 from nirc.neuron import LIFParams
 from nirc.targets import FLOAT_TARGETS
 
@@ -22,6 +29,7 @@ def float_network(art: Artifact) -> FloatNetwork:
             LIFParams(
                 *(art.population_array(name, q) for q in ("delta_i", "delta_v", "v_th", "bias")),
                 int(p["refractory"]),
+                art.population_spiking(name),
             ),
         )
         for name, p in m["populations"].items()
@@ -55,7 +63,7 @@ class NumpyExecutor(ControlSampleMixin):
     def reset_counters(self) -> None:
         self.counters = Counters()
 
-    def run_raster(self, raster: np.ndarray) -> dict[str, np.ndarray]:
+    def run_raster(self, raster: np.ndarray, record_state: bool = False) -> dict[str, np.ndarray]:
         if len(self.inputs) != 1:
             raise NircError(
                 f"{self.art.path}: the graph has {len(self.inputs)} inputs; pass one raster per input"
@@ -64,7 +72,7 @@ class NumpyExecutor(ControlSampleMixin):
         r = check_raster(raster, width, self.art.manifest["inputs"][name]["kind"], self.art.path)
         rasters = {name: r.astype(np.float64)}
         last, t0 = dict(self.state.last_spikes), self.state.t
-        out = self.net.run(rasters, self.state)
+        out = self.net.run(rasters, self.state, record_state=record_state)
         spikes = {p.name: out[f"spikes/{p.name}"] for p in self.net.populations}
         self.events.count(self.counters, rasters, spikes, last, t0)
         return out
@@ -74,10 +82,16 @@ class NumpyExecutor(ControlSampleMixin):
         self.state = self.net.initial_state()
 
     def window_counts(self, raster: np.ndarray) -> np.ndarray:
-        """Spike counts [N, n] of the window population over an encoded raster of N samples."""
+        """Features [N, n] of the window population over an encoded raster of N samples: spike
+        counts, or window-end membranes of a non-spiking window (``HostSide.window_features``)."""
         h = self._need_host()
-        spikes = self.run_raster(raster)[f"spikes/{h.window}"]
-        return spikes.reshape(-1, h.steps, spikes.shape[1]).sum(1)
+        if not h.membrane:
+            return h.window_features(self.run_raster(raster)[f"spikes/{h.window}"], None)
+        rows = []  # membranes are recorded for every step: bound the memory by whole-window chunks
+        for k in range(0, len(raster), MEMBRANE_CHUNK * h.steps):
+            out = self.run_raster(raster[k : k + MEMBRANE_CHUNK * h.steps], record_state=True)
+            rows.append(h.window_features(None, out[f"v/{h.window}"]))
+        return np.concatenate(rows) if rows else np.zeros((0, self.art.population_size(h.window)))
 
 
 def load(art: Artifact, **_options) -> NumpyExecutor:

@@ -127,7 +127,11 @@ class TorchExecutor(ControlSampleMixin):
 
     def _pop(self, name: str, info: dict) -> FloatPopulation:
         q = ("delta_i", "delta_v", "v_th", "bias")
-        params = LIFParams(*(self._t(self.art.population_array(name, k)) for k in q), int(info["refractory"]))
+        params = LIFParams(
+            *(self._t(self.art.population_array(name, k)) for k in q),
+            int(info["refractory"]),
+            self.art.population_spiking(name),
+        )
         return FloatPopulation(name, int(info["size"]), params)
 
     def _conn(self, name: str) -> Projection:
@@ -210,11 +214,17 @@ class TorchExecutor(ControlSampleMixin):
             )
 
     # -- the network -----------------------------------------------------------------------------
-    def _run(self, st: _State, x: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    def _run(
+        self, st: _State, x: dict[str, torch.Tensor], record_v: str | None = None
+    ) -> dict[str, torch.Tensor]:
         """Advance ``st`` over the rows of every input ([B, steps, C] tensors) with
-        ``nirc.floatsim.network_step``; spikes bool [B, steps, n]."""
+        ``nirc.floatsim.network_step``; spikes bool [B, steps, n]. ``record_v``: a population whose
+        membrane trace [B, steps, n] is kept in ``self.v_trace`` (a non-spiking window)."""
         B, steps = st.batch, next(iter(x.values())).shape[1]
         out = {p.name: torch.zeros(B, steps, p.size, dtype=torch.bool, device=self.device) for p in self.pops}
+        if record_v is not None:
+            n = next(p.size for p in self.pops if p.name == record_v)
+            self.v_trace = torch.zeros(B, steps, n, dtype=self.dtype, device=self.device)
         if steps == 0:  # nothing runs, nothing is counted (as the numpy reference)
             return out
         last_before, t0 = dict(st.last), st.t
@@ -227,6 +237,8 @@ class TorchExecutor(ControlSampleMixin):
             )
             for p in self.pops:
                 out[p.name][:, t] = s[p.name]
+            if record_v is not None:
+                self.v_trace[:, t] = v[record_v]
             prev = {k: as_float(b, i[k]) for k, b in s.items()}
         st.i, st.v, st.refr = dict(i), dict(v), dict(refr)
         for n, r in x.items():
@@ -267,20 +279,25 @@ class TorchExecutor(ControlSampleMixin):
         return name, self._t(r.reshape(shape))
 
     # -- executor interface: single stream --------------------------------------------------------
-    def run_raster(self, raster: np.ndarray) -> dict[str, np.ndarray]:
-        """Spiking part on a [steps, inputs] raster: ``{"spikes/<P>": bool [steps, n]}`` (state carries)."""
+    def run_raster(self, raster: np.ndarray, record_v: str | None = None) -> dict[str, np.ndarray]:
+        """Spiking part on a [steps, inputs] raster: ``{"spikes/<P>": bool [steps, n]}`` (state
+        carries); with ``record_v`` also ``v/<record_v>`` [steps, n]."""
         name, width, kind = self._single_input()
         r = check_raster(raster, width, kind, self.art.path)
         self._check_memory(1, len(r))
         with torch.inference_mode():
-            out = self._run(self.state, {name: self._t(r)[None]})
-        return {f"spikes/{p}": s[0].cpu().numpy() for p, s in out.items()}
+            out = self._run(self.state, {name: self._t(r)[None]}, record_v)
+        res = {f"spikes/{p}": s[0].cpu().numpy() for p, s in out.items()}
+        if record_v is not None:
+            res[f"v/{record_v}"] = self.v_trace[0].cpu().numpy().astype(np.float64)
+        return res
 
     def window_counts(self, raster: np.ndarray) -> np.ndarray:
-        """Spike counts [N, n] of the window over the encoded raster of N samples (single stream)."""
+        """Features [N, n] of the window over the encoded raster of N samples (single stream):
+        spike counts, or window-end membranes of a non-spiking window."""
         h = self._need_host()
-        spikes = self.run_raster(raster)[f"spikes/{h.window}"]
-        return spikes.reshape(-1, h.steps, spikes.shape[1]).sum(1)
+        out = self.run_raster(raster, h.window if h.membrane else None)
+        return h.window_features(out[f"spikes/{h.window}"], out.get(f"v/{h.window}"))
 
     def reset_state(self) -> None:
         """Zero the single stream's neuron state (its encoder keeps its memory)."""
@@ -320,16 +337,23 @@ class TorchExecutor(ControlSampleMixin):
         self.last_input_counts_batch = raster_np.reshape(B, N, h.steps, -1).sum(2).astype(np.float64)
         raster = self._t(raster_np)
         name = self._single_input()[0]
+        rec = h.window if h.membrane else None
         with torch.inference_mode():
             if self.reset_per_sample:  # every stream restarts at every sample (encoders keep memory)
                 spikes = []
                 for k in range(N):
                     st = self.batch_state = self._initial_state(B)
-                    spikes.append(self._run(st, {name: raster[:, k * h.steps : (k + 1) * h.steps]})[h.window])
+                    seg = raster[:, k * h.steps : (k + 1) * h.steps]
+                    s_k = self._run(st, {name: seg}, rec)[h.window]
+                    spikes.append(self.v_trace if h.membrane else s_k)
                 spikes = torch.cat(spikes, dim=1)
             else:
-                spikes = self._run(st, {name: raster})[h.window]
-            counts = spikes.reshape(B, N, h.steps, -1).sum(2)
+                spikes = self._run(st, {name: raster}, rec)[h.window]
+                spikes = self.v_trace if h.membrane else spikes
+            if h.membrane:  # window-end membranes (float units) of the non-spiking window
+                counts = spikes.reshape(B, N, h.steps, -1)[:, :, -1]
+            else:
+                counts = spikes.reshape(B, N, h.steps, -1).sum(2)
         return counts.cpu().numpy().astype(np.float64)
 
     def step_batch(self, x: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:

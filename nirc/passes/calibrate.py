@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from nirc.floatsim import FloatConnection, FloatNetwork, FloatPopulation
-from nirc.ir import Graph
+from nirc.ir import Graph, is_spiking
 from nirc.neuron import LIFParams
 from nirc.passes.base import CompileContext
 
@@ -19,7 +19,11 @@ def float_network(g: Graph) -> FloatNetwork:
     return FloatNetwork(
         inputs={n: i.size for n, i in g.inputs.items()},
         populations=[
-            FloatPopulation(p.name, p.size, LIFParams(p.delta_i, p.delta_v, p.v_th, p.bias, p.refractory))
+            FloatPopulation(
+                p.name,
+                p.size,
+                LIFParams(p.delta_i, p.delta_v, p.v_th, p.bias, p.refractory, is_spiking(p.kind)),
+            )
             for p in g.populations.values()
         ],
         connections=[FloatConnection(c.name, c.src, c.dst, c.weight, c.bias) for c in g.connections.values()],
@@ -47,8 +51,19 @@ class Calibrate:
     def run(self, g: Graph, ctx: CompileContext) -> Graph:
         rasters = calibration_rasters(g, ctx)
         net = float_network(g)
-        out = net.run(rasters, net.initial_state(), record_state=True)
         steps = len(next(iter(rasters.values())))
+        T = int(g.discretization.steps_per_sample)
+        if g.host is not None and g.host.reset_per_sample and steps >= T:
+            # the state restarts at every sample on every target: calibrate the ranges that way
+            runs = [
+                net.run({k: r[a : a + T] for k, r in rasters.items()}, net.initial_state(), True)
+                for a in range(0, steps - steps % T, T)
+            ]
+            out = {k: np.concatenate([o[k] for o in runs]) for k in runs[0]}
+            rasters = {k: r[: steps - steps % T] for k, r in rasters.items()}
+            steps -= steps % T
+        else:
+            out = net.run(rasters, net.initial_state(), record_state=True)
         rep = {"steps": steps, "populations": {}}
         for p in g.populations.values():
             s, i, v = out[f"spikes/{p.name}"], out[f"i/{p.name}"], out[f"v/{p.name}"]
@@ -65,7 +80,7 @@ class Calibrate:
                 "max_abs_i": float(np.abs(i).max(initial=0)),
                 "max_abs_v": float(np.abs(v).max(initial=0)),
             }
-            if counts.sum() == 0:
+            if counts.sum() == 0 and is_spiking(p.kind):
                 ctx.warnings.append(f"calibration: population {p.name} produced no spikes in {steps} steps")
         for n, r in rasters.items():
             ctx.calibration[n] = {"spike_counts": r.sum(0), "raster": r}

@@ -90,6 +90,7 @@ def lower(g: Graph, ctx: CompileContext) -> Artifact:
             "encoder_arrays": enc_arrays,
             "reset_per_sample": h.reset_per_sample,
             "window_population": h.window_population,
+            "readout_kind": h.readout_kind,
             "readout_layers": len(h.layers),
             "plant": h.plant,
             "joints": list(h.joints),
@@ -111,7 +112,12 @@ def lower(g: Graph, ctx: CompileContext) -> Artifact:
         },
         "inputs": {n: {"size": i.size, "kind": i.kind} for n, i in g.inputs.items()},
         "populations": {
-            n: {"size": p.size, "refractory": p.refractory, **({"scale": p.scale} if fixed else {})}
+            n: {
+                "size": p.size,
+                "refractory": p.refractory,
+                "kind": p.kind,
+                **({"scale": p.scale} if fixed else {}),
+            }
             for n, p in g.populations.items()
         },
         "connections": {

@@ -342,7 +342,10 @@ def quantize(
     qconns: dict[str, QuantConnection] = {}
     for name, p in populations.items():
         size = int(p.size)
-        theta, bias = _vec(p.v_th, size), _vec(p.bias, size)
+        spiking = getattr(p, "kind", "lif") == "lif"
+        # a non-spiking (li) population has no threshold: nothing to represent, vth stays 0
+        theta = _vec(p.v_th, size) if spiking else np.zeros(size)
+        bias = _vec(p.bias, size)
         delta_i, delta_v = _vec(p.delta_i, size), _vec(p.delta_v, size)
         for q, arr in (("delta_i", delta_i), ("delta_v", delta_v), ("v_th", theta), ("bias", bias)):
             if not np.all(np.isfinite(arr)):
@@ -353,7 +356,7 @@ def quantize(
                 "negative; the fixed-point threshold vth·2^6 must be ≥ 0"
             )
         max_i, max_v, spikes = _calibration_entry(calibration, name)
-        if spikes == 0:
+        if spikes == 0 and spiking:
             warnings.append(
                 f"population {name}: the calibration run produced no spikes; its scale rests on "
                 "the observed ranges only and the spiking behaviour is untested"
@@ -523,7 +526,11 @@ class Quantize:
         for name, qc in q.connections.items():
             c = graph.connections[name]
             c.mantissa, c.exp, c.bias_mantissa = qc.mantissa, qc.exp, qc.bias_mantissa
-        if self.readout_quantizer is not None and graph.host is not None and graph.host.layers:
+        membrane = graph.host is not None and graph.host.window_population in graph.populations
+        membrane = membrane and graph.populations[graph.host.window_population].kind == "li"
+        if membrane:  # window-end membranes: the host's per-joint affine stays float (7 MACs)
+            report["readout_int8"] = {"skipped": "membrane readout of a non-spiking window"}
+        elif self.readout_quantizer is not None and graph.host is not None and graph.host.layers:
             z0 = readout_calibration_inputs(graph, ctx)
             if z0 is None:
                 report["warnings"].append(

@@ -55,11 +55,22 @@ def check_decays(g: Graph, ctx: CompileContext) -> list[str]:
 def check_thresholds(g: Graph, ctx: CompileContext) -> list[str]:
     out = []
     for p in g.populations.values():
-        if np.any(p.v_th <= 0) and target_spec(ctx.target).integer:
+        if p.kind == "lif" and np.any(p.v_th <= 0) and target_spec(ctx.target).integer:
             out.append(
                 f"{p.name}: v_th = {p.v_th.min():.6g} must be > 0 on fixed point (vth ∈ [0, {VTH_MAX}])"
             )
     return out
+
+
+def check_non_spiking(g: Graph, ctx: CompileContext) -> list[str]:
+    """A non-spiking (li) population emits nothing: a connection from it would carry no events,
+    so the graph means something the cores cannot do."""
+    return [
+        f"{c.name}: source {c.src!r} is a non-spiking (li) population, which never spikes; "
+        "read its membrane on the host (window population) instead of connecting it"
+        for c in g.connections.values()
+        if c.src in g.populations and g.populations[c.src].kind == "li"
+    ]
 
 
 def check_fixedpoint_inputs(g: Graph, ctx: CompileContext) -> list[str]:
@@ -106,9 +117,22 @@ def check_host(g: Graph, ctx: CompileContext) -> list[str]:
             f"host readout: last layer gives {h.layers[-1][0].shape[0]} outputs, expected {h.dof} joints"
         )
     ch = sum(i.size for i in g.inputs.values())
-    if ch != 2 * 3 * h.dof:
-        out.append(f"host encoder: {ch} input channels, expected 2 x 3 x {h.dof} = {6 * h.dof}")
+    want = _encoder_channels(h)
+    if ch != want:
+        out.append(
+            f"host encoder: {ch} input channels, the {h.encoding} encoder of 3 x {h.dof} values gives {want}"
+        )
     return out
+
+
+def _encoder_channels(h) -> int:
+    """Channels of the host's encoder for 3·dof values (the registry's count, its parameters)."""
+    from nirc.encoding import encoder_spec
+
+    spec = encoder_spec(h.encoding)
+    if not h.encoder_params:  # older models: the paper's two channels per value
+        return 2 * 3 * h.dof
+    return spec.channels(3 * h.dof, dict(h.encoder_params))
 
 
 def _core_members(g: Graph):
@@ -189,6 +213,7 @@ PRE_CHECKS: list[Check] = [
     check_connection_shapes,
     check_decays,
     check_thresholds,
+    check_non_spiking,
     check_fixedpoint_inputs,
     check_reachable,
     check_host,
