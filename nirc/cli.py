@@ -148,7 +148,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("data", help="dataset (.npz from `nirc data`, or a .mat recording)")
     s.add_argument("-o", "--output", required=True, help="output model.pt")
     # becomes tuple(nirc.encoding.ENCODERS) once the encoder registry lands (issue 9, another part)
-    s.add_argument("--encoding", choices=("delta", "direct", "rate"), default="delta")
+    s.add_argument("--encoding", choices=("delta", "direct", "rate", "population", "hybrid"), default="delta")
     s.add_argument("--neurons", type=_positive_int, default=None, help="liquid size (paper range 100–512)")
     s.add_argument("--steps", type=_positive_int, default=None, help="chip timesteps per control sample (T)")
     s.add_argument(
@@ -166,6 +166,31 @@ def build_parser() -> argparse.ArgumentParser:
         "--workers", type=_positive_int, default=None, help="PSO worker processes (default: cores)"
     )
     s.add_argument("--seed", type=int, default=0)
+    s.add_argument(
+        "--prev-torque",
+        choices=("none", "applied", "feedforward"),
+        default=None,
+        help="which previous torque the readout sees (default: applied for the LSM; the SNN: none)",
+    )
+    # the trained spiking network (models/snn.py; DESIGN §2 "Trained spiking networks")
+    s.add_argument(
+        "--model", choices=("lsm", "snn"), default="lsm", help="lsm: the paper's liquid; snn: a trained SNN"
+    )
+    g = s.add_argument_group("--model snn (defaults: models.snn.SNNConfig)")
+    g.add_argument("--hidden", type=_positive_int, default=None, help="LIF neurons per hidden layer")
+    g.add_argument("--layers", type=_positive_int, default=None, help="hidden LIF layers")
+    g.add_argument("--recurrent", action="store_true", help="recurrent connections in every hidden layer")
+    g.add_argument("--fields", type=_positive_int, default=None, help="population-code fields per value")
+    g.add_argument("--rate-scale", type=float, default=None, help="peak input rate (spikes per step, ≤ 1)")
+    g.add_argument("--prune", type=float, default=None, help="fraction of input synapses pruned (magnitude)")
+    g.add_argument("--dropout", type=float, default=None, help="dropout on hidden spikes while training")
+    g.add_argument(
+        "--input-noise", type=float, default=None, help="Gaussian noise on normalized x (training)"
+    )
+    g.add_argument("--weight-decay", type=float, default=None)
+    g.add_argument("--lr", type=float, default=None)
+    g.add_argument("--qat-epochs", type=int, default=None, help="quantisation-aware fine-tuning epochs")
+    g.add_argument("--max-seconds", type=float, default=None, help="time cap of the main training phase")
     s.set_defaults(func=cmd_train)
 
     s = sub.add_parser(
@@ -243,9 +268,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--profile", default="default")
     s.add_argument(
         "--prev-torque",
-        choices=("applied", "feedforward"),
+        choices=("applied", "feedforward", "none"),
         default="applied",
-        help="what the network sees as the previous torque",
+        help="what the network sees as the previous torque (none: nothing; the SNN's choice)",
     )
     s.add_argument("--compare", action="store_true", help="run every target and the PD-only / RNEA baselines")
     s.add_argument("--report", default=None, help="write report.json")

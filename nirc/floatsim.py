@@ -90,12 +90,14 @@ def network_step(
     refr: Mapping[str, Array | None],
     prev: Mapping[str, Array],
     drive: Mapping[str, Array | None],
+    surrogate: Callable[[Array], Array] | None = None,
 ) -> tuple[dict[str, Array], dict[str, Array], dict[str, Array | None], dict[str, Array]]:
     """One timestep of the whole network (pure): ``a_P = d_P + Σ_c project_c(s_src[t−1])``, then
     :func:`nirc.neuron.cuba_lif_step` for every population.
 
     ``prev``: every population's spikes of the previous step as floats; ``drive``: ``d_P[t]``
-    (None or absent: no input drive). Returns new ``(i, v, refr, spikes)`` (spikes bool)."""
+    (None or absent: no input drive). Returns new ``(i, v, refr, spikes)`` (spikes bool; float
+    0/1 with a surrogate gradient when training passes ``surrogate``, see ``cuba_lif_step``)."""
     ni, nv, nr, ns = {}, {}, {}, {}
     for p in populations:
         a = drive.get(p.name)
@@ -106,7 +108,7 @@ def network_step(
         if a is None:
             a = i[p.name] * 0.0
         ni[p.name], nv[p.name], ns[p.name], nr[p.name] = cuba_lif_step(
-            i[p.name], v[p.name], refr[p.name], a, p.params
+            i[p.name], v[p.name], refr[p.name], a, p.params, surrogate
         )
     return ni, nv, nr, ns
 

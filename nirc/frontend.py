@@ -30,6 +30,8 @@ def readout_layers(state: dict) -> list[tuple[np.ndarray, np.ndarray]]:
 
 
 def model_to_graph(model: dict, source: str = "") -> Graph:
+    if model["config"].get("model", "lsm") == "snn":
+        return snn_to_graph(model, source)
     cfg, st, norm = model["config"], model["state"], model["norm"]
     lq = cfg["liquid"]
     n = int(lq["neurons"])
@@ -84,3 +86,79 @@ def model_to_graph(model: dict, source: str = "") -> Graph:
 
 def load_model_graph(path: str) -> Graph:
     return model_to_graph(load_model(path), source=str(path))
+
+
+def snn_to_graph(model: dict, source: str = "") -> Graph:
+    """A trained SNN (``config.model == "snn"``): its populations and connections as recorded in
+    ``config.snn`` (plain data), weights ``snn.<connection>.weight`` / ``.bias``; the host reads
+    the non-spiking output's membranes at the window's end (a "membrane" readout) and the state
+    restarts at every sample as in training."""
+    cfg, st, norm = model["config"], model["state"], model["norm"]
+    net = cfg["snn"]
+    steps = int(cfg["steps"])
+    control_dt = float(cfg.get("dt", 0.01))
+    pops = {
+        p["name"]: Population(
+            p["name"],
+            int(p["size"]),
+            delta_i=p["delta_i"],
+            delta_v=p["delta_v"],
+            v_th=p["v_th"],
+            bias=p["bias"],
+            kind=str(p["kind"]),
+        )
+        for p in net["populations"]
+    }
+    conns = {
+        c["name"]: Connection(
+            c["name"],
+            c["src"],
+            c["dst"],
+            np.asarray(st[f"snn.{c['name']}.weight"], dtype=np.float64),
+            None if not c.get("bias") else np.asarray(st[f"snn.{c['name']}.bias"], dtype=np.float64),
+        )
+        for c in net["connections"]
+    }
+    inp = str(net["input"])
+    channels = next(c.weight.shape[1] for c in conns.values() if c.src == inp)
+    dof = int(cfg["dof"])
+    host = HostProgram(
+        encoding=cfg["encoding"],
+        dof=dof,
+        theta=np.asarray(model["encoder"]["theta"], dtype=np.float64),
+        x_mean=np.asarray(norm["x_mean"], dtype=np.float64),
+        x_std=np.asarray(norm["x_std"], dtype=np.float64),
+        tau_mean=np.asarray(norm["tau_mean"], dtype=np.float64),
+        tau_std=np.asarray(norm["tau_std"], dtype=np.float64),
+        feat_mean=np.asarray(norm["feat_mean"], dtype=np.float64),
+        feat_std=np.asarray(norm["feat_std"], dtype=np.float64),
+        delta_std=np.asarray(norm.get("delta_std", np.ones(dof)), dtype=np.float64),
+        layers=readout_layers(st),
+        prev_torque="none",
+        residual=False,
+        encoder_seed=int(cfg.get("seed", 0)),
+        encoder_params=encoder_params(cfg, model["encoder"]),
+        features="liquid",
+        reset_per_sample=bool(cfg.get("reset_per_sample", True)),
+        window_population=str(net["output"]),
+        readout_kind="membrane",
+        plant=str(cfg.get("plant", "")),
+        joints=list(cfg.get("joints", [])),
+    )
+    return Graph(
+        inputs={inp: InputNode(inp, channels, encoder_spec(str(cfg["encoding"])).kind)},
+        populations=pops,
+        connections=conns,
+        outputs={"torque": OutputNode("torque", str(net["output"]))},
+        discretization=Discretization(dt=control_dt / steps, steps_per_sample=steps),
+        host=host,
+        meta={
+            "source": source,
+            "source_kind": "model.pt",
+            "model": "snn",
+            "control_dt": control_dt,
+            # the measured non-spiking baseline (models.snn.matching_ann), for the run report
+            "ann_baseline": (model.get("history") or {}).get("ann_baseline"),
+            "test_nmse_mean": (model.get("history") or {}).get("test_nmse_mean"),
+        },
+    )

@@ -104,9 +104,16 @@ def validate_model(model: Any, path: str) -> None:
         if not isinstance(model.get(key), dict):
             raise NircError(f"{path}: missing or malformed section {key!r}")
     cfg, state = model["config"], model["state"]
-    for key in ("dof", "steps", "encoding", "liquid", "prev_torque", "residual"):
+    needs = ("dof", "steps", "encoding", "prev_torque", "residual")
+    for key in needs + (("liquid",) if cfg.get("model", "lsm") != "snn" else ()):
         if key not in cfg:
             raise NircError(f"{path}: config lacks {key!r}")
+    if cfg.get("model", "lsm") == "snn":
+        _validate_snn(cfg, state, path)
+        for key in REQUIRED_NORM:
+            if key not in model["norm"]:
+                raise NircError(f"{path}: norm lacks {key!r}")
+        return
     for key in REQUIRED_STATE:
         if key not in state:
             raise NircError(f"{path}: state lacks {key!r}")
@@ -119,6 +126,41 @@ def validate_model(model: Any, path: str) -> None:
         raise NircError(f"{path}: liquid.w_rec has shape {w_rec.shape}, expected ({n}, {n})")
     if w_in.ndim != 2 or w_in.shape[0] != n:
         raise NircError(f"{path}: liquid.w_in has shape {w_in.shape}, expected ({n}, channels)")
+    for name, arr in state.items():
+        a = np.asarray(arr)
+        if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+            raise NircError(f"{path}: state {name} contains non-finite values")
+
+
+def _validate_snn(cfg: dict, state: dict, path: str) -> None:
+    """A trained SNN (``config.model == "snn"``): ``config.snn`` lists populations
+    {name, size, kind, delta_i, delta_v, v_th, bias} and connections {name, src, dst, shape,
+    bias}; ``state`` holds ``snn.<connection>.weight`` [dst, src] (and ``.bias``) and the
+    membrane readout ``readout.0.weight`` / ``readout.0.bias``."""
+    net = cfg.get("snn")
+    if not isinstance(net, dict) or not isinstance(net.get("populations"), list):
+        raise NircError(f"{path}: an snn model lacks config.snn.populations")
+    sizes = {str(net.get("input", "input")): None}
+    for p in net["populations"]:
+        if not isinstance(p, dict) or "name" not in p or "size" not in p:
+            raise NircError(f"{path}: config.snn.populations holds a malformed entry")
+        sizes[str(p["name"])] = int(p["size"])
+    for c in net.get("connections") or []:
+        key = f"snn.{c.get('name')}.weight"
+        if key not in state:
+            raise NircError(f"{path}: state lacks {key!r}")
+        w = np.asarray(state[key])
+        if c.get("src") not in sizes or c.get("dst") not in sizes or sizes[c["dst"]] is None:
+            raise NircError(
+                f"{path}: connection {c.get('name')} names unknown nodes {c.get('src')} -> {c.get('dst')}"
+            )
+        want0, want1 = sizes[c["dst"]], sizes[c["src"]]
+        if w.ndim != 2 or w.shape[0] != want0 or (want1 is not None and w.shape[1] != want1):
+            raise NircError(f"{path}: {key} has shape {w.shape}, expected ({want0}, {want1 or 'channels'})")
+        if c.get("bias") and f"snn.{c['name']}.bias" not in state:
+            raise NircError(f"{path}: state lacks 'snn.{c['name']}.bias'")
+    if str(net.get("output")) not in sizes:
+        raise NircError(f"{path}: config.snn.output {net.get('output')!r} is not a population")
     for name, arr in state.items():
         a = np.asarray(arr)
         if a.dtype.kind == "f" and not np.all(np.isfinite(a)):

@@ -47,7 +47,7 @@ from runtime.collect import progress_bar
 from runtime.plant import CONTROL_DT, SIM_DT, SUBSTEPS, Plant
 from runtime.trajectory import ReachingTrajectory, plant_reaching
 
-PREV_TORQUE_MODES = ("applied", "feedforward")
+PREV_TORQUE_MODES = ("applied", "feedforward", "none")  # none: the controller sees no torque (zeros)
 RUN_STREAM = 0x6E697263  # spawn key of the run's random streams ("nirc"); data collection uses 0 and 1
 LIMIT_MARGIN_RAD = 0.1  # a joint this far outside its URDF range counts as a runaway (soft limits give a bit)
 SATURATION_STOP_S = 0.5  # fully saturated servo for this long in a row: the controller has lost the arm
@@ -258,7 +258,7 @@ def run_loop(
     for k in range(n):
         x = ref.x[k]
         t0 = clock()
-        ff = ctrl(k, x, prev)
+        ff = ctrl(k, x, prev if prev_torque != "none" else np.zeros_like(prev))
         lat[k] = clock() - t0
         calls = k + 1
         if snaps is not None:

@@ -88,6 +88,17 @@ def non_spiking_baseline(art, profile: str = ENERGY_PROFILE) -> dict:
     from nirc.hostprog import host_side
 
     h = host_side(art)
+    measured = (art.manifest.get("source") or {}).get("ann_baseline")
+    if measured:  # a trained SNN records the cheapest MLP on x at least as accurate (models.snn)
+        macs = int(measured["macs_per_step"])
+        return {
+            "name": measured["name"],
+            "macs_per_step": macs,
+            "j_per_step": mac_energy(macs, profile),
+            "test_nmse_mean": float(measured["test_nmse_mean"]),
+            "model_test_nmse_mean": (art.manifest.get("source") or {}).get("test_nmse_mean"),
+            "counted": f"{measured['name']}: {macs} MACs × host MAC energy; test nMSE measured at training",
+        }
     width = int(art.manifest["populations"][h.window]["size"])
     input_macs = 3 * h.dof * width
     macs = input_macs + h.macs_per_sample

@@ -188,7 +188,8 @@ def compare(
         m["membranes_max_abs"] = float(d.max(initial=0))
         scale = np.abs(ref["samples/membranes"]).max(initial=0)
         assert m["membranes_max_abs"] <= tol.torque_rtol * scale + tol.torque_atol * max(scale, 1e-300), (
-            f"{label}: window-end membranes differ by up to {m['membranes_max_abs']:.3g} (largest {scale:.3g})"
+            f"{label}: window-end membranes differ by up to {m['membranes_max_abs']:.3g} "
+            f"(largest {scale:.3g})"
         )
     for key in ("dataset/torque", "step/torque"):
         if key not in ref:

@@ -34,7 +34,11 @@ def simulate(g: Graph, raster: np.ndarray, record_state: bool = False) -> dict[s
     net = FloatNetwork(
         inputs={n: i.size for n, i in g.inputs.items()},
         populations=[
-            FloatPopulation(p.name, p.size, LIFParams(p.delta_i, p.delta_v, p.v_th, p.bias, p.refractory))
+            FloatPopulation(
+                p.name,
+                p.size,
+                LIFParams(p.delta_i, p.delta_v, p.v_th, p.bias, p.refractory, p.kind == "lif"),
+            )
             for p in g.populations.values()
         ],
         connections=[FloatConnection(c.name, c.src, c.dst, c.weight, c.bias) for c in g.connections.values()],
@@ -510,6 +514,87 @@ def test_snntorch_live_leaky_and_rleaky(tmp_path, recurrent):
     np.testing.assert_array_equal(only_spikes(g, x.numpy())[1:], ref[:-1])
 
 
+def test_snntorch_leaky_with_li_output_compiles_and_matches(tmp_path):
+    """A trained-SNN-shaped snnTorch network, Linear → Leaky (zero reset) → Linear → Leaky without
+    reset read as its membrane: snnTorch's exporter writes the output as a LIF; it is the
+    leaky integrator NIR calls LI (same τ, R, v_leak, no threshold), so the file carries an
+    ``nir.LI``. nirc reads it, compiles it for every float target and gives snnTorch's hidden
+    spikes one step later and its output membrane two steps later (one step per connection)."""
+    snn = pytest.importorskip("snntorch")
+    import torch
+    from backend_helper import load_backend
+
+    from nirc.compiler import compile_graph
+
+    tool = load_tool()
+    _, extract = tool.snntorch_exporter()
+    torch.manual_seed(5)
+    n_in, n, n_out, steps = 10, 16, 3, 200
+    # no biases: a NIR Affine bias reaches nirc one step after the first (DESIGN §2), snnTorch at once
+    fc1, fc2 = torch.nn.Linear(n_in, n, bias=False), torch.nn.Linear(n, n_out, bias=False)
+    with torch.no_grad():
+        fc1.weight.mul_(1.5).add_(0.15)
+    lif = snn.Leaky(beta=torch.full((n,), 0.8), threshold=torch.full((n,), 1.0), reset_mechanism="zero")
+    li = snn.Leaky(
+        beta=torch.full((n_out,), 0.9), threshold=torch.full((n_out,), 1.0), reset_mechanism="none"
+    )
+    x = (torch.rand(steps, n_in) < 0.3).float()
+    mem1, mem2, spikes, membranes = torch.zeros(n), torch.zeros(n_out), [], []
+    with torch.no_grad():
+        for row in x:
+            spk, mem1 = lif(fc1(row), mem1)
+            _, mem2 = li(fc2(spk), mem2)
+            spikes.append(spk.numpy() > 0)
+            membranes.append(mem2.numpy().astype(np.float64))
+    spikes, membranes = np.array(spikes), np.array(membranes)
+    out = extract(li)  # a LIF in snnTorch's export
+    nodes = {
+        "input": nir.Input(input_type=np.array([n_in])),
+        "fc1": extract(fc1),
+        "lif": extract(lif),
+        "fc2": extract(fc2),
+        "out": nir.LI(tau=out.tau, r=out.r, v_leak=out.v_leak),
+        "output": nir.Output(output_type=np.array([n_out])),
+    }
+    edges = [("input", "fc1"), ("fc1", "lif"), ("lif", "fc2"), ("fc2", "out"), ("out", "output")]
+    path = write_graph(tmp_path / "snn_li.nir", nodes, edges)
+    assert isinstance(nir.read(str(path)).nodes["out"], nir.LI)
+    g = read_nir(path, convention="snntorch")
+    assert g.populations["out"].kind == "li" and g.populations["lif"].kind == "lif"
+    assert spikes.sum() > 100
+    for target in ("numpy", "torch", "onnx"):
+        ex = load_backend(
+            compile_graph(read_nir(path, convention="snntorch"), target),
+            target,
+            **({"dtype": "float64"} if target == "torch" else {}),
+        )
+        res = ex.run_raster(x.numpy().astype(np.uint8))
+        np.testing.assert_array_equal(res["spikes/lif"][1:], spikes[:-1], err_msg=target)
+        assert not res["spikes/out"].any()
+    v = simulate(g, x.numpy(), record_state=True)["v/out"]
+    np.testing.assert_allclose(v[2:], membranes[:-2], rtol=1e-5, atol=1e-5)
+
+
+def test_trained_style_graph_exports_as_standard_nir(tmp_path):
+    """nirc's own SNN graph (hidden LIF → li output) writes a file that ``nir.read`` accepts,
+    with the output as ``LI`` (δ_i = 1) and the hidden layer as ``CubaLIF``."""
+    from backend_helper import snn_graph
+
+    from nirc.nir_export import write_nir
+
+    g = snn_graph(host=False)
+    g.populations["out"].delta_i = np.ones(7)
+    path = write_nir(g, tmp_path / "snn.nir")
+    back = nir.read(str(path))
+    assert isinstance(back.nodes["out"], nir.LI) and isinstance(back.nodes["hidden"], nir.CubaLIF)
+    g2 = read_nir(path)
+    assert g2.populations["out"].kind == "li"
+    raster = (np.random.default_rng(0).random((40, g.inputs["input"].size)) < 0.2).astype(float)
+    a, b = simulate(g, raster, True), simulate(g2, raster, True)
+    np.testing.assert_array_equal(a["spikes/hidden"], b["spikes/hidden"])
+    np.testing.assert_allclose(a["v/out"], b["v/out"], rtol=1e-12, atol=1e-12)
+
+
 # ---------------------------------------------------------------- Norse
 
 NORSE_DT, TAU_SYN_INV, TAU_MEM_INV = 1e-3, 200.0, 100.0  # Norse's LIFParameters defaults
@@ -620,12 +705,12 @@ def refusal_cases() -> dict[str, tuple[dict, list, str]]:
     nodes, edges = base_nodes(v_reset=np.full(4, 0.25))
     cases["v_reset"] = (nodes, edges, r"CubaLIF 'lif': v_reset = 0.25 .*resets the voltage to 0 only")
     nodes, edges = base_nodes()
-    nodes["readout"] = nir.LI(tau=np.ones(4), r=np.ones(4), v_leak=np.zeros(4))
+    nodes["readout"] = nir.Threshold(threshold=np.ones(4))
     edges = [("input", "fc"), ("fc", "lif"), ("lif", "readout"), ("readout", "output")]
     cases["unsupported"] = (
         nodes,
         edges,
-        r"node 'readout' is a LI.*supported node types: Input, Output, Affine",
+        r"node .readout. is a Threshold.*supported node types: Input, Output, Affine",
     )
     nodes, edges = base_nodes()
     nodes["fc"] = nir.Affine(weight=np.ones((4, 5)), bias=np.zeros(4))

@@ -30,8 +30,70 @@ def config_from_args(a) -> TrainConfig:
     return cfg
 
 
+SNN_FLAGS = {  # CLI flag → models.snn.SNNConfig field
+    "hidden": "hidden",
+    "layers": "layers",
+    "fields": "fields",
+    "rate_scale": "gain",
+    "prune": "prune",
+    "dropout": "dropout",
+    "input_noise": "input_noise",
+    "weight_decay": "weight_decay",
+    "lr": "lr",
+    "qat_epochs": "qat_epochs",
+    "max_seconds": "max_seconds",
+    "steps": "steps",
+    "epochs": "epochs",
+}
+
+
+def snn_config_from_args(a):
+    from models.snn import SNNConfig
+
+    if getattr(a, "prev_torque", None) not in (None, "none"):
+        raise NircError(f"--model snn: --prev-torque {a.prev_torque}; the trained SNN never sees torque")
+    if a.search:
+        raise NircError("--model snn: --search pso searches the LSM's liquid; drop it")
+    cfg = SNNConfig(seed=a.seed)
+    if a.encoding in ("population", "hybrid"):
+        cfg.encoding = a.encoding
+    elif a.encoding != "delta":  # delta is the LSM's default; the SNN needs the absolute state
+        raise NircError(f"--model snn: --encoding {a.encoding}; use population or hybrid")
+    for flag, fieldname in SNN_FLAGS.items():
+        v = getattr(a, flag, None)
+        if v is not None:
+            setattr(cfg, fieldname, v)
+    cfg.recurrent = bool(getattr(a, "recurrent", False))
+    return cfg.validate()
+
+
+def run_snn_train(a, ds) -> None:
+    from models.snn import train_snn
+
+    cfg = snn_config_from_args(a)
+    model = train_snn(ds, cfg, log_fn=lambda m: print(m, file=sys.stderr))
+    save_model(a.output, model)
+    h = model["history"]
+    print(
+        f"wrote {a.output}: SNN {cfg.layers}x{cfg.hidden} LIF{' recurrent' if cfg.recurrent else ''} → "
+        f"LI output, {cfg.encoding} input, T={cfg.steps}; validation nMSE {h['val_nmse_mean']:.5f}; "
+        f"{h['input_spikes_per_sample']:.0f} input + {h['hidden_spikes_per_sample']:.0f} hidden "
+        "spikes/sample; "
+        f"{h['train_seconds']:.1f} s"
+    )
+
+
 def run_train_command(a) -> None:
     ds = load_dataset(a.data)
+    if getattr(a, "model", "lsm") == "snn":
+        if ds.train_end < 200 or ds.n - ds.train_end < 10:
+            raise NircError(f"{a.data}: dataset too short for training ({ds.train_end} training samples)")
+        return run_snn_train(a, ds)
+    for flag in (*SNN_FLAGS, "recurrent"):
+        if flag not in ("steps", "epochs", "lr") and getattr(a, flag, None) not in (None, False):
+            raise NircError(f"--{flag.replace('_', '-')} applies to --model snn")
+    if getattr(a, "prev_torque", None) == "none":
+        a.no_prev_torque = True
     cfg = config_from_args(a)
     min_len = 200
     if ds.train_end < min_len or ds.n - ds.train_end < 10:
