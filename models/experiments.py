@@ -328,3 +328,97 @@ def pso_curves(ds: Dataset, key: str, plan: Plan, seed: int, log: Log) -> dict:
         "neurons_range": list(plan.pso_neurons or (100, 512)),
         "runs": runs,
     }
+
+
+# ---------------------------------------------------------------- accuracy–energy front
+FRONT_SNN_SPARSITY = (0.0, 0.5, 0.8)  # fractions of the input synapses pruned
+FRONT_MLP_SIZES = ((16,), (32, 32), (64, 64), (256, 256))
+
+
+def _artifact_energy(model: dict, ds: Dataset, idx) -> tuple[dict, float, dict]:
+    """Compile ``model`` for numpy, run the teacher-forced test split through it and price its
+    events (DESIGN §4): (score, J per control step, counters per step)."""
+    from backends.numpy import load as load_numpy
+    from nirc.compiler import compile_graph
+    from nirc.energy import energy_breakdown
+    from nirc.frontend import model_to_graph
+
+    ex = load_numpy(compile_graph(model_to_graph(model), "numpy"))
+    ex.reset_counters()
+    pred = ex.run_dataset(ds.x[idx], ds.prev_tau[idx], ds.episode[idx])
+    c = ex.counters
+    per = {k: v / max(1, c.samples) for k, v in c.as_dict().items()}
+    return metrics.score(ds, pred, idx), sum(energy_breakdown(c).values()) / max(1, c.samples), per
+
+
+def accuracy_energy_front(ds: Dataset, plan: Plan, seed: int, log: Log, name: str) -> dict[str, dict]:
+    """Test nMSE against energy per control step, all measured in this run on ``ds`` without
+    torque input: the paper's LSM (delta), the population-coded LSM, trained SNNs at several
+    input sparsities (``models.snn``), and MLPs of several sizes on the exact state (host MACs ×
+    the MAC energy). Points: ``{label: {"family", "nmse_mean", "j_per_step", ...}}``."""
+    from models.snn import SNNConfig, ann_ladder, train_snn
+    from nirc.energy import mac_energy
+
+    idx = metrics.test_indices(ds)
+    points: dict[str, dict] = {}
+
+    def add(label: str, family: str, job: Callable[[], tuple[dict, float, dict]]) -> None:
+        try:
+            s, j, extra = job()
+            points[label] = {"family": family, "nmse_mean": s["nmse_mean"], "j_per_step": j, **extra}
+            log(f"{name}: front: {label}: nMSE {s['nmse_mean']:.4f}, {j * 1e6:.3f} µJ/step")
+        except NircError as e:
+            points[label] = {"family": family, "reason": f"failed: {e}"}
+            log(f"{name}: front: {label}: {e}")
+
+    for enc, label in (("delta", "LSM (paper, delta)"), ("population", "LSM (population code)")):
+
+        def lsm(enc=enc):
+            cfg = replace(lsm_config(plan, seed, False), encoding=enc)
+            model = train_lsm(ds, cfg, progress=False)
+            model["calibration"] = {"raster": calibration_raster(model, ds)}
+            s, j, per = _artifact_energy(model, ds, idx)
+            return s, j, {"events_per_step": per}
+
+        add(label, "lsm", lsm)
+    quick = plan.quick
+    for sparsity in FRONT_SNN_SPARSITY:
+
+        def snn(sparsity=sparsity):
+            cfg = SNNConfig(
+                seed=seed,
+                prune=sparsity,
+                ann_hidden=(),
+                hidden=32 if quick else 256,
+                epochs=2 if quick else 30,
+                prune_epochs=1 if quick else 6,
+                qat_epochs=0,
+            )
+            model = train_snn(ds, cfg, progress=False)
+            s, j, per = _artifact_energy(model, ds, idx)
+            return s, j, {"events_per_step": per, "prune": sparsity}
+
+        add(f"SNN ({int(sparsity * 100)} % input synapses pruned)", "snn", snn)
+    sizes = FRONT_MLP_SIZES[:2] if quick else FRONT_MLP_SIZES
+    for a in ann_ladder(ds, sizes, plan.mlp_epochs, seed, protocol.DEFAULT):
+        points[a["name"]] = {
+            "family": "mlp",
+            "nmse_mean": a["test_nmse_mean"],
+            "j_per_step": mac_energy(a["macs_per_step"]),
+            "macs_per_step": a["macs_per_step"],
+        }
+        log(f"{name}: front: {a['name']}: nMSE {a['test_nmse_mean']:.4f}, {a['macs_per_step']} MACs")
+    return points
+
+
+def front_verdict(points: dict[str, dict]) -> dict:
+    """Is there an SNN point that spends less energy per step than every MLP at least as accurate?"""
+    snn = [(k, p) for k, p in points.items() if p.get("family") == "snn" and "nmse_mean" in p]
+    mlp = [(k, p) for k, p in points.items() if p.get("family") == "mlp" and "nmse_mean" in p]
+    wins = []
+    for k, p in snn:
+        rivals = [m for m in mlp if m[1]["nmse_mean"] <= p["nmse_mean"]]
+        cheapest = min(rivals, key=lambda m: m[1]["j_per_step"]) if rivals else None
+        if cheapest is not None and p["j_per_step"] < cheapest[1]["j_per_step"]:
+            wins.append({"snn": k, "ann": cheapest[0]})
+    return {"snn_beats_equally_accurate_ann": bool(wins), "wins": wins}

@@ -111,3 +111,28 @@ def plot_pso(pso: dict, path: Path) -> None:
     ax.grid(alpha=0.3)
     ax.legend()
     _save_png(fig, path)
+
+
+def plot_front(fronts: dict[str, dict[str, dict]], path: Path) -> None:
+    """Accuracy–energy front per plant: test nMSE against energy per control step (log–log), one
+    marker per model family (``models.experiments.accuracy_energy_front``)."""
+    fig, axes = _figure(5.5 * max(1, len(fronts)), 4.2)
+    axes = np.atleast_1d(axes) if len(fronts) <= 1 else None
+    if axes is None:
+        fig.clear()
+        axes = fig.subplots(1, len(fronts))
+    style = {"lsm": ("s", "tab:blue"), "snn": ("o", "tab:red"), "mlp": ("^", "tab:green")}
+    for ax, (plant, pts) in zip(np.atleast_1d(axes), fronts.items(), strict=False):
+        for label, p in pts.items():
+            if "nmse_mean" not in p:
+                continue
+            m, c = style.get(p["family"], ("x", "gray"))
+            ax.scatter(max(p["j_per_step"], 1e-15), p["nmse_mean"], marker=m, color=c)
+            ax.annotate(label, (max(p["j_per_step"], 1e-15), p["nmse_mean"]), fontsize=6)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("energy per control step (J, log)")
+        ax.set_ylabel("test nMSE, no torque input (log)")
+        ax.set_title(f"accuracy–energy front: {plant}")
+        ax.grid(which="both", alpha=0.3)
+    _save_png(fig, path)

@@ -257,11 +257,29 @@ def report_markdown(res: dict) -> str:
     else:
         L.append("Not run: no simulated dataset in this run.")
     L += ["", "## Models, as run", "", *MODEL_NOTES]
+    if res.get("front"):
+        L += ["", "## Accuracy–energy front (no torque input; `front.png`)", ""]
+        L += ["| plant | model | test nMSE | energy/step (µJ) |", "|---|---|---|---|"]
+        for plant, f in res["front"].items():
+            for label, p in f["points"].items():
+                if "nmse_mean" in p:
+                    L.append(f"| {plant} | {label} | {p['nmse_mean']:.4f} | {p['j_per_step'] * 1e6:.4f} |")
+                else:
+                    L.append(f"| {plant} | {label} | {p.get('reason', '')} | |")
+            v = f["verdict"]
+            L.append("")
+            L.append(
+                f"{plant}: an SNN point spends less energy per step than every MLP at least as "
+                f"accurate: **{'yes' if v['snn_beats_equally_accurate_ann'] else 'no'}**"
+            )
     L += ["", "## Learning protocol (`nirc.protocol`)", "", *res["protocol"]]
     return "\n".join(L) + "\n"
 
 
 # ---------------------------------------------------------------- command
+FRONT_POINTS = 9  # LSM ×2, SNN ×3 sparsities, MLP ×(2 quick | 4 full) log lines; progress only
+
+
 def run_reproduce(
     output: str | os.PathLike, plants: tuple[str, ...] = SIM_PLANTS, quick: bool = False, seed: int = 0
 ) -> dict:
@@ -301,6 +319,7 @@ def _run(out: Path, plants: tuple[str, ...], plan: Plan, seed: int) -> dict:
         + n_sets * (len(ROWS) - 2)
         + len(plants) * 4
         + (len(plan.pso_particles) if plants else 0)
+        + len(plants) * FRONT_POINTS
     )
     log = Progress(total)
     mode = "quick" if plan.quick else "full"
@@ -330,6 +349,16 @@ def _run(out: Path, plants: tuple[str, ...], plan: Plan, seed: int) -> dict:
         pso["figure"] = "pso.png"
         plot_pso(pso, out / "pso.png")
 
+    from models.experiments import accuracy_energy_front, front_verdict
+    from models.figures import plot_front
+
+    front: dict = {}  # the trained-SNN issue's accuracy–energy front, per simulated plant
+    for key in (k for k in SIM_PLANTS if "ds" in datasets.get(k, {})):
+        pts = accuracy_energy_front(datasets[key]["ds"], plan, seed, log.step, key)
+        front[key] = {"points": pts, "verdict": front_verdict(pts)}
+    if front:
+        plot_front({k: v["points"] for k, v in front.items()}, out / "front.png")
+
     res = {
         "format": "nirc-reproduce",
         "version": 1,
@@ -341,6 +370,8 @@ def _run(out: Path, plants: tuple[str, ...], plan: Plan, seed: int) -> dict:
         "encoding": enc,
         "encoding_figure": "encoding.png" if enc else None,
         "pso": pso,
+        "front": front,
+        "front_figure": "front.png" if front else None,
         "protocol": protocol.describe(),
         "seconds": log.elapsed(),
     }
