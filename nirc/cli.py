@@ -39,7 +39,16 @@ def _positive_int(s: str) -> int:
 def cmd_data(a) -> int:
     from nirc.commands.data import run_data_command
 
-    run_data_command(a.plant, a.samples, a.seed, a.profile, a.output)
+    run_data_command(
+        a.plant,
+        a.samples,
+        a.seed,
+        a.profile,
+        a.output,
+        episodes=a.episodes,
+        workers=a.workers,
+        cluster=a.cluster,
+    )
     return 0
 
 
@@ -126,8 +135,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--samples",
         type=_positive_int,
-        default=None,
-        help="samples at 100 Hz (default: iCub 7958, Baxter 19992, the paper's sizes)",
+        default=200_000,  # enough varied reaching to learn the absolute dynamics (~40 s per arm)
+        help="samples at 100 Hz (default %(default)s; the paper's sizes: iCub 7958, Baxter 19992)",
     )
     s.add_argument("--seed", type=int, default=0)
     s.add_argument(
@@ -135,6 +144,11 @@ def build_parser() -> argparse.ArgumentParser:
         default="default",
         help="plant profile: default (unmodeled damping, friction, "
         "armature, torque-sensor noise) or nominal (the rigid-body model exactly)",
+    )
+    s.add_argument("--episodes", type=_positive_int, default=1, help="independent reaching runs")
+    s.add_argument("--workers", type=_positive_int, default=None, help="parallel episodes (default: cores)")
+    s.add_argument(
+        "--cluster", default=None, metavar="ADDRESS", help="simulate the episodes on this Ray cluster"
     )
     s.add_argument("-o", "--output", required=True, help="output .npz")
     s.set_defaults(func=cmd_data)
@@ -165,6 +179,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--workers", type=_positive_int, default=None, help="PSO worker processes (default: cores)"
     )
+    s.add_argument("--cluster", default=None, metavar="ADDRESS", help="run the PSO on this Ray cluster")
+    s.add_argument("--resume", action="store_true", help="resume the PSO from its checkpoint")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument(
         "--prev-torque",
@@ -268,9 +284,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--profile", default="default")
     s.add_argument(
         "--prev-torque",
-        choices=("applied", "feedforward", "none"),
-        default="applied",
-        help="what the network sees as the previous torque (none: nothing; the SNN's choice)",
+        choices=("none", "applied", "feedforward"),
+        default=None,
+        help="what the network sees as the previous torque (default: what the model was trained with)",
     )
     s.add_argument("--compare", action="store_true", help="run every target and the PD-only / RNEA baselines")
     s.add_argument("--report", default=None, help="write report.json")

@@ -72,6 +72,26 @@ def test_fixed_point_core_li_equals_reference_bit_for_bit():
     assert counters.spikes == int(ref["spikes/h"].sum())  # only the LIF layer spikes
 
 
+@pytest.mark.parametrize("named", [False, True])
+def test_numba_kernel_li_equals_core(named):
+    """The compiled kernel runs the non-spiking compartment bit for bit like the numpy core, from
+    ``IntPopulation.spiking`` or from its ``non_spiking`` argument."""
+    from backends.fixedpoint.kernel import KernelCore
+
+    raster = (np.random.default_rng(5).random((80, 8)) < 0.3).astype(np.uint8)
+    core = FixedPointCore(li_network())
+    if named:  # the spiking flag off only through the kernel's argument
+        net = li_network(spiking_out=True)
+        core_ref = FixedPointCore(li_network())
+        kern = KernelCore(net, non_spiking=["o"])
+    else:
+        core_ref, kern = core, KernelCore(li_network())
+    a, b = core_ref.run(raster), kern.run(raster)
+    for k in ("v/o", "u/o", "spikes/o", "spikes/h", "v/h"):
+        np.testing.assert_array_equal(np.asarray(a[k], np.int64), np.asarray(b[k], np.int64), err_msg=k)
+    assert core_ref.counters.as_dict() == kern.counters.as_dict()
+
+
 def test_fixed_point_li_refuses_refractory():
     with pytest.raises(NircError, match="non-spiking .* refractory"):
         IntPopulation("o", 2, 4095, 0, 0, refractory=1, spiking=False)

@@ -1,0 +1,484 @@
+"""The compiled, event-driven fixed-point kernel: DESIGN §3 for a whole raster in one call.
+
+:class:`KernelCore` runs the integer step of :mod:`backends.fixedpoint.core` (whose vectorised
+numpy :class:`~backends.fixedpoint.core.FixedPointCore` stays the readable reference) with every
+step of the raster inside compiled code: per step one pass over the neurons (current decay, wrap,
+voltage decay, bias, clip, threshold, reset, refractory) and one pass over the sources that fired
+(input channels presented now, neurons that just spiked) along their synapses, stored
+source-major (CSR fan-out by source). The work per step is O(neurons + delivered synapses), and
+no Python runs per step.
+
+Per-connection exponents (DESIGN §3 step 1): a connection with e ≥ 0 is linear, so its mantissas
+are stored pre-shifted (``w << e``) and summed straight into the destination's input in flight;
+a connection with e < 0 floors its *sum*, so it keeps its own accumulator per destination (its
+always-on bias channel included), folded into the input in flight with one arithmetic shift once
+the step's sources are delivered.
+
+Every accumulator is packed: ``(sum << COUNT_BITS) + events``. The low bits count the synaptic
+events that reached it, so one add per synapse carries both the sum and the fact that the
+neuron received something, which the active-update counter needs.
+
+Counters follow one rule for every target (DESIGN §4): a source that fires at step t (a
+population spike, a nonzero input presented at t, every always-on bias channel at every step)
+costs its number of nonzero synapses in synaptic operations at t; a neuron update at t is active
+when the neuron receives at least one synaptic event at t (a nonzero synapse whose source fired
+at t−1; bias channels from t ≥ 1) or spikes at t.
+
+Why numba: it is the usual JIT of scientific Python (LLVM behind plain numpy arrays, no glue
+code), it installs as wheels, so nirc needs no C toolchain at install time (unlike Cython or a C
+extension), and unlike torch or jax it compiles scalar loops, which is what an event-driven step
+is (their per-operation dispatch is exactly the per-step cost this kernel removes). With
+``cache=True`` the machine code is kept beside this module: only the first process on a machine
+compiles (a few seconds); later ones load it, through :func:`load_cached`, which skips numba's
+registry start-up (``tools/bench_fixedpoint.py`` measures cold and warm processes). The kernel
+has one signature per raster dtype (uint8 for spikes and small payloads, int64 otherwise), so the
+cache holds one or two entries. Its arguments are packed into a few arrays because numba's
+per-call dispatch cost grows with their number, and the closed loop calls it once per control
+sample.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+
+import numpy as np
+import scipy.sparse as sp
+from numba import njit
+
+from backends.fixedpoint.core import FixedPointCore, IntNetwork, PopState
+from nirc.energy import Counters
+from nirc.errors import NircError
+from nirc.loihi1 import ACT_SHIFT, DECAY_SHIFT, DECAY_UNITY, U_MODULUS, U_WRAP, V_LIMIT, VTH_SHIFT
+
+COUNT_BITS = 24
+COUNT_MASK = (1 << COUNT_BITS) - 1
+# a packed accumulator's sum must satisfy |sum| < SUM_LIMIT (checked when the tables are built and,
+# for graded input payloads, before a run)
+SUM_LIMIT = 1 << (62 - COUNT_BITS)
+
+# rows of the packed arrays handed to the kernel
+P_DECAY_U, P_DECAY_V, P_BIAS, P_THRESHOLD, P_REFRACTORY, P_SPIKING = range(6)  # params [6, N]
+S_U, S_V, S_REFR, S_FIRED = range(4)  # state [4, N] (S_FIRED: scratch list of this step's spikes)
+C_SPIKES, C_ACTIVE = range(2)  # per-neuron counts [2, N]
+SRC_FAN_OUT, SRC_HOPS_EW, SRC_HOPS_NS, SRC_COUNT = range(4)  # per source [4, S]
+F_DST, F_ACC, F_SIZE, F_SHIFT = range(4)  # floored connections [4, K]
+A_NOW, A_INIT = range(2)  # accumulators [2, N + F]: in flight, and what the always-on channels send
+# totals [8], in this order
+TOTALS = ("wraps", "clips", "spikes", "synops", "updates_active", "input_spikes", "hops_ew", "hops_ns")
+
+
+@njit(cache=True, nogil=True)
+def run_steps(
+    params,
+    state,
+    counts,
+    sources,
+    floored,
+    acc,
+    syn_ptr,
+    syn_slot,
+    syn_w,
+    raster,
+    rec_spikes,
+    rec_uv,
+    bias_synops,
+    totals,
+):
+    """``raster.shape[0]`` chip steps; ``state``, ``acc``, ``counts``, ``sources[SRC_COUNT]`` and
+    ``totals`` are updated in place.
+
+    ``acc[A_NOW]`` [N + F]: the first N entries are the input in flight to each neuron (a[t+1]
+    after the shifts), the other F the floored connections' per-destination sums. Source j
+    (raster columns first, then neurons) has the synapses ``syn_ptr[j]:syn_ptr[j+1]``: an
+    accumulator slot and a packed (pre-shifted) mantissa. ``rec_uv`` [2, steps or 0, N].
+    """
+    n = state.shape[1]
+    n_in = raster.shape[1]
+    record_uv = rec_uv.shape[1] > 0
+    decay_u, decay_v, bias = params[P_DECAY_U], params[P_DECAY_V], params[P_BIAS]
+    threshold, refr_len, spiking = params[P_THRESHOLD], params[P_REFRACTORY], params[P_SPIKING]
+    u, v, refr, fired = state[S_U], state[S_V], state[S_REFR], state[S_FIRED]
+    n_spikes, n_active = counts[C_SPIKES], counts[C_ACTIVE]
+    fan_out, hops_ew, hops_ns = sources[SRC_FAN_OUT], sources[SRC_HOPS_EW], sources[SRC_HOPS_NS]
+    src_count = sources[SRC_COUNT]
+    a_now, a_init = acc[A_NOW], acc[A_INIT]
+    wraps = clips = n_spk = synops = active = in_spikes = h_ew = h_ns = 0
+    for t in range(raster.shape[0]):
+        # ---- neurons: DESIGN §3 steps 2-6 for a[t], sent at t-1. Branch-free (bitwise, not
+        # `and`/`or`, which branch), so that the loop vectorises
+        row = rec_spikes[t]
+        for i in range(n):
+            pa = a_now[i]
+            x = u[i] * decay_u[i]
+            x = -((-x) >> DECAY_SHIFT) if x < 0 else x >> DECAY_SHIFT  # round toward zero
+            x += (pa >> COUNT_BITS) << ACT_SHIFT
+            up = x > U_WRAP
+            down = x <= -U_WRAP
+            x = x - U_MODULUS if up else (x + U_MODULUS if down else x)
+            wraps += np.int64(up) + np.int64(down)
+            u[i] = x
+            r = refr[i]
+            free = r <= 0
+            y = v[i] * decay_v[i]
+            y = -((-y) >> DECAY_SHIFT) if y < 0 else y >> DECAY_SHIFT
+            y += x + bias[i]
+            hi = y > V_LIMIT
+            lo = y < -V_LIMIT
+            clips += np.int64((hi | lo) & free)
+            y = V_LIMIT if hi else (-V_LIMIT if lo else y)
+            y = y if free else 0  # held at 0 while refractory
+            s = free & (spiking[i] != 0) & (y > threshold[i])
+            v[i] = 0 if s else y
+            refr[i] = refr_len[i] if s else (r - 1 if r > 0 else 0)
+            row[i] = s
+            got = s | ((pa & COUNT_MASK) != 0)
+            n_spikes[i] += np.int64(s)
+            n_active[i] += np.int64(got)
+            active += np.int64(got)
+            a_now[i] = a_init[i]  # what is sent at t arrives at t+1: the always-on channels first
+        nf = 0
+        for i in range(n):
+            fired[nf] = i
+            nf += np.int64(row[i])
+        if record_uv:
+            for i in range(n):
+                rec_uv[0, t, i] = u[i]
+                rec_uv[1, t, i] = v[i]
+        n_spk += nf
+        synops += bias_synops
+        # ---- inputs presented at t
+        r_in = raster[t]
+        for j in range(n_in):
+            p = r_in[j]
+            if p == 0:
+                continue
+            src_count[j] += 1
+            in_spikes += 1
+            synops += fan_out[j]
+            h_ew += hops_ew[j]
+            h_ns += hops_ns[j]
+            if p == 1:
+                for k in range(syn_ptr[j], syn_ptr[j + 1]):
+                    a_now[syn_slot[k]] += syn_w[k]
+            else:  # a graded payload scales the sum, not the event count
+                for k in range(syn_ptr[j], syn_ptr[j + 1]):
+                    a_now[syn_slot[k]] += (((syn_w[k] >> COUNT_BITS) * p) << COUNT_BITS) + 1
+        # ---- spikes of t
+        for q in range(nf):
+            j = n_in + fired[q]
+            src_count[j] += 1
+            synops += fan_out[j]
+            h_ew += hops_ew[j]
+            h_ns += hops_ns[j]
+            for k in range(syn_ptr[j], syn_ptr[j + 1]):
+                a_now[syn_slot[k]] += syn_w[k]
+        # ---- floored connections: each destination's sum shifted once (floor), its events kept
+        for c in range(floored.shape[1]):
+            d0 = floored[F_DST, c]
+            off = floored[F_ACC, c]
+            sh = floored[F_SHIFT, c] + COUNT_BITS
+            for m in range(floored[F_SIZE, c]):
+                pf = a_now[off + m]
+                a_now[d0 + m] += ((pf >> sh) << COUNT_BITS) + (pf & COUNT_MASK)
+                a_now[off + m] = a_init[off + m]
+    totals[0] += wraps
+    totals[1] += clips
+    totals[2] += n_spk
+    totals[3] += synops
+    totals[4] += active
+    totals[5] += in_spikes
+    totals[6] += h_ew
+    totals[7] += h_ns
+
+
+# raster dtypes whose kernel signature has been looked up in this process
+_READY: set[np.dtype] = set()
+# how many signatures load_cached found in numba's cache (for the tests)
+cache_loads = 0
+
+
+def load_cached(args: tuple) -> bool:
+    """Load the kernel compiled for ``args``' types from numba's cache, without numba's start-up.
+
+    A plain first call to a cached numba function refreshes every typing and lowering registry
+    of numba (imports of ~100 modules, scipy.linalg among them), which the cached machine code
+    does not need: 0.3-0.7 s of every process here. This loads the cached code directly (the
+    runtime it links against, then the cache entry for exactly these types). When anything does
+    not fit (no cache entry, another numba version, JIT disabled) it returns False and the first
+    call takes numba's ordinary path, which compiles and caches.
+    """
+    global cache_loads
+    try:
+        from numba import typeof
+        from numba.core.compiler_lock import global_compiler_lock
+        from numba.core.runtime import rtsys
+
+        sig = tuple(typeof(a) for a in args)
+        if sig in run_steps.overloads:
+            return True
+        with global_compiler_lock:
+            rtsys.initialize(run_steps.targetctx)
+            cres = run_steps._cache._load_overload(sig, run_steps.targetctx)
+            if cres is None:
+                return False
+            run_steps.add_overload(cres)
+        cache_loads += 1
+        return True
+    except Exception:  # numba internals differ: the ordinary path still works
+        return False
+
+
+class KernelCore(FixedPointCore):
+    """:class:`~backends.fixedpoint.core.FixedPointCore` on the compiled kernel: the same
+    constructor arguments (``sparse`` and ``chunk_steps`` are accepted and ignored: the synapse
+    tables are always source-major and a raster runs in one call), the same ``run``, ``step``,
+    ``state``, ``counters`` and ``per_core_counters``, bit-identical traces and counters. The
+    partition bookkeeping (core ids, mesh hops and fan-out per source) is the reference's own.
+
+    ``non_spiking``: populations that run DESIGN §3 steps 1–3 only (no threshold, no reset, no
+    spike; their v is what is read), e.g. a trained SNN's leaky-integrator output; a population
+    whose ``IntPopulation.spiking`` is False (IR kind "li") is one without being named here.
+    """
+
+    def __init__(
+        self,
+        net: IntNetwork,
+        cores: Mapping[str, np.ndarray] | None = None,
+        core_positions: np.ndarray | None = None,
+        sparse: bool | str = "auto",
+        chunk_steps: int = 0,
+        non_spiking: Iterable[str] = (),
+    ):
+        # the reference's float-path setup is not needed; its counting setup is shared
+        self.net = net
+        self.chunk_steps = 0
+        non_spiking = set(non_spiking)
+        unknown = non_spiking - set(net.populations)
+        if unknown:
+            raise NircError(f"non_spiking names unknown populations: {sorted(unknown)}")
+        self._setup_counting(cores, core_positions)
+        self._build_tables(non_spiking)
+        self.counters = Counters()
+        self.reset()
+        self.reset_counters()
+
+    # ----- tables -------------------------------------------------------------------------------
+    def _build_tables(self, non_spiking: set[str]) -> None:
+        net = self.net
+        n = net.n_neurons
+        pops = list(net.populations.values())
+
+        def per_neuron(f) -> np.ndarray:
+            parts = [np.broadcast_to(f(p), p.size) for p in pops]
+            return np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, np.int64)
+
+        self._params = np.stack(
+            [
+                per_neuron(lambda p: DECAY_UNITY - (p.du + 1)),
+                per_neuron(lambda p: DECAY_UNITY - p.dv),
+                per_neuron(lambda p: p.bias),
+                per_neuron(lambda p: p.vth << VTH_SHIFT),
+                per_neuron(lambda p: p.refractory),
+                per_neuron(lambda p: p.spiking and p.name not in non_spiking),
+            ]
+        )
+        # sources: input channels (in net.inputs order: the raster's columns), then neurons
+        self._in_offset: dict[str, int] = {}
+        n_in = 0
+        for name, size in net.inputs.items():
+            self._in_offset[name] = n_in
+            n_in += size
+        self._n_inputs = n_in
+        n_src = n_in + n
+
+        const_sum = np.zeros(n, np.int64)  # linear connections' bias channels, after the shift
+        const_events = np.zeros(n, np.int64)  # bias channels reaching each neuron
+        floored, f_init = [], []
+        srcs, slots, ws = [], [], []
+        off = n  # floored accumulators follow the N in-flight entries
+        for c in net.connections.values():
+            d0 = net.offsets[c.dst]
+            n_dst = net.populations[c.dst].size
+            coo = sp.coo_matrix(c.weight)
+            rows = coo.row.astype(np.int64)
+            w = coo.data.astype(np.int64)
+            srcs.append(self.source_offset(c.src) + coo.col.astype(np.int64))
+            slots.append((d0 if c.exp >= 0 else off) + rows)
+            ws.append(w << c.exp if c.exp >= 0 else w)
+            b = np.zeros(n_dst, np.int64) if c.bias is None else c.bias.astype(np.int64)
+            const_events[d0 : d0 + n_dst] += b != 0
+            if c.exp >= 0:
+                const_sum[d0 : d0 + n_dst] += b << c.exp
+            else:
+                floored.append((d0, off, n_dst, -c.exp))
+                f_init.append((b << COUNT_BITS) + (b != 0))
+                off += n_dst
+
+        def cat(xs: list[np.ndarray]) -> np.ndarray:
+            return np.concatenate(xs) if xs else np.zeros(0, np.int64)
+
+        src, slot, w = cat(srcs), cat(slots), cat(ws)
+        # the packed accumulators' limits: events per slot below 2^COUNT_BITS, sums below SUM_LIMIT
+        events_in = np.bincount(slot, minlength=off) + 1
+        bound = np.bincount(slot, weights=np.abs(w).astype(np.float64), minlength=off)
+        bound[:n] += np.abs(const_sum)
+        bound[n:] += np.abs(cat(f_init) >> COUNT_BITS)
+        if events_in.max(initial=0) >= 1 << COUNT_BITS or bound.max(initial=0) >= SUM_LIMIT:
+            raise NircError(
+                f"fixed-point kernel: a neuron's fan-in ({int(events_in.max())} synapses, |Σw| up to "
+                f"{bound.max():.3g}) exceeds the kernel's accumulator ({1 << COUNT_BITS} events, "
+                f"{float(SUM_LIMIT):.3g}); use kernel='numpy'"
+            )
+        self._sum_bound = float(bound.max(initial=0))
+        order = np.argsort(src, kind="stable")  # source-major; within a source by destination
+        self._syn_ptr = np.zeros(n_src + 1, np.int64)
+        np.cumsum(np.bincount(src, minlength=n_src), out=self._syn_ptr[1:])
+        self._syn_slot = slot[order].astype(np.uint32)  # unsigned: no negative-index wraparound
+        self._syn_w = (w[order] << COUNT_BITS) + 1
+        self._floored = np.array(floored, np.int64).reshape(-1, 4).T.copy()
+        self._acc_init = np.concatenate([(const_sum << COUNT_BITS) + const_events, cat(f_init)])
+        self._bias_events = const_events
+
+        # per-source counting tables from the reference's bookkeeping
+        fan_out, hops, self._bias_synops = self._counting_tables()
+        self._sources = np.zeros((4, n_src), np.int64)
+        for name, f in fan_out.items():
+            o = self.source_offset(name)
+            self._sources[SRC_FAN_OUT, o : o + net.source_size(name)] = f
+        for name, (ew, ns) in hops.items():
+            o = self.source_offset(name)
+            self._sources[SRC_HOPS_EW, o : o + ew.size] = ew
+            self._sources[SRC_HOPS_NS, o : o + ns.size] = ns
+        # each synapse's destination neuron and source, for the per-core totals
+        dst = slot[order]
+        for d0, f_off, size, _ in floored:
+            inside = (dst >= f_off) & (dst < f_off + size)
+            dst[inside] += d0 - f_off
+        self._syn_dst = dst
+        self._syn_src = src[order]
+        # the reference's per-neuron counts, as rows of the array the kernel updates
+        self._counts = np.zeros((2, n), np.int64)
+        self._per_neuron["spikes"] = self._counts[C_SPIKES]
+        self._per_neuron["active"] = self._counts[C_ACTIVE]
+
+    def _counting_tables(self) -> tuple[dict[str, np.ndarray], dict[str, tuple[np.ndarray, np.ndarray]], int]:
+        """Fan-out and mesh hops (east-west, north-south) per spike of each source, and the synaptic
+        operations the always-on bias channels send every step: those of the reference core's
+        event counter (``nirc.energy.events``), whose rule the kernel applies step by step."""
+        ev = self.events
+        return ev.fan_out, ev.hops, ev.bias_synops_per_step
+
+    def source_offset(self, name: str) -> int:
+        """Index of the first channel (neuron) of input (population) ``name`` among the sources."""
+        if name in self._in_offset:
+            return self._in_offset[name]
+        return self._n_inputs + self.net.offsets[name]
+
+    # ----- state --------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Zero the neuron state (u, v, refractory, in-flight synaptic input); counters are kept."""
+        self._state = np.zeros((4, self.net.n_neurons), np.int64)
+        self._acc = np.stack([self._acc_init, self._acc_init])
+        self._acc[A_NOW, : self.net.n_neurons] = 0  # nothing was sent before the first step
+
+    def reset_counters(self) -> None:
+        super().reset_counters()  # zeroes the counters and the per-neuron counts in place
+        self._sources[SRC_COUNT] = 0
+
+    @property
+    def state(self) -> dict[str, PopState]:
+        """The state per population, as integers (a copy)."""
+        out = {}
+        for p in self.net.populations:
+            s = self.net.slice(p)
+            u, v, refr = (self._state[k, s].copy() for k in (S_U, S_V, S_REFR))
+            out[p] = PopState(u, v, refr, self._acc[A_NOW, s] >> COUNT_BITS)
+        return out
+
+    def per_core_counters(self) -> dict[str, np.ndarray]:
+        # synops at the destination: the fired sources' nonzero synapses, plus the bias channels
+        fired = self._sources[SRC_COUNT, self._syn_src].astype(np.float64)
+        incoming = np.bincount(self._syn_dst, weights=fired, minlength=self.net.n_neurons)
+        self._per_neuron["synops_in"][:] = (
+            np.rint(incoming).astype(np.int64) + self._bias_events * self.counters.steps
+        )
+        return super().per_core_counters()
+
+    # ----- running ------------------------------------------------------------------------------
+    def run(self, raster=None, record_uv: bool = True, steps: int | None = None) -> dict[str, np.ndarray]:
+        """Run the raster (array [steps, channels] for a single input, else a dict per input).
+
+        Returns ``{"spikes/<P>": bool [steps, n]}`` and, with ``record_uv``, ``"u/<P>"``,
+        ``"v/<P>"`` (int32, the registers being 24 bits wide; after the step, v after the reset).
+        """
+        rasters, total = self._inputs(raster, steps)
+        parts = [rasters[name] for name in self.net.inputs]
+        if not parts:
+            joined = np.zeros((total, 0), np.uint8)
+        else:
+            joined = parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
+        spikes, uv = self.run_joined(joined, record_uv)
+        out: dict[str, np.ndarray] = {}
+        for p in self.net.populations:
+            s = self.net.slice(p)
+            out[f"spikes/{p}"] = spikes[:, s]
+            if record_uv:
+                out[f"u/{p}"] = uv[0, :, s]
+                out[f"v/{p}"] = uv[1, :, s]
+        return out
+
+    def run_joined(self, raster: np.ndarray, record_uv: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """The fast path (the closed loop calls it once per control sample): ``raster`` [steps,
+        channels of all inputs side by side] of integers, already validated → spikes bool
+        [steps, N] and u, v int32 [2, steps or 0, N] of all neurons."""
+        if raster.dtype != np.uint8:
+            r = np.asarray(raster)
+            lo, hi = (int(r.min()), int(r.max())) if r.size else (0, 0)
+            if lo >= 0 and hi <= 255:
+                raster = r.astype(np.uint8)
+            else:
+                if self._sum_bound * max(-lo, hi) >= SUM_LIMIT:
+                    raise NircError(
+                        f"fixed-point kernel: input payloads up to {max(-lo, hi)} overflow the "
+                        "kernel's accumulator; use kernel='numpy'"
+                    )
+                raster = r.astype(np.int64)
+        if not (raster.flags.c_contiguous and raster.flags.writeable):  # one signature: C, writable
+            raster = np.array(raster, order="C")
+        steps, n = raster.shape[0], self.net.n_neurons
+        spikes = np.empty((steps, n), np.bool_)
+        uv = np.empty((2, steps if record_uv else 0, n), np.int32)
+        totals = np.zeros(len(TOTALS), np.int64)
+        args = (
+            self._params,
+            self._state,
+            self._counts,
+            self._sources,
+            self._floored,
+            self._acc,
+            self._syn_ptr,
+            self._syn_slot,
+            self._syn_w,
+            raster,
+            spikes,
+            uv,
+            self._bias_synops,
+            totals,
+        )
+        if raster.dtype not in _READY:
+            load_cached(args)
+            _READY.add(raster.dtype)
+        run_steps(*args)
+        wraps, clips, n_spikes, synops, active, in_spikes, hops_ew, hops_ns = totals.tolist()
+        c = self.counters
+        c.steps += steps
+        c.wraps += wraps
+        c.clips += clips
+        c.spikes += n_spikes
+        c.synops += synops
+        c.updates_active += active
+        c.updates_inactive += steps * n - active
+        c.input_spikes += in_spikes
+        c.hops_ew += hops_ew
+        c.hops_ns += hops_ns
+        return spikes, uv
