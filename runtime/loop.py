@@ -400,7 +400,7 @@ def run_loop(
     for k in range(n):
         x = ref.x[k]
         t0 = clock()
-        ff = ctrl(k, x, prev if prev_torque != "none" else np.zeros_like(prev))
+        ff = ctrl(k, x, prev)
         lat[k] = clock() - t0
         calls = k + 1
         if snaps is not None:

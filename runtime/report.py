@@ -411,7 +411,14 @@ def format_table(rep: dict) -> str:
     lines.append(
         f"energy per step ({rep['target']}, {e['profile']}): {e['per_step_j'] * 1e6:.3f} µJ = {parts} µJ; "
         f"non-spiking ANN baseline {e['non_spiking_baseline_j_per_step'] * 1e6:.3f} µJ "
-        f"({e['non_spiking_baseline']['macs_per_step']} MACs)"
+        f"({e['non_spiking_baseline']['macs_per_step']} MACs"
+        + (
+            f"; {e['non_spiking_baseline']['name']}, test nMSE "
+            f"{e['non_spiking_baseline']['test_nmse_mean']:.4f}"
+            if "name" in e["non_spiking_baseline"]
+            else ""
+        )
+        + ")"
     )
     lines.append(
         f"cores used: {rep['cores']['used']}; saturated servo steps: {rep['saturations']} "
