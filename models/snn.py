@@ -59,16 +59,17 @@ class SNNConfig:
     delta_v: float = 0.2
     v_th: float = 1.0
     out_delta_v: float = 0.1  # the output integrator's leak (δ_i = 1: NIR LI)
-    epochs: int = 40
+    epochs: int = 6  # 200k samples (the default dataset): the validation loss flattens by then
     lr: float = 2e-3
     weight_decay: float = 1e-4
     batch: int = 256
-    patience: int = 8
-    dropout: float = 0.1
-    input_noise: float = 0.05
+    patience: int = 3
+    dropout: float = 0.3  # measured (iCub 80k, epoch 6): val 0.129 with 0.3/0.2 vs 0.135 with 0.1/0.05
+    input_noise: float = 0.2
     prune: float = 0.0  # fraction of input synapses removed (magnitude), then fine-tuned
     prune_epochs: int = 6
-    qat_epochs: int = 4
+    qat_epochs: int = 1
+    finetune_samples: int = 50_000  # training rows per fine-tuning epoch (0: all)
     surrogate_slope: float = 5.0
     reset_per_sample: bool = True
     val_fraction: float = protocol.DEFAULT.val_fraction
@@ -76,8 +77,8 @@ class SNNConfig:
     max_seconds: float = 0.0  # 0: no time cap; else stop the main phase when exceeded
     # MLPs on the exact state (no torque) trained by the same protocol: the report's
     # non-spiking baseline is the cheapest of them at least as accurate as this SNN
-    ann_hidden: tuple = ((16,), (32, 32), (64, 64), (256, 256))
-    ann_epochs: int = 80
+    ann_hidden: tuple = ((16,), (32, 32), (64, 64), (128, 128))
+    ann_epochs: int = 30
     threads: int = 1  # torch CPU threads (0: leave as is); 1 is fastest on a shared machine
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -456,7 +457,7 @@ def predict(net: SNN, rasters: Rasters, rows: np.ndarray, batch: int = 2048, rec
     return (out, np.concatenate(counts)) if record else out
 
 
-def _train_phase(net, cfg, rasters, p, epochs, lr, rng, log, label, deadline=None, say=None):
+def _train_phase(net, cfg, rasters, p, epochs, lr, rng, log, label, deadline=None, say=None, rows=None):
     """Adam + cosine schedule + early stopping on the validation tail (``nirc.protocol``)."""
     import torch
 
@@ -479,7 +480,7 @@ def _train_phase(net, cfg, rasters, p, epochs, lr, rng, log, label, deadline=Non
 
     stop.update(-1, val_loss(), snapshot)
     for ep in range(settings.epochs):
-        tl = _epoch(net, opt, rasters, p.tr, cfg, rng, loss_fn, p.y)
+        tl = _epoch(net, opt, rasters, p.tr if rows is None else rows, cfg, rng, loss_fn, p.y)
         sched.step()
         vl = val_loss()
         halt = stop.update(ep, vl, snapshot)
@@ -575,10 +576,12 @@ def train_snn(ds, cfg: SNNConfig, progress: bool = True, log_fn=None) -> dict:
     )
     say(f"trained: best epoch {best_epoch}, validation loss {best:.4f}")
     kept = None
+    # fine-tuning phases (pruning, QAT) run on a random subset of the training rows
+    tune_rows = np.sort(rng.permutation(p.tr)[: cfg.finetune_samples]) if cfg.finetune_samples else p.tr
     if cfg.prune > 0:
         kept = prune_inputs(net, cfg.prune)
         _, best = _train_phase(
-            net, cfg, rasters, p, cfg.prune_epochs, cfg.lr * 0.3, rng, log, "prune", None, say
+            net, cfg, rasters, p, cfg.prune_epochs, cfg.lr * 0.3, rng, log, "prune", None, say, tune_rows
         )
         say(f"pruned {cfg.prune:.0%} of the input synapses ({kept} kept): validation loss {best:.4f}")
     if cfg.qat_epochs > 0:

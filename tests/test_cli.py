@@ -102,3 +102,19 @@ def test_dt_flag_is_refused_for_model_files(tiny_model, capsys):
 def test_conflicting_train_flags(icub_small, tmp_path, capsys):
     code, _, err = run(["train", icub_small[0], "-o", tmp_path / "m.pt", "--particles", "3"], capsys)
     assert code == 2 and "add --search pso" in err
+
+
+def test_train_snn_flags(icub_small, tmp_path, capsys):
+    """``--model snn`` trains a trained SNN through the CLI; its flags are refused for the LSM and
+    a torque input is refused for the SNN."""
+    out = tmp_path / "snn.pt"
+    args = ["train", icub_small[0], "-o", out, "--model", "snn", "--prev-torque", "none", "--hidden", "16"]
+    code, stdout, _ = run([*args, "--epochs", "1", "--qat-epochs", "0", "--seed", "7"], capsys)
+    assert code == 0 and "SNN 1x16 LIF" in stdout and out.is_file()
+    code, _, err = run(["train", icub_small[0], "-o", tmp_path / "x.pt", "--hidden", "16"], capsys)
+    assert code == 2 and "--hidden applies to --model snn" in err
+    code, _, err = run(
+        ["train", icub_small[0], "-o", tmp_path / "x.pt", "--model", "snn", "--prev-torque", "applied"],
+        capsys,
+    )
+    assert code == 2 and "never sees torque" in err
