@@ -13,6 +13,7 @@ import pytest
 
 from nirc.cli import main
 from nirc.commands.reproduce import DATASETS, ROWS
+from nirc.encoding import ENCODINGS
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -50,7 +51,7 @@ def test_report_has_three_experiments_and_every_row(quick_run):
         assert report.count(f"| {name} |") == len(available), name
     assert report.count("Best model overall:") == len(available)
     assert report.count("LSM vs the best trivial baseline") == len(available)
-    assert "| dataset | readout | delta | direct | rate | best |" in report
+    assert "| dataset | readout | " + " | ".join(ENCODINGS) + " | best |" in report
     assert "| Simulated iCub | prev torque |" in report and "| Simulated Baxter | no prev torque |" in report
 
 

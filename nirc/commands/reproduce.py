@@ -277,7 +277,11 @@ def report_markdown(res: dict) -> str:
 
 
 # ---------------------------------------------------------------- command
-FRONT_POINTS = 9  # LSM ×2, SNN ×3 sparsities, MLP ×(2 quick | 4 full) log lines; progress only
+def front_points(plan: Plan) -> int:
+    """Log lines of one plant's accuracy–energy front (progress only): LSM ×2, SNN per sparsity, MLPs."""
+    from models.experiments import FRONT_MLP_SIZES, FRONT_SNN_SPARSITY
+
+    return 2 + len(FRONT_SNN_SPARSITY) + (2 if plan.quick else len(FRONT_MLP_SIZES))
 
 
 def run_reproduce(
@@ -319,7 +323,7 @@ def _run(out: Path, plants: tuple[str, ...], plan: Plan, seed: int) -> dict:
         + n_sets * (len(ROWS) - 2)
         + len(plants) * 4
         + (len(plan.pso_particles) if plants else 0)
-        + len(plants) * FRONT_POINTS
+        + len(plants) * front_points(plan)
     )
     log = Progress(total)
     mode = "quick" if plan.quick else "full"
