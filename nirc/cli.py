@@ -181,10 +181,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--prev-torque",
         choices=PREV_TORQUE_MODES,
-        default="applied",
+        default=None,
         help="the readout's torque input: none (it must know the dynamics), applied (the paper's: "
         "the previous applied torque), feedforward (its own previous output; trained on the logged "
-        "applied torque). Default applied",
+        "applied torque). Default: applied for the LSM; a trained SNN (--model snn) takes none",
     )
     s.add_argument(
         "--no-prev-torque",
@@ -217,7 +217,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--features", choices=FEATURES, default=None, help="readout features (default: the profile's)"
     )
     s.add_argument("--readout", choices=READOUTS, default=None, help="readout kind (default: the profile's)")
-    s.add_argument("--hidden", type=_sizes, default=None, help="MLP hidden sizes, e.g. 128,64")
+    s.add_argument(
+        "--hidden",
+        type=_sizes,
+        default=None,
+        help="LSM: readout MLP hidden sizes, e.g. 128,64; --model snn: LIF neurons per hidden layer",
+    )
     s.add_argument("--neurons", type=_positive_int, default=None, help="liquid size (default: the profile's)")
     s.add_argument("--steps", type=_positive_int, default=None, help="chip timesteps per control sample (T)")
     s.add_argument("--epochs", type=_positive_int, default=None)
@@ -234,6 +239,23 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--cluster", default=None, metavar="ADDRESS", help="run the PSO on this Ray cluster")
     s.add_argument("--resume", action="store_true", help="resume the PSO from its checkpoint")
     s.add_argument("--seed", type=int, default=0)
+    # the trained spiking network (models/snn.py; DESIGN §2 "Trained spiking networks")
+    s.add_argument(
+        "--model", choices=("lsm", "snn"), default="lsm", help="lsm: the paper's liquid; snn: a trained SNN"
+    )
+    g = s.add_argument_group("--model snn (defaults: models.snn.SNNConfig)")
+    g.add_argument("--layers", type=_positive_int, default=None, help="hidden LIF layers")
+    g.add_argument("--recurrent", action="store_true", help="recurrent connections in every hidden layer")
+    g.add_argument("--rate-scale", type=float, default=None, help="peak input rate (spikes per step, ≤ 1)")
+    g.add_argument("--prune", type=float, default=None, help="fraction of input synapses pruned (magnitude)")
+    g.add_argument("--dropout", type=float, default=None, help="dropout on hidden spikes while training")
+    g.add_argument(
+        "--input-noise", type=float, default=None, help="Gaussian noise on normalized x (training)"
+    )
+    g.add_argument("--weight-decay", type=float, default=None)
+    g.add_argument("--lr", type=float, default=None)
+    g.add_argument("--qat-epochs", type=int, default=None, help="quantisation-aware fine-tuning epochs")
+    g.add_argument("--max-seconds", type=float, default=None, help="time cap of the main training phase")
     s.set_defaults(func=cmd_train)
 
     s = sub.add_parser(

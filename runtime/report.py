@@ -92,6 +92,17 @@ def non_spiking_baseline(art, profile: str = ENERGY_PROFILE) -> dict:
     from nirc.hostprog import host_side
 
     h = host_side(art)
+    measured = (art.manifest.get("source") or {}).get("ann_baseline")
+    if measured:  # a trained SNN records the cheapest MLP on x at least as accurate (models.snn)
+        macs = int(measured["macs_per_step"])
+        return {
+            "name": measured["name"],
+            "macs_per_step": macs,
+            "j_per_step": mac_energy(macs, profile),
+            "test_nmse_mean": float(measured["test_nmse_mean"]),
+            "model_test_nmse_mean": (art.manifest.get("source") or {}).get("test_nmse_mean"),
+            "counted": f"{measured['name']}: {macs} MACs × host MAC energy; test nMSE measured at training",
+        }
     width = int(art.manifest["populations"][h.window]["size"])
     input_macs = 3 * h.dof * width
     macs = input_macs + h.macs_per_sample
@@ -400,7 +411,14 @@ def format_table(rep: dict) -> str:
     lines.append(
         f"energy per step ({rep['target']}, {e['profile']}): {e['per_step_j'] * 1e6:.3f} µJ = {parts} µJ; "
         f"non-spiking ANN baseline {e['non_spiking_baseline_j_per_step'] * 1e6:.3f} µJ "
-        f"({e['non_spiking_baseline']['macs_per_step']} MACs)"
+        f"({e['non_spiking_baseline']['macs_per_step']} MACs"
+        + (
+            f"; {e['non_spiking_baseline']['name']}, test nMSE "
+            f"{e['non_spiking_baseline']['test_nmse_mean']:.4f}"
+            if "name" in e["non_spiking_baseline"]
+            else ""
+        )
+        + ")"
     )
     lines.append(
         f"cores used: {rep['cores']['used']}; saturated servo steps: {rep['saturations']} "

@@ -286,11 +286,33 @@ def report_markdown(res: dict) -> str:
     else:
         L.append("Not run: no simulated dataset in this run.")
     L += ["", "## Models, as run", "", *MODEL_NOTES]
+    if res.get("front"):
+        L += ["", "## Accuracy–energy front (no torque input; `front.png`)", ""]
+        L += ["| plant | model | test nMSE | energy/step (µJ) |", "|---|---|---|---|"]
+        for plant, f in res["front"].items():
+            for label, p in f["points"].items():
+                if "nmse_mean" in p:
+                    L.append(f"| {plant} | {label} | {p['nmse_mean']:.4f} | {p['j_per_step'] * 1e6:.4f} |")
+                else:
+                    L.append(f"| {plant} | {label} | {p.get('reason', '')} | |")
+            v = f["verdict"]
+            L.append("")
+            L.append(
+                f"{plant}: an SNN point spends less energy per step than every MLP at least as "
+                f"accurate: **{'yes' if v['snn_beats_equally_accurate_ann'] else 'no'}**"
+            )
     L += ["", "## Learning protocol (`nirc.protocol`)", "", *res["protocol"]]
     return "\n".join(L) + "\n"
 
 
 # ---------------------------------------------------------------- command
+def front_points(plan: Plan) -> int:
+    """Log lines of one plant's accuracy–energy front (progress only): LSM ×2, SNN per sparsity, MLPs."""
+    from models.experiments import FRONT_MLP_SIZES, FRONT_SNN_SPARSITY
+
+    return 2 + len(FRONT_SNN_SPARSITY) + (2 if plan.quick else len(FRONT_MLP_SIZES))
+
+
 def run_reproduce(
     output: str | os.PathLike, plants: tuple[str, ...] = SIM_PLANTS, quick: bool = False, seed: int = 0
 ) -> dict:
@@ -331,6 +353,7 @@ def _run(out: Path, plants: tuple[str, ...], plan: Plan, seed: int) -> dict:
         + len(plants) * 4
         + (len(plan.pso_particles) if plants else 0)
         + len(plants)
+        + len(plants) * front_points(plan)
     )
     log = Progress(total)
     mode = "quick" if plan.quick else "full"
@@ -373,6 +396,15 @@ def _run(out: Path, plants: tuple[str, ...], plan: Plan, seed: int) -> dict:
         curves.append(learning_curve(ds, key, plan, seed, log.line, rnea=nominal_rnea_for(ds)))
     if curves:
         plot_learning_curve(curves, out / "learning_curve.png")
+    from models.experiments import accuracy_energy_front, front_verdict
+    from models.figures import plot_front
+
+    front: dict = {}  # the trained-SNN issue's accuracy–energy front, per simulated plant
+    for key in (k for k in SIM_PLANTS if "ds" in datasets.get(k, {})):
+        pts = accuracy_energy_front(datasets[key]["ds"], plan, seed, log.step, key)
+        front[key] = {"points": pts, "verdict": front_verdict(pts)}
+    if front:
+        plot_front({k: v["points"] for k, v in front.items()}, out / "front.png")
 
     res = {
         "format": "nirc-reproduce",
@@ -387,6 +419,8 @@ def _run(out: Path, plants: tuple[str, ...], plan: Plan, seed: int) -> dict:
         "pso": pso,
         "curves": curves,
         "curve_figure": "learning_curve.png" if curves else None,
+        "front": front,
+        "front_figure": "front.png" if front else None,
         "protocol": protocol.describe(),
         "seconds": log.elapsed(),
     }

@@ -76,7 +76,23 @@ def check_decays(g: Graph, ctx: CompileContext) -> list[str]:
 
 def check_thresholds(g: Graph, ctx: CompileContext) -> list[str]:
     integer = target_spec(ctx.target).integer
-    return [v for p in g.populations.values() for v in threshold_violations(p.name, p.v_th, integer)]
+    return [
+        v
+        for p in g.populations.values()
+        if p.kind == "lif"  # a non-spiking (li) population has no threshold
+        for v in threshold_violations(p.name, p.v_th, integer)
+    ]
+
+
+def check_non_spiking(g: Graph, ctx: CompileContext) -> list[str]:
+    """A non-spiking (li) population emits nothing: a connection from it would carry no events,
+    so the graph means something the cores cannot do."""
+    return [
+        f"{c.name}: source {c.src!r} is a non-spiking (li) population, which never spikes; "
+        "read its membrane on the host (window population) instead of connecting it"
+        for c in g.connections.values()
+        if c.src in g.populations and g.populations[c.src].kind == "li"
+    ]
 
 
 def check_fixedpoint_inputs(g: Graph, ctx: CompileContext) -> list[str]:
@@ -292,6 +308,16 @@ def check_resources(g: Graph, ctx: CompileContext) -> list[str]:
     return steps_violations(g.discretization.steps_per_sample, channels, neurons)
 
 
+def _encoder_channels(h) -> int:
+    """Channels of the host's encoder for 3·dof values (the registry's count, its parameters)."""
+    from nirc.encoding import encoder_spec
+
+    spec = encoder_spec(h.encoding)
+    if not h.encoder_params:  # older models: the paper's two channels per value
+        return 2 * 3 * h.dof
+    return spec.channels(3 * h.dof, dict(h.encoder_params))
+
+
 def _core_members(g: Graph):
     """(core id, population, neuron indices) for every core after partitioning."""
     for p in g.populations.values():
@@ -370,6 +396,7 @@ PRE_CHECKS: list[Check] = [
     check_connection_shapes,
     check_decays,
     check_thresholds,
+    check_non_spiking,
     check_fixedpoint_inputs,
     check_reachable,
     check_host,
