@@ -406,7 +406,7 @@ def validate_artifact(art: Artifact) -> None:
             params[q] = a
         where = f"population {name}"
         if fixed:
-            if "vth" in params:
+            if "vth" in params and pop.get("kind", "lif") == "lif":  # a non-spiking (li) one has none
                 problems += threshold_violations(where, params["vth"], integer=True)
         else:
             for q in ("delta_i", "delta_v"):

@@ -216,6 +216,11 @@ def test_train_snn_flags(icub_small, tmp_path, capsys):
     args = ["train", icub_small[0], "-o", out, "--model", "snn", "--prev-torque", "none", "--hidden", "16"]
     code, stdout, _ = run([*args, "--epochs", "1", "--qat-epochs", "0", "--seed", "7"], capsys)
     assert code == 0 and "SNN 1x16 LIF" in stdout and out.is_file()
+    # the LI output has no threshold: the fixed-point artifact compiles and loads (load-time rules too)
+    code, _, err = run(["compile", out, "--target", "fixedpoint", "-o", tmp_path / "snn.nirc"], capsys)
+    assert code == 0, err
+    code, _, err = run(["eval", tmp_path / "snn.nirc", icub_small[0]], capsys)
+    assert code == 0, err
     code, _, err = run(["train", icub_small[0], "-o", tmp_path / "x.pt", "--layers", "2"], capsys)
     assert code == 2 and "--layers applies to --model snn" in err
     code, _, err = run(

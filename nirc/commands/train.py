@@ -132,7 +132,7 @@ def snn_config_from_args(a):
     cfg = SNNConfig(seed=a.seed)
     if a.encoding in ("population", "hybrid"):
         cfg.encoding = a.encoding
-    elif a.encoding != "delta":  # delta is the LSM's default; the SNN needs the absolute state
+    elif a.encoding is not None:  # the SNN needs the absolute state
         raise NircError(f"--model snn: --encoding {a.encoding}; use population or hybrid")
     for flag, fieldname in SNN_FLAGS.items():
         v = getattr(a, flag, None)
