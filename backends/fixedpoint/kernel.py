@@ -236,7 +236,8 @@ class KernelCore(FixedPointCore):
     partition bookkeeping (core ids, mesh hops and fan-out per source) is the reference's own.
 
     ``non_spiking``: populations that run DESIGN §3 steps 1–3 only (no threshold, no reset, no
-    spike; their v is what is read), e.g. a trained SNN's leaky-integrator output.
+    spike; their v is what is read), e.g. a trained SNN's leaky-integrator output; a population
+    whose ``IntPopulation.spiking`` is False (IR kind "li") is one without being named here.
     """
 
     def __init__(
@@ -278,7 +279,7 @@ class KernelCore(FixedPointCore):
                 per_neuron(lambda p: p.bias),
                 per_neuron(lambda p: p.vth << VTH_SHIFT),
                 per_neuron(lambda p: p.refractory),
-                per_neuron(lambda p: p.name not in non_spiking),
+                per_neuron(lambda p: p.spiking and p.name not in non_spiking),
             ]
         )
         # sources: input channels (in net.inputs order: the raster's columns), then neurons

@@ -10,16 +10,16 @@
 This module is the command and the report writer: it loads the datasets, runs the pure
 experiment functions of ``models.experiments`` (the plant's nominal rigid-body model passed in),
 draws ``models.figures`` and writes the report. The experiments that are independent per dataset
-(the accuracy rows, the encoding table's entries, the learning curves) run as tasks of one
-:class:`nirc.cluster.TaskRunner` for the whole run (DESIGN §8: this process, local worker
-processes, Ray's local instance or a Ray cluster), the datasets shipped to the workers once, the
-results assembled in a fixed order, so the report does not depend on the number of workers. The
-PSO curves run their own (parallel) searches from the driver, on the run's backend. The report
-describes the learning protocol once, by ``nirc.protocol.describe()``. Every number in the
-report is measured in this run; the verdicts are computed from them. ``--quick`` shrinks
-everything (datasets, liquids, epochs, swarm) to finish in a few minutes; the default uses the
-plants' default dataset sizes and the training defaults, and takes long. The CLI imports this
-module inside its command function, so ``nirc --help`` stays instant.
+(the accuracy rows, the encoding table's entries, the learning curves, the accuracy–energy
+fronts) run as tasks of one :class:`nirc.cluster.TaskRunner` for the whole run (DESIGN §8: this
+process, local worker processes, Ray's local instance or a Ray cluster), the datasets shipped to
+the workers once, the results assembled in a fixed order, so the report does not depend on the
+number of workers. The PSO curves run their own (parallel) searches from the driver, on the
+run's backend. The report describes the learning protocol once, by ``nirc.protocol.describe()``.
+Every number in the report is measured in this run; the verdicts are computed from them.
+``--quick`` shrinks everything (datasets, liquids, epochs, swarm) to finish in a few minutes; the
+default uses the plants' default dataset sizes and the training defaults, and takes long. The CLI
+imports this module inside its command function, so ``nirc --help`` stays instant.
 """
 
 from __future__ import annotations
@@ -293,6 +293,21 @@ def report_markdown(res: dict) -> str:
     else:
         L.append("Not run: no simulated dataset in this run.")
     L += ["", "## Models, as run", "", *MODEL_NOTES]
+    if res.get("front"):
+        L += ["", "## Accuracy–energy front (no torque input; `front.png`)", ""]
+        L += ["| plant | model | test nMSE | energy/step (µJ) |", "|---|---|---|---|"]
+        for plant, f in res["front"].items():
+            for label, p in f["points"].items():
+                if "nmse_mean" in p:
+                    L.append(f"| {plant} | {label} | {p['nmse_mean']:.4f} | {p['j_per_step'] * 1e6:.4f} |")
+                else:
+                    L.append(f"| {plant} | {label} | {p.get('reason', '')} | |")
+            v = f["verdict"]
+            L.append("")
+            L.append(
+                f"{plant}: an SNN point spends less energy per step than every MLP at least as "
+                f"accurate: **{'yes' if v['snn_beats_equally_accurate_ann'] else 'no'}**"
+            )
     L += ["", "## Learning protocol (`nirc.protocol`)", "", *res["protocol"]]
     return "\n".join(L) + "\n"
 
@@ -324,12 +339,20 @@ def _curve_task(ds, key: str, plan: Plan, seed: int, step: Log, line: Log) -> di
     return learning_curve(ds, key, plan, seed, line, rnea=nominal_rnea_for(ds))
 
 
+def _front_task(ds, key: str, plan: Plan, seed: int, step: Log, line: Log) -> dict:
+    from models.experiments import accuracy_energy_front, front_verdict
+
+    pts = accuracy_energy_front(ds, plan, seed, step, key)
+    return {"points": pts, "verdict": front_verdict(pts)}
+
+
 # name -> fn(ds, key, plan, seed, step, line, *args): the experiments that run as tasks, one per
 # dataset (``step``: a counted progress step, ``line``: a progress note)
 EXPERIMENT_TASKS: dict[str, Callable[..., Any]] = {
     "accuracy": _accuracy_task,
     "encoding": _encoding_task,
     "curve": _curve_task,
+    "front": _front_task,
 }
 
 
@@ -355,6 +378,13 @@ def experiment_task(
 
 
 # ---------------------------------------------------------------- command
+def front_points(plan: Plan) -> int:
+    """Log lines of one plant's accuracy–energy front (progress only): LSM ×2, SNN per sparsity, MLPs."""
+    from models.experiments import FRONT_MLP_SIZES, FRONT_SNN_SPARSITY
+
+    return 2 + len(FRONT_SNN_SPARSITY) + (2 if plan.quick else len(FRONT_MLP_SIZES))
+
+
 def run_reproduce(
     output: str | os.PathLike,
     plants: tuple[str, ...] = SIM_PLANTS,
@@ -416,6 +446,7 @@ def _run(
         + len(plants) * 2 * (len(ENCODINGS) - 1)  # delta is the accuracy table's
         + (len(plan.pso_particles) if plants else 0)
         + len(plants)
+        + len(plants) * front_points(plan)
     )
     log = Progress(total)
     mode = "quick" if plan.quick else "full"
@@ -431,16 +462,19 @@ def _run(
     # one runner for the whole run: the datasets go to the workers (Ray's object store) once
     with TaskRunner(experiment_task, (present,), workers=workers, cluster=cluster, backend=backend) as runner:
         log.line(f"experiments as tasks on the {runner.backend} backend ({runner.workers} worker(s))")
-        # first round: the accuracy rows of every dataset and the simulated plants' learning curves
-        first = [("accuracy", k, plan, seed) for k in present] + [("curve", k, plan, seed) for k in sims]
-        done = runner.map(first, on_done=print_lines)
-        acc, curves = done[: len(present)], [r for r, _ in done[len(present) :]]
+        # first round: the accuracy rows of every dataset, and per simulated plant its learning
+        # curve and its accuracy–energy front (the trained-SNN issue's)
+        first = [("accuracy", k, plan, seed) for k in present]
+        first += [(name, k, plan, seed) for name in ("curve", "front") for k in sims]
+        done = [r for r, _ in runner.map(first, on_done=print_lines)]
+        n, m = len(present), len(sims)
+        acc, curves, front = done[:n], done[n : n + m], dict(zip(sims, done[n + m :], strict=True))
         accuracy: dict[str, dict] = {}
         for key, d in datasets.items():  # the report's order, whatever order the tasks finished in
             if key not in present:
                 accuracy[key] = {"reason": d["reason"]}
                 continue
-            rows = acc[list(present).index(key)][0]
+            rows = acc[list(present).index(key)]
             accuracy[key] = {"info": dataset_info(present[key]), "rows": rows, "verdict": verdict(rows)}
 
         # the encoding entries reuse the accuracy rows (delta): a second round
@@ -478,6 +512,10 @@ def _run(
 
     if curves:
         plot_learning_curve(curves, out / "learning_curve.png")
+    if front:
+        from models.figures import plot_front
+
+        plot_front({k: v["points"] for k, v in front.items()}, out / "front.png")
 
     res = {
         "format": "nirc-reproduce",
@@ -492,6 +530,8 @@ def _run(
         "pso": pso,
         "curves": curves,
         "curve_figure": "learning_curve.png" if curves else None,
+        "front": front,
+        "front_figure": "front.png" if front else None,
         "protocol": protocol.describe(),
         "parallel": parallel,
         "seconds": log.elapsed(),

@@ -102,6 +102,70 @@ def check_trained(model: dict, data: str) -> None:
         )
 
 
+SNN_FLAGS = {  # CLI flag → models.snn.SNNConfig field
+    "layers": "layers",
+    "fields": "fields",
+    "rate_scale": "gain",
+    "prune": "prune",
+    "dropout": "dropout",
+    "input_noise": "input_noise",
+    "weight_decay": "weight_decay",
+    "lr": "lr",
+    "qat_epochs": "qat_epochs",
+    "max_seconds": "max_seconds",
+    "steps": "steps",
+    "epochs": "epochs",
+}
+
+
+# flags both model families read (the LSM: readout MLP sizes and population fields)
+SHARED_FLAGS = ("steps", "epochs", "lr", "fields")
+
+
+def snn_config_from_args(a):
+    from models.snn import SNNConfig
+
+    if getattr(a, "prev_torque", None) not in (None, "none"):
+        raise NircError(f"--model snn: --prev-torque {a.prev_torque}; the trained SNN never sees torque")
+    if a.search:
+        raise NircError("--model snn: --search pso searches the LSM's liquid; drop it")
+    cfg = SNNConfig(seed=a.seed)
+    if a.encoding in ("population", "hybrid"):
+        cfg.encoding = a.encoding
+    elif a.encoding is not None:  # the SNN needs the absolute state
+        raise NircError(f"--model snn: --encoding {a.encoding}; use population or hybrid")
+    for flag, fieldname in SNN_FLAGS.items():
+        v = getattr(a, flag, None)
+        if v is not None:
+            setattr(cfg, fieldname, v)
+    if a.hidden is not None:  # --hidden N[,N...]: LIF neurons per hidden layer (one size for every layer)
+        if len(set(a.hidden)) != 1:
+            raise NircError(
+                f"--model snn: --hidden {','.join(map(str, a.hidden))}: give one size per layer, all equal"
+            )
+        cfg.hidden = a.hidden[0]
+        if a.layers is None:
+            cfg.layers = len(a.hidden)
+    cfg.recurrent = bool(getattr(a, "recurrent", False))
+    return cfg.validate()
+
+
+def run_snn_train(a, ds) -> None:
+    from models.snn import train_snn
+
+    cfg = snn_config_from_args(a)
+    model = train_snn(ds, cfg, log_fn=lambda m: print(m, file=sys.stderr))
+    save_model(a.output, model)
+    h = model["history"]
+    print(
+        f"wrote {a.output}: SNN {cfg.layers}x{cfg.hidden} LIF{' recurrent' if cfg.recurrent else ''} → "
+        f"LI output, {cfg.encoding} input, T={cfg.steps}; validation nMSE {h['val_nmse_mean']:.5f}; "
+        f"{h['input_spikes_per_sample']:.0f} input + {h['hidden_spikes_per_sample']:.0f} hidden "
+        "spikes/sample; "
+        f"{h['train_seconds']:.1f} s"
+    )
+
+
 def run_train_command(a) -> None:
     stem = os.path.splitext(a.output)[0]
     search_outputs = [
@@ -110,6 +174,13 @@ def run_train_command(a) -> None:
     ]
     check_outputs([(a.output, "-o"), *(search_outputs if a.search else [])], [a.data])
     ds = load_dataset(a.data)
+    if getattr(a, "model", "lsm") == "snn":
+        if ds.train_end < 200 or ds.n - ds.train_end < 10:
+            raise NircError(f"{a.data}: dataset too short for training ({ds.train_end} training samples)")
+        return run_snn_train(a, ds)
+    for flag in (*SNN_FLAGS, "recurrent"):
+        if flag not in SHARED_FLAGS and getattr(a, flag, None) not in (None, False):
+            raise NircError(f"--{flag.replace('_', '-')} applies to --model snn")
     cfg = config_from_args(a)
     check_learnable(ds, a.data)
     check_resources(cfg, ds)
