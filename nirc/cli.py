@@ -11,6 +11,7 @@ import sys
 
 from nirc.errors import NircError
 from nirc.plants import PLANT_NAMES as PLANTS
+from nirc.targets import FIXEDPOINT_KERNELS
 from nirc.targets import TARGET_NAMES as TARGETS
 
 
@@ -79,9 +80,16 @@ def cmd_inspect(a) -> int:
 
 
 def cmd_sim(a) -> int:
-    from nirc.commands.sim import run_sim_command
+    from nirc.commands.sim import parse_record, run_sim_command
 
-    run_sim_command(a.artifact, a.input, a.output, {"dtype": a.dtype})
+    run_sim_command(
+        a.artifact,
+        a.input,
+        a.output,
+        {"dtype": a.dtype, "kernel": a.kernel},
+        record=parse_record(a.record),
+        compress=a.compress,
+    )
     return 0
 
 
@@ -221,6 +229,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("artifact")
     s.add_argument("--input", required=True, help=".npy raster [steps, inputs] of 0/1")
     s.add_argument("-o", "--output", required=True, help="trace .npz (spikes; u, v on fixed point)")
+    s.add_argument(
+        "--record",
+        default="spikes",
+        help="what the trace holds, comma-separated from spikes,u,v (u, v: fixed point; default spikes)",
+    )
+    s.add_argument("--compress", action="store_true", help="compress the trace (default: stored as is)")
+    s.add_argument(
+        "--kernel",
+        choices=FIXEDPOINT_KERNELS,
+        default=FIXEDPOINT_KERNELS[0],
+        help="fixed-point step: the compiled kernel (default) or the numpy reference",
+    )
     s.add_argument(
         "--dtype",
         choices=("float64", "float32"),

@@ -23,7 +23,7 @@ float activations that set the scales come from its ``mlp_activations``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -53,6 +53,19 @@ class QuantReadout:
     mult: list[np.ndarray]
     shift: list[np.ndarray]
     report: dict[str, Any]
+    # the weights as float64 [in, out] for the BLAS products, built once (the closed loop runs the
+    # readout every control step; converting per call cost 65 µs of it); keyed by the weight
+    # arrays' identities so that replacing a layer's weight rebuilds it
+    _weight_t: tuple[tuple[int, ...], list[np.ndarray]] | None = field(
+        default=None, init=False, repr=False, compare=False
+    )
+
+    def weight_t_float(self) -> list[np.ndarray]:
+        """Per layer, ``weight[l].T`` as contiguous float64 (cached)."""
+        key = tuple(id(w) for w in self.weight)
+        if self._weight_t is None or self._weight_t[0] != key:
+            self._weight_t = (key, [np.ascontiguousarray(w.T, dtype=np.float64) for w in self.weight])
+        return self._weight_t[1]
 
     @property
     def layers(self) -> int:
@@ -179,8 +192,9 @@ def run_readout_int(qr: QuantReadout, x_q: np.ndarray) -> np.ndarray:
     The products go through float64 BLAS: every partial sum is an integer below 2^53, so the
     result is exactly the integer one."""
     x = np.asarray(x_q, dtype=np.int64)
+    weight_t = qr.weight_t_float()
     for k in range(qr.layers):
-        acc = (x.astype(np.float64) @ qr.weight[k].T.astype(np.float64)).astype(np.int64) + qr.bias[k]
+        acc = (x.astype(np.float64) @ weight_t[k]).astype(np.int64) + qr.bias[k]
         if k == qr.layers - 1:
             return acc
         acc = np.maximum(acc, 0)  # ReLU (scales are positive)

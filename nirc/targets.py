@@ -15,6 +15,10 @@ from nirc.errors import NircError
 
 Arithmetic = Literal["integer", "float"]
 
+FIXEDPOINT_KERNELS: tuple[str, ...] = ("numba", "numpy")
+"""The fixed-point step implementations: the compiled event-driven kernel (default) and the
+vectorised numpy reference; bit-identical traces and counters (``kernel`` option)."""
+
 
 @dataclass(frozen=True)
 class Target:
@@ -50,6 +54,7 @@ TARGETS: dict[str, Target] = {
             "backends.fixedpoint",
             "bit-accurate Loihi-1 CUBA cores (integer)",
             before_partition=("nirc.passes.quantize:Quantize",),
+            options=("kernel",),
         ),
         Target("numpy", "float", "backends.numpy", "float64 reference simulator"),
         Target(

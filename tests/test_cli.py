@@ -102,3 +102,63 @@ def test_dt_flag_is_refused_for_model_files(tiny_model, capsys):
 def test_conflicting_train_flags(icub_small, tmp_path, capsys):
     code, _, err = run(["train", icub_small[0], "-o", tmp_path / "m.pt", "--particles", "3"], capsys)
     assert code == 2 and "add --search pso" in err
+
+
+def test_sim_records_what_is_asked_in_compact_dtypes(tiny_model, tmp_path, capsys):
+    model, _ = tiny_model
+    art = tmp_path / "m.fp.nirc"
+    assert run(["compile", model, "--target", "fixedpoint", "-o", art], capsys)[0] == 0
+    width = json.loads(run(["inspect", art, "--json"], capsys)[1])["inputs"]["input"]["size"]
+    x = tmp_path / "x.npy"
+    np.save(x, (np.random.default_rng(1).random((200, width)) < 0.2).astype(np.uint8))
+    code, out, err = run(["sim", art, "--input", x, "-o", tmp_path / "s.npz"], capsys)
+    assert code == 0, err
+    assert "steps/s" in out
+    s = np.load(tmp_path / "s.npz")
+    assert set(s.files) == {"spikes"} and s["spikes"].dtype == bool and s["spikes"].shape[0] == 200
+    code, out, err = run(
+        ["sim", art, "--input", x, "-o", tmp_path / "uv.npz", "--record", "spikes,u,v", "--kernel", "numpy"],
+        capsys,
+    )
+    assert code == 0, err
+    uv = np.load(tmp_path / "uv.npz")
+    assert set(uv.files) == {"spikes", "u", "v"} and uv["u"].dtype == np.int32 and uv["v"].dtype == np.int32
+    np.testing.assert_array_equal(uv["spikes"], s["spikes"])  # the numpy reference, same spikes
+    code, _, err = run(
+        ["sim", art, "--input", x, "-o", tmp_path / "c.npz", "--record", "u,v", "--compress"], capsys
+    )
+    assert code == 0, err
+    c = np.load(tmp_path / "c.npz")
+    assert set(c.files) == {"u", "v"}
+    np.testing.assert_array_equal(c["u"], uv["u"])
+    assert (tmp_path / "c.npz").stat().st_size < (tmp_path / "uv.npz").stat().st_size
+
+
+def test_sim_rejects_unknown_records_and_uv_on_float_targets(tiny_model, tmp_path, capsys):
+    model, _ = tiny_model
+    art = tmp_path / "m.nirc"
+    assert run(["compile", model, "--target", "numpy", "-o", art], capsys)[0] == 0
+    x = tmp_path / "x.npy"
+    np.save(x, np.zeros((5, 42), np.uint8))
+    code, _, err = run(["sim", art, "--input", x, "-o", tmp_path / "t.npz", "--record", "spikes,w"], capsys)
+    assert code == 2 and "--record: w" in err
+    code, _, err = run(["sim", art, "--input", x, "-o", tmp_path / "t.npz", "--record", "u"], capsys)
+    assert code == 2 and "fixed-point" in err
+
+
+def test_fixedpoint_sim_imports_no_scipy_sparse_nor_torch(tiny_model, tmp_path, capsys):
+    model, _ = tiny_model
+    art = tmp_path / "m.fp.nirc"
+    assert run(["compile", model, "--target", "fixedpoint", "-o", art], capsys)[0] == 0
+    x = tmp_path / "x.npy"
+    np.save(x, np.zeros((5, 42), np.uint8))
+    code = "import sys; from nirc.cli import main; r = main(sys.argv[1:]); "
+    code += "print('LOADED', sorted(m for m in sys.modules if m in ('torch', 'scipy.sparse')))"
+    r = subprocess.run(
+        [sys.executable, "-c", code, "sim", str(art), "--input", str(x), "-o", str(tmp_path / "t.npz")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+    assert "LOADED []" in r.stdout

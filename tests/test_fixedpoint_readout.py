@@ -87,3 +87,17 @@ def test_out_of_range_inputs_saturate_and_errors():
     del arrays["1/bias"]
     with pytest.raises(NircError, match="array '1/bias' missing"):
         QuantReadout.from_arrays(arrays, meta)
+
+
+def test_cached_float_weights_follow_the_weights():
+    rng = np.random.default_rng(3)
+    layers = [(rng.normal(size=(8, 5)), rng.normal(size=8)), (rng.normal(size=(2, 8)), rng.normal(size=2))]
+    qr = quantize_readout(layers, rng.normal(size=(50, 5)))
+    x = quantize_input(qr, rng.normal(size=(4, 5)))
+    first = run_readout_int(qr, x)
+    assert qr.weight_t_float() is qr.weight_t_float()  # built once
+    qr.weight[0] = -qr.weight[0]  # a replaced layer is picked up, not served stale
+    acc = np.maximum(x @ qr.weight[0].T + qr.bias[0], 0)
+    h = np.clip((acc * qr.mult[0] + (1 << (qr.shift[0] - 1))) >> qr.shift[0], 0, 127)
+    np.testing.assert_array_equal(run_readout_int(qr, x), h @ qr.weight[1].T + qr.bias[1])
+    assert not np.array_equal(run_readout_int(qr, x), first)

@@ -35,9 +35,9 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 
 from nirc.energy import Counters
 from nirc.energy.events import EventCounter, Synapses, fan_out, hops_per_spike, mesh_positions
@@ -59,6 +59,7 @@ from nirc.loihi1 import (
     WEIGHT_RANGES,
     sign_mode,
 )
+from nirc.sparse import issparse, scipy_sparse
 
 # float32 sums of integers are exact below 2^24; beyond that the simulator uses float64
 _F32_EXACT = 1 << 24
@@ -136,7 +137,7 @@ class IntConnection:
     name: str
     src: str
     dst: str
-    weight: np.ndarray | sp.csr_matrix
+    weight: np.ndarray | Any
     exp: int = 0
     bias: np.ndarray | None = None
     mode: str = field(default="", init=False, compare=False)  # sign mode, derived from the values
@@ -144,10 +145,12 @@ class IntConnection:
     def __post_init__(self):
         owner = f"connection {self.name}"
         w = self.weight
-        if not sp.issparse(w) and np.ndim(w) == 2 and np.size(w) > _DENSE_MAX:
-            w = sp.csr_matrix(w)  # a large liquid: never hold int64 copies of a mostly-zero matrix
-        if sp.issparse(w):
-            w = sp.csr_matrix(w)
+        if not issparse(w) and np.ndim(w) == 2 and np.size(w) > _DENSE_MAX:
+            w = scipy_sparse().csr_matrix(
+                w
+            )  # a large liquid: never hold int64 copies of a mostly-zero matrix
+        if issparse(w):
+            w = scipy_sparse().csr_matrix(w)
             w.sum_duplicates()
             w.eliminate_zeros()
             data = w.data
@@ -159,8 +162,8 @@ class IntConnection:
         if data.size and not np.issubdtype(data.dtype, np.integer):
             if not (np.all(np.isfinite(data)) and np.all(data == np.round(data))):
                 raise NircError(f"{owner}: weight mantissas must be integers")
-        if sp.issparse(w):
-            w = sp.csr_matrix((w.data.astype(np.int64), w.indices, w.indptr), shape=w.shape)
+        if issparse(w):
+            w = scipy_sparse().csr_matrix((w.data.astype(np.int64), w.indices, w.indptr), shape=w.shape)
         else:
             w = w.astype(np.int64)
         e = self.exp
@@ -173,7 +176,7 @@ class IntConnection:
                 bias = None
         mode = sign_mode(w, bias)
         lo, hi = WEIGHT_RANGES[mode]
-        vals = w.data if sp.issparse(w) else w.ravel()
+        vals = w.data if issparse(w) else w.ravel()
         if bias is not None:
             vals = np.concatenate([vals, bias])
         bad = (vals < lo) | (vals > hi)
@@ -203,7 +206,7 @@ class IntConnection:
 
     def fan_in(self) -> np.ndarray:
         """Nonzero weights per destination (row)."""
-        if sp.issparse(self.weight):
+        if issparse(self.weight):
             return np.diff(self.weight.indptr).astype(np.int64)
         return np.count_nonzero(self.weight, axis=1).astype(np.int64)
 
@@ -387,7 +390,7 @@ class _Recurrent:
 
     def __init__(
         self,
-        w: np.ndarray | sp.csr_matrix,
+        w: np.ndarray | Any,
         src: slice,
         dst: slice,
         exp: int,
@@ -398,7 +401,7 @@ class _Recurrent:
         self.src, self.dst, self.n_dst = src, dst, n_dst
         self.floored = exp < 0
         scale = 2.0**exp if self.floored else float(1 << (exp + ACT_SHIFT))
-        nnz = w.nnz if sp.issparse(w) else int(np.count_nonzero(w))
+        nnz = w.nnz if issparse(w) else int(np.count_nonzero(w))
         density = nnz / max(1, n_dst * n_src)
         large_and_sparse = n_dst * n_src > _DENSE_MAX or (n_dst * n_src >= 1 << 16 and density < 0.08)
         self.sparse = sparse is True or (sparse == "auto" and large_and_sparse)
@@ -407,6 +410,7 @@ class _Recurrent:
         dtype = np.float32 if row_sum.max(initial=0) + extra < _F32_EXACT else np.float64
         self.s_buf = np.zeros(n_src, dtype=dtype)
         if self.sparse:
+            sp = scipy_sparse()
             csr = sp.csr_matrix(w, dtype=np.float64) * scale
             self.csr = sp.csr_matrix(csr, dtype=dtype)
             csc = sp.csc_matrix(csr)
@@ -416,7 +420,7 @@ class _Recurrent:
             self.data = csc.data.astype(np.float64)  # bincount sums in float64: exact
             self.gather_max = int(self.SPARSE_GATHER_FRACTION * n_src)
         else:
-            dense = w.toarray() if sp.issparse(w) else np.asarray(w)
+            dense = w.toarray() if issparse(w) else np.asarray(w)
             self.wt = np.ascontiguousarray((dense * scale).T, dtype=dtype)  # [src, dst]
             # below ~256 × 256 one BLAS product beats gathering rows whatever the spike count
             small = n_dst * n_src < 1 << 16
@@ -498,7 +502,7 @@ class FixedPointCore:
         # input paths: precomputed per chunk with a matrix product; constant parts per step
         self._constant = np.zeros(n)  # ×64 units, sent every step (linear connection biases)
         self._recurrent: list[_Recurrent] = []
-        self._input_paths: list[tuple[str, np.ndarray | sp.csr_matrix, slice, int, np.ndarray | None]] = []
+        self._input_paths: list[tuple[str, np.ndarray | Any, slice, int, np.ndarray | None]] = []
         for c in net.connections.values():
             if c.src not in net.inputs:
                 continue
@@ -695,7 +699,7 @@ class FixedPointCore:
         A[1:] = self._constant
         for name, w, dst, exp, bias in self._input_paths:
             r = rasters[name].astype(np.float64)
-            acc = (w @ r.T).T if sp.issparse(w) else r @ w.T
+            acc = (w @ r.T).T if issparse(w) else r @ w.T
             if bias is not None:
                 acc += bias
             if exp >= 0:

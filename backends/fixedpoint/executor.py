@@ -8,7 +8,6 @@ steps are the sample's features. Inputs presented at step t reach the current at
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse as sp
 
 from backends.fixedpoint.core import FixedPointCore, IntConnection, IntNetwork, IntPopulation
 from backends.fixedpoint.readout import QuantReadout, run_readout
@@ -17,10 +16,12 @@ from nirc.energy import Counters
 from nirc.errors import NircError
 from nirc.hostprog import ControlSampleMixin, check_raster, host_side, reset_per_sample
 from nirc.readout import mlp_forward
+from nirc.sparse import issparse, scipy_sparse
+from nirc.targets import FIXEDPOINT_KERNELS
 
 READOUT_PREFIX = "host/readout_int8/"
 # the step implementations: the compiled kernel (default) and the numpy reference
-KERNELS = ("numba", "numpy")
+KERNELS = FIXEDPOINT_KERNELS
 # above this many weight entries a connection is handed to the core as CSR (the 10k-neuron liquid)
 _SPARSE_ENTRIES = 1 << 22
 
@@ -40,7 +41,9 @@ def int_network(art: Artifact) -> IntNetwork:
         pops.append(IntPopulation(name, int(p["size"]), *params, int(p.get("refractory", 0))))
     conns = []
     for c in art.connections():
-        w = sp.csr_matrix(c.weight) if c.weight.size > _SPARSE_ENTRIES else c.weight
+        w = c.weight
+        if not issparse(w) and w.size > _SPARSE_ENTRIES:
+            w = scipy_sparse().csr_matrix(w)
         if c.exp is None:
             raise NircError(f"{art.path}: connection {c.name} lacks its exponent (exp.npy)")
         conns.append(IntConnection(c.name, c.src, c.dst, w, c.exp, c.bias))

@@ -42,13 +42,13 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 
 import numpy as np
-import scipy.sparse as sp
 from numba import njit
 
 from backends.fixedpoint.core import FixedPointCore, IntNetwork, PopState
 from nirc.energy import Counters
 from nirc.errors import NircError
 from nirc.loihi1 import ACT_SHIFT, DECAY_SHIFT, DECAY_UNITY, U_MODULUS, U_WRAP, V_LIMIT, VTH_SHIFT
+from nirc.sparse import nonzero_entries
 
 COUNT_BITS = 24
 COUNT_MASK = (1 << COUNT_BITS) - 1
@@ -298,10 +298,9 @@ class KernelCore(FixedPointCore):
         for c in net.connections.values():
             d0 = net.offsets[c.dst]
             n_dst = net.populations[c.dst].size
-            coo = sp.coo_matrix(c.weight)
-            rows = coo.row.astype(np.int64)
-            w = coo.data.astype(np.int64)
-            srcs.append(self.source_offset(c.src) + coo.col.astype(np.int64))
+            rows, cols, w = nonzero_entries(c.weight)  # row-major order
+            w = w.astype(np.int64)
+            srcs.append(self.source_offset(c.src) + cols)
             slots.append((d0 if c.exp >= 0 else off) + rows)
             ws.append(w << c.exp if c.exp >= 0 else w)
             b = np.zeros(n_dst, np.int64) if c.bias is None else c.bias.astype(np.int64)

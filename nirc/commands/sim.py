@@ -1,6 +1,14 @@
-"""`nirc sim`: an artifact's spiking part on a [steps, inputs] 0/1 raster → a trace .npz."""
+"""`nirc sim`: an artifact's spiking part on a [steps, inputs] 0/1 raster → a trace .npz.
+
+The trace holds what ``--record`` names (DESIGN §7): ``spikes`` (bool) and, on the fixed-point
+target, ``u`` and ``v`` (int32: the registers are 24 bits wide); one key each per population when
+there are several (``spikes/<P>``). It is written uncompressed unless ``compress`` is asked: at
+30,000 steps compression took most of the command's time (issue 12), and bool traces are small.
+"""
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 
@@ -10,24 +18,63 @@ from nirc.atomic import atomic_write
 from nirc.errors import NircError
 from nirc.targets import target_spec
 
+RECORDABLE = ("spikes", "u", "v")
+DEFAULT_RECORD = ("spikes",)
+# the traces each kind of target produces: u and v are the integer registers of fixed point
+_INTEGER_ONLY = ("u", "v")
 
-def run_sim_command(artifact: str, raster_path: str, output: str, options: dict | None = None) -> None:
-    """``options``: executor options; each goes to the targets that accept it (e.g. torch's dtype)."""
+
+def parse_record(text: str) -> tuple[str, ...]:
+    """``"spikes,u,v"`` → the quantities to record (validated, in the order given, no repeats)."""
+    names = [s.strip() for s in text.split(",") if s.strip()]
+    bad = [s for s in names if s not in RECORDABLE]
+    if bad or not names:
+        raise NircError(
+            f"--record: {', '.join(bad) or 'nothing named'}; choose from {', '.join(RECORDABLE)} "
+            "(comma-separated)"
+        )
+    return tuple(dict.fromkeys(names))
+
+
+def run_sim_command(
+    artifact: str,
+    raster_path: str,
+    output: str,
+    options: dict | None = None,
+    record: tuple[str, ...] = DEFAULT_RECORD,
+    compress: bool = False,
+) -> None:
+    """``options``: executor options; each goes to the targets that accept it (e.g. torch's dtype,
+    fixed point's kernel)."""
     art = load_artifact(artifact)
+    spec = target_spec(art.target)
+    record = tuple(record)
+    wants_uv = any(q in record for q in _INTEGER_ONLY)
+    if wants_uv and not spec.integer:
+        raise NircError(
+            f"{artifact}: --record u,v needs a fixed-point artifact (target {art.target!r} records spikes)"
+        )
     try:
         raster = np.load(raster_path, allow_pickle=False)
     except Exception as e:
         raise NircError(f"{raster_path}: not a readable .npy raster ({type(e).__name__}: {e})") from None
-    accepted = target_spec(art.target).options
-    ex = load_executor(art, **{k: v for k, v in (options or {}).items() if k in accepted})
-    out = ex.run_raster(raster)
-    pops = art.population_names()
+    ex = load_executor(art, **{k: v for k, v in (options or {}).items() if k in spec.options})
+    t0 = time.perf_counter()
+    out = ex.run_raster(raster, record_uv=wants_uv) if spec.integer else ex.run_raster(raster)
+    elapsed = time.perf_counter() - t0
+    single = len(art.population_names()) == 1
     arrays = {}
     for k, v in out.items():
         kind, _ = k.split("/", 1)
-        arrays[kind if len(pops) == 1 else k] = v
-        if len(pops) == 1 and kind == "spikes":
-            arrays[k] = v
-    atomic_write(output, lambda f: np.savez_compressed(f, **arrays))
-    total = sum(int(v.sum()) for k, v in out.items() if k.startswith("spikes/"))
-    print(f"wrote {output}: {len(raster)} steps, {total} spikes ({art.target})")
+        if kind not in record:
+            continue
+        v = np.asarray(v)
+        v = v.astype(np.bool_, copy=False) if kind == "spikes" else v.astype(np.int32, copy=False)
+        arrays[kind if single else k] = v
+    save = np.savez_compressed if compress else np.savez
+    atomic_write(output, lambda f: save(f, **arrays))
+    total = sum(int(np.count_nonzero(v)) for k, v in out.items() if k.startswith("spikes/"))
+    steps = len(raster)
+    rate = f"{steps / elapsed:,.0f} steps/s" if elapsed > 0 else "—"
+    what = ", ".join(record)
+    print(f"wrote {output}: {steps} steps, {total} spikes ({art.target}, {what}); simulated at {rate}")

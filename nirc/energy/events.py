@@ -31,9 +31,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 
 from nirc.energy import Counters
+from nirc.sparse import issparse, nonzero_coords, scipy_sparse
 
 Array = Any  # numpy.ndarray or torch.Tensor
 
@@ -46,20 +46,23 @@ SPARSE_ROWS_DENSITY = 0.05
 CANDIDATE_FRACTION = 0.02
 
 
-def nonzero_pattern(weight: np.ndarray | sp.spmatrix) -> sp.csr_matrix:
-    """0/1 float64 CSR pattern [dst, src] of a connection's nonzero synapses."""
+def nonzero_pattern(weight):
+    """Pattern [dst, src] of a connection's nonzero synapses: 0/1 float64 CSR for a sparse weight,
+    else a dense bool array (so that small networks never import scipy)."""
+    if not issparse(weight):
+        return np.asarray(weight) != 0
+    sp = scipy_sparse()
     w = sp.csr_matrix(weight)
     w.eliminate_zeros()
     return sp.csr_matrix((np.ones_like(w.data, dtype=np.float64), w.indices, w.indptr), shape=w.shape)
 
 
-def fan_out(weight: np.ndarray | sp.spmatrix) -> np.ndarray:
+def fan_out(weight) -> np.ndarray:
     """Nonzero synapses per source (column) of a [dst, src] weight: the synaptic operations one
     spike of that source causes over this connection (int64 [src])."""
-    if sp.issparse(weight):
-        w = sp.csr_matrix(weight)
-        w.eliminate_zeros()
-        return np.bincount(w.indices, minlength=w.shape[1]).astype(np.int64)
+    if issparse(weight):
+        w = weight.tocsr()
+        return np.bincount(w.indices[w.data != 0], minlength=w.shape[1]).astype(np.int64)
     return np.count_nonzero(np.asarray(weight), axis=0).astype(np.int64)
 
 
@@ -77,7 +80,7 @@ class Synapses:
 
     src: str
     dst: str
-    nonzero: sp.csr_matrix
+    nonzero: Any  # bool ndarray [dst, src], or 0/1 CSR for a sparse weight (nonzero_pattern)
     bias: np.ndarray | None = None
 
     @classmethod
@@ -104,26 +107,30 @@ def hops_per_spike(
         if src not in cores:
             continue
         own = np.asarray(cores[src]).astype(np.int64).reshape(-1)
-        reach = None  # [n_cores, n_src]: source j has a synapse on core k
+        keys = []  # (destination core, source) pairs with a synapse, as core · n_src + source
         for s in synapses:
             if s.src != src or s.dst not in cores:
                 continue
             dst_core = np.asarray(cores[s.dst]).astype(np.int64).reshape(-1)
-            onehot = sp.csr_matrix(
-                (np.ones(dst_core.size), (dst_core, np.arange(dst_core.size))), shape=(n_cores, dst_core.size)
-            )
-            r = (onehot @ s.nonzero) != 0
-            reach = r if reach is None else (reach + r) != 0
-        if reach is None:
+            rows, cols = nonzero_coords(s.nonzero)
+            keys.append(np.unique(dst_core[rows] * own.size + cols))
+        if not keys:
             continue
-        reach = sp.coo_matrix(reach)
-        dx = np.abs(pos[reach.row, 0] - pos[own[reach.col], 0])
-        dy = np.abs(pos[reach.row, 1] - pos[own[reach.col], 1])
+        reach = np.unique(np.concatenate(keys)) if len(keys) > 1 else keys[0]
+        core, col = np.divmod(reach, max(own.size, 1))
+        if core.size and core.max() >= n_cores:
+            raise ValueError(f"core id {int(core.max())} has no mesh position ({n_cores} given)")
+        dx = np.abs(pos[core, 0] - pos[own[col], 0])
+        dy = np.abs(pos[core, 1] - pos[own[col], 1])
         out[src] = (
-            np.bincount(reach.col, weights=dx, minlength=own.size).astype(np.int64),
-            np.bincount(reach.col, weights=dy, minlength=own.size).astype(np.int64),
+            np.bincount(col, weights=dx, minlength=own.size).astype(np.int64),
+            np.bincount(col, weights=dy, minlength=own.size).astype(np.int64),
         )
     return out
+
+
+def _dense(m) -> np.ndarray:
+    return m.toarray() if issparse(m) else np.asarray(m)
 
 
 def _is_torch(x: Array) -> bool:
@@ -173,38 +180,42 @@ class EventCounter:
         sizes = {**self.inputs, **self.populations}
         self.fan_out = {s: np.zeros(n, dtype=np.int64) for s, n in sizes.items()}
         for s in self.synapses:
-            self.fan_out[s.src] = self.fan_out[s.src] + np.bincount(
-                s.nonzero.indices, minlength=s.nonzero.shape[1]
-            ).astype(np.int64)
+            self.fan_out[s.src] = self.fan_out[s.src] + fan_out(s.nonzero)
         self.bias_synops_per_step = sum(s.bias_channels for s in self.synapses)
         self.hops = dict(hops or {})
         self._to_backend = to_backend
-        # the pattern in the form the delivery product needs, per connection
-        self._deliver: list[Any] = []
         self._bool_patterns: list[np.ndarray | None] = [None] * len(self.synapses)
         self._bias_nz: list[Any] = [
             None if s.bias is None else (s.bias if to_backend is None else to_backend(s.bias * 1.0) > 0)
             for s in self.synapses
         ]
-        for s in self.synapses:
-            m = s.nonzero
-            if to_backend is not None:
-                self._deliver.append(to_backend(m.T.toarray()))  # [src, dst]
-            elif (
-                m.shape[0] * m.shape[1] > SPARSE_MIN_ENTRIES
-                and m.nnz < SPARSE_MAX_DENSITY * m.shape[0] * m.shape[1]
-            ):
-                self._deliver.append(m)  # CSR [dst, src]
-            else:
-                # 0/1 sums are exact in float32 below 2^24 sources (and twice as fast as float64)
-                dtype = np.float32 if m.shape[1] < 1 << 24 else np.float64
-                self._deliver.append(np.ascontiguousarray(m.T.toarray(), dtype=dtype))  # [src, dst]
+        # the pattern in the form the delivery product needs, per connection: built on the first
+        # count (the compiled fixed-point kernel counts by itself and only needs the tables above)
+        self._deliver_cache: list[Any] | None = None
+
+    @property
+    def _deliver(self) -> list[Any]:
+        if self._deliver_cache is None:
+            self._deliver_cache = [self._delivery_form(s.nonzero) for s in self.synapses]
+        return self._deliver_cache
+
+    def _delivery_form(self, m):
+        if self._to_backend is not None:
+            return self._to_backend(_dense(m).T.astype(np.float64))  # [src, dst]
+        entries = m.shape[0] * m.shape[1]
+        nnz = m.nnz if issparse(m) else int(np.count_nonzero(m))
+        if entries > SPARSE_MIN_ENTRIES and nnz < SPARSE_MAX_DENSITY * entries:
+            sp = scipy_sparse()
+            return sp.csr_matrix(m, dtype=np.float64)  # CSR [dst, src]
+        # 0/1 sums are exact in float32 below 2^24 sources (and twice as fast as float64)
+        dtype = np.float32 if m.shape[1] < 1 << 24 else np.float64
+        return np.ascontiguousarray(_dense(m).T, dtype=dtype)  # [src, dst]
 
     def _receive_at_candidates(self, k: int, prev: Array, active: Array) -> bool:
         """Where few neuron-steps are still inactive, test only those (numpy, dense patterns):
         marks ``active`` in place and returns True; False when the full product is cheaper."""
         d = self._deliver[k]
-        if _is_torch(active) or sp.issparse(d):
+        if _is_torch(active) or issparse(d):
             return False
         flat = active.reshape(-1, active.shape[-1])
         rows, cols = np.nonzero(~flat)
@@ -223,13 +234,13 @@ class EventCounter:
 
     def _pattern_bool(self, k: int) -> np.ndarray:
         if self._bool_patterns[k] is None:
-            self._bool_patterns[k] = self.synapses[k].nonzero.toarray() != 0
+            self._bool_patterns[k] = _dense(self.synapses[k].nonzero) != 0
         return self._bool_patterns[k]
 
     def _received(self, k: int, prev: Array) -> Array:
         """Whether each destination neuron got a nonzero synapse's event: prev [..., steps, n_src]."""
         d = self._deliver[k]
-        if sp.issparse(d):
+        if issparse(d):
             flat = prev.reshape(-1, prev.shape[-1]).astype(np.float64)
             got = (d @ flat.T).T
             return (got > 0).reshape(*prev.shape[:-1], d.shape[0])
@@ -238,7 +249,7 @@ class EventCounter:
         flat = prev.reshape(-1, prev.shape[-1])
         if np.count_nonzero(flat) < SPARSE_ROWS_DENSITY * flat.size:
             # few events (the usual case): cost ∝ events × fan-out, not steps × sources × targets
-            got = (sp.csr_matrix(flat, dtype=d.dtype) @ d) > 0
+            got = (scipy_sparse().csr_matrix(flat, dtype=d.dtype) @ d) > 0
             return np.asarray(got).reshape(*prev.shape[:-1], d.shape[1])
         return (prev.astype(d.dtype) @ d) > 0
 
@@ -303,7 +314,9 @@ class EventCounter:
             return None
         synops_in = {p: np.zeros(n, dtype=np.int64) for p, n in self.populations.items()}
         for s in self.synapses:
-            synops_in[s.dst] += np.rint(s.nonzero @ counts[s.src].astype(np.float64)).astype(np.int64)
+            nz = s.nonzero
+            incoming = nz @ counts[s.src].astype(np.float64)
+            synops_in[s.dst] += np.rint(np.asarray(incoming).reshape(-1)).astype(np.int64)
             if s.bias is not None:
                 synops_in[s.dst] += s.bias * (steps * streams)
         return {

@@ -1,0 +1,109 @@
+"""Sparse weight matrices, defined once: when a weight is kept sparse, how it is recognised without
+importing scipy, and how it is stored in the model file, the IR and artifacts.
+
+A 10,000-neuron liquid's recurrent weight has 10^8 entries of which ~1 % are synapses: dense
+float64 it is 800 MB; as COO triplets (int32 row, int32 col, value) ~12 MB. scipy.sparse is the
+in-memory form (CSR), imported only when a sparse weight is actually met, so that small networks
+(the shipped 256-neuron liquid) load and run without it (its import is ~0.3 s of every process).
+
+Stored form (plain arrays, no pickle): ``<key>.row``, ``<key>.col`` (int32 indices, row-major
+order), ``<key>.data`` (the values) and ``<key>.shape`` (int64 [2]) in place of ``<key>``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+# a matrix is kept sparse when it has at least this many entries and at most this density
+SPARSE_MIN_ENTRIES = 1 << 20
+SPARSE_MAX_DENSITY = 0.1
+TRIPLET_PARTS = ("row", "col", "data", "shape")
+
+
+def issparse(x: Any) -> bool:
+    """Whether ``x`` is a scipy sparse matrix or array (without importing scipy)."""
+    return type(x).__module__.startswith("scipy.sparse")
+
+
+def scipy_sparse():
+    """The scipy.sparse module, imported on first need."""
+    import scipy.sparse as sp
+
+    return sp
+
+
+def should_be_sparse(shape: tuple[int, ...], nnz: int) -> bool:
+    """The one rule for keeping a weight sparse: large and mostly zero."""
+    if len(shape) != 2:
+        return False
+    entries = int(shape[0]) * int(shape[1])
+    return entries >= SPARSE_MIN_ENTRIES and nnz <= SPARSE_MAX_DENSITY * entries
+
+
+def as_storable(w: Any):
+    """A weight as it should be kept: CSR when :func:`should_be_sparse` says so, else dense."""
+    if issparse(w):
+        return w.tocsr() if should_be_sparse(w.shape, w.nnz) else w.toarray()
+    w = np.asarray(w)
+    if w.ndim == 2 and w.size >= SPARSE_MIN_ENTRIES:
+        nnz = int(np.count_nonzero(w))
+        if should_be_sparse(w.shape, nnz):
+            return scipy_sparse().csr_matrix(w)
+    return w
+
+
+def dense(w: Any) -> np.ndarray:
+    """The dense form (for the targets that need it, e.g. an ONNX graph)."""
+    return w.toarray() if issparse(w) else np.asarray(w)
+
+
+def to_triplets(w: Any) -> dict[str, np.ndarray]:
+    """A sparse matrix → ``{"row", "col", "data", "shape"}`` plain arrays (row-major order)."""
+    coo = w.tocsr().tocoo()
+    return {
+        "row": coo.row.astype(np.int32),
+        "col": coo.col.astype(np.int32),
+        "data": np.asarray(coo.data),
+        "shape": np.asarray(coo.shape, dtype=np.int64),
+    }
+
+
+def from_triplets(row: np.ndarray, col: np.ndarray, data: np.ndarray, shape: np.ndarray, owner: str = ""):
+    """Triplets → CSR, with the checks a loader needs (a clear error naming ``owner``)."""
+    from nirc.errors import NircError
+
+    shape = tuple(int(s) for s in np.asarray(shape).reshape(-1))
+    row, col, data = np.asarray(row), np.asarray(col), np.asarray(data)
+    if len(shape) != 2 or min(shape) < 0:
+        raise NircError(f"{owner}: sparse weight shape {shape} is not 2-D")
+    if not (row.ndim == col.ndim == data.ndim == 1 and row.size == col.size == data.size):
+        raise NircError(
+            f"{owner}: sparse weight parts differ in length ({row.size}, {col.size}, {data.size})"
+        )
+    if row.dtype.kind not in "iu" or col.dtype.kind not in "iu":
+        raise NircError(f"{owner}: sparse weight indices must be integers")
+    if row.size and (row.min() < 0 or row.max() >= shape[0] or col.min() < 0 or col.max() >= shape[1]):
+        raise NircError(f"{owner}: sparse weight index out of the shape {shape}")
+    return scipy_sparse().csr_matrix((data, (row, col)), shape=shape)
+
+
+def nonzero_entries(w: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(rows, cols, values) of the nonzero entries of a dense or sparse matrix, in row-major order
+    (indices int64)."""
+    if issparse(w):
+        csr = w.tocsr()
+        csr.sum_duplicates()  # sorted, one entry per position: row-major like np.nonzero
+        coo = csr.tocoo()
+        keep = coo.data != 0
+        return coo.row[keep].astype(np.int64), coo.col[keep].astype(np.int64), coo.data[keep]
+    w = np.asarray(w)
+    r, c = np.nonzero(w)
+    return r.astype(np.int64), c.astype(np.int64), w[r, c]
+
+
+def nonzero_coords(w: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, cols) of the nonzero entries of a dense or sparse matrix (int64, row-major)."""
+    r, c, _ = nonzero_entries(w)
+    return r, c
