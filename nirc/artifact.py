@@ -4,6 +4,8 @@ No pickle anywhere: arrays are read with ``allow_pickle=False``; strings are 0-d
 Every target uses one layout::
 
     connections/<C>/{weight,src,dst}.npy      weight [dst, src]; src/dst name a population or input
+    connections/<C>/weight.{row,col,data,shape}.npy   a large sparse weight instead, as COO triplets
+                                              (nirc.sparse; the 10,000-neuron liquid: ~1 % dense)
     connections/<C>/{exp,bias}.npy            fixed point: exponent; optional connection bias
     populations/<P>/{delta_i,delta_v,v_th,bias}.npy            float targets
     populations/<P>/{du,dv,vth,bias_mant,bias_exp}.npy         fixed point
@@ -32,6 +34,7 @@ from nirc.atomic import atomic_write
 from nirc.errors import NircError
 from nirc.jsonutil import plain
 from nirc.loihi1 import EXP_RANGE, INT_POP_RANGES, WEIGHT_MANT_BOUNDS
+from nirc.sparse import TRIPLET_PARTS, from_triplets, issparse, to_triplets
 from nirc.targets import TARGET_NAMES, TARGETS
 
 ARTIFACT_FORMAT = "nirc-artifact"
@@ -51,6 +54,25 @@ def population_key(pop: str, quantity: str) -> str:
 def connection_key(conn: str, quantity: str) -> str:
     """Member name (without ``.npy``) of a connection array: weight, src, dst, exp or bias."""
     return f"connections/{conn}/{quantity}"
+
+
+def put_weight(arrays: dict[str, np.ndarray], key: str, weight) -> None:
+    """Store a weight under ``key``: dense as one array, scipy sparse as its triplets."""
+    if issparse(weight):
+        for part, a in to_triplets(weight).items():
+            arrays[f"{key}.{part}"] = a
+    else:
+        arrays[key] = np.asarray(weight)
+
+
+def get_weight(arrays: dict[str, np.ndarray], key: str, owner: str = ""):
+    """The weight stored under ``key`` (dense array or CSR); KeyError when neither form is there."""
+    if key in arrays:
+        return arrays[key]
+    parts = [f"{key}.{p}" for p in TRIPLET_PARTS]
+    if all(k in arrays for k in parts):
+        return from_triplets(*(arrays[k] for k in parts), owner=owner or key)
+    raise KeyError(key)
 
 
 @dataclass(frozen=True)
@@ -107,6 +129,14 @@ class Artifact:
         m = self.manifest
         return int(m["inputs"][name]["size"] if name in m["inputs"] else m["populations"][name]["size"])
 
+    def weight(self, conn: str):
+        """Connection ``conn``'s weight [dst, src]: a dense array, or CSR when stored sparse."""
+        key = connection_key(conn, "weight")
+        try:
+            return get_weight(self.arrays, key, f"{self.path}: {key}")
+        except KeyError:
+            raise NircError(f"{self.path}: artifact lacks {key}.npy") from None
+
     def connection(self, conn: str) -> ConnectionRecord:
         """The typed record of connection ``conn``."""
         e = self.arrays.get(connection_key(conn, "exp"))
@@ -114,7 +144,7 @@ class Artifact:
             conn,
             self.string(connection_key(conn, "src")),
             self.string(connection_key(conn, "dst")),
-            self.array(connection_key(conn, "weight")),
+            self.weight(conn),
             None if e is None else int(e),
             self.arrays.get(connection_key(conn, "bias")),
         )
@@ -249,7 +279,7 @@ def validate_artifact(art: Artifact) -> None:
                 problems.append(f"population {name}: {q} must be finite float")
     for name in m["connections"]:
         try:
-            w = art.arrays[connection_key(name, "weight")]
+            w = get_weight(art.arrays, connection_key(name, "weight"), f"{p}: connection {name}")
             src = str(art.arrays[connection_key(name, "src")])
             dst = str(art.arrays[connection_key(name, "dst")])
         except KeyError as e:
@@ -263,6 +293,8 @@ def validate_artifact(art: Artifact) -> None:
                 f"connection {name}: weight shape {w.shape}, expected ({sizes[dst]}, {sizes[src]})"
             )
             continue
+        if issparse(w):
+            w = w.data  # the stored values: the checks below are on values only
         if fixed:
             e = art.arrays.get(connection_key(name, "exp"))
             if w.dtype.kind not in "iu":

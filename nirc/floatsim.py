@@ -225,10 +225,14 @@ def _csr_projection(m) -> Callable[[np.ndarray], np.ndarray]:
     return lambda x: (m @ x.T).T
 
 
-def _matrix(w: np.ndarray):
-    """Dense for small or dense weights, CSR for large sparse liquids (10,000 neurons)."""
-    if w.shape[0] < SPARSE_MIN_NEURONS or np.count_nonzero(w) > SPARSE_MAX_DENSITY * w.size:
-        return w
+def _matrix(w):
+    """Dense for small or dense weights, CSR for large sparse liquids (10,000 neurons); a weight
+    that arrives as CSR (a sparse model file) is kept sparse unless it is small."""
     import scipy.sparse as sp
 
+    if type(w).__module__.startswith("scipy.sparse"):
+        small = w.shape[0] < SPARSE_MIN_NEURONS and w.shape[0] * w.shape[1] <= 1 << 22
+        return w.toarray() if small else sp.csr_matrix(w, dtype=np.float64)
+    if w.shape[0] < SPARSE_MIN_NEURONS or np.count_nonzero(w) > SPARSE_MAX_DENSITY * w.size:
+        return w
     return sp.csr_matrix(w)

@@ -66,9 +66,8 @@ def model_to_graph(model: dict, source: str = "") -> Graph:
         populations={LIQUID: pop},
         connections={
             "input_to_liquid": Connection("input_to_liquid", INPUT, LIQUID, w_in),
-            "liquid_to_liquid": Connection(
-                "liquid_to_liquid", LIQUID, LIQUID, np.asarray(st["liquid.w_rec"])
-            ),
+            # a sparse (CSR) recurrent weight stays sparse in the graph
+            "liquid_to_liquid": Connection("liquid_to_liquid", LIQUID, LIQUID, st["liquid.w_rec"]),
         },
         outputs={"counts": OutputNode("counts", LIQUID)},
         discretization=disc,

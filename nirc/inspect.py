@@ -10,6 +10,7 @@ import numpy as np
 from nirc.artifact import Artifact
 from nirc.energy import load_profile
 from nirc.energy.events import fan_out
+from nirc.sparse import nonzero_count
 
 
 def estimated_energy_per_step(art: Artifact) -> dict[str, float] | None:
@@ -56,7 +57,7 @@ def inspect_dict(art: Artifact) -> dict[str, Any]:
                 syn = 0
                 for conn in art.connections():
                     if conn.dst == name:
-                        syn += int(np.count_nonzero(conn.weight[core == c]))
+                        syn += nonzero_count(conn.weight[core == c])
                 row = {"core": c, "population": name, "neurons": k, "mesh_xy": pos, "synapses": syn}
                 if chip:
                     row["neuron_utilization"] = k / chip["max_neurons_per_core"]
@@ -75,8 +76,7 @@ def inspect_dict(art: Artifact) -> dict[str, Any]:
         "inputs": m["inputs"],
         "populations": m["populations"],
         "connections": {
-            c: {**v, "nonzero": int(np.count_nonzero(art.connection(c).weight))}
-            for c, v in m["connections"].items()
+            c: {**v, "nonzero": nonzero_count(art.weight(c))} for c, v in m["connections"].items()
         },
         "cores": {"count": cores.get("count"), "mesh": cores.get("mesh"), "map": core_rows},
         "quantization": m.get("reports", {}).get("quantize"),

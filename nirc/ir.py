@@ -16,6 +16,7 @@ import networkx as nx
 import numpy as np
 
 from nirc.errors import NircError
+from nirc.sparse import issparse, nonzero_count
 
 # quantities allowed per float population parameter
 LIF_FLOAT_PARAMS = ("delta_i", "delta_v", "v_th", "bias")
@@ -109,6 +110,10 @@ class Connection:
     ``bias`` ([dst] or None) is a constant input to the target current, sent every step from
     the first, so it arrives from step 1 on (DESIGN §2). After quantization ``mantissa``
     (int, [dst, src]), ``exp`` and ``bias_mantissa`` hold the integer form.
+
+    ``weight`` (and ``mantissa``) are dense arrays or, for large mostly-zero matrices (a 10,000-
+    neuron liquid), scipy CSR (:mod:`nirc.sparse`): a weight that arrives sparse stays sparse
+    through every pass; the dense form is made only where a target needs it (ONNX).
     """
 
     name: str
@@ -121,13 +126,20 @@ class Connection:
     bias_mantissa: np.ndarray | None = None
 
     def __post_init__(self):
-        self.weight = np.asarray(self.weight, dtype=np.float64)
+        if issparse(self.weight):
+            w = self.weight.tocsr().astype(np.float64)
+            w.sum_duplicates()
+            w.eliminate_zeros()
+            self.weight, values = w, w.data
+        else:
+            self.weight = np.asarray(self.weight, dtype=np.float64)
+            values = self.weight
         if self.weight.ndim != 2:
             raise NircError(
                 f"connection {self.name}: weight must be 2-D [dst, src], got shape {self.weight.shape}"
             )
-        if not np.all(np.isfinite(self.weight)):
-            bad = int(np.size(self.weight) - np.isfinite(self.weight).sum())
+        if not np.all(np.isfinite(values)):
+            bad = int(np.size(values) - np.isfinite(values).sum())
             raise NircError(f"connection {self.name}: weight has {bad} non-finite value(s)")
         if self.bias is not None:
             self.bias = np.asarray(self.bias, dtype=np.float64).reshape(-1)
@@ -222,7 +234,7 @@ class Graph:
             cores = f" cores={len(np.unique(p.core))}" if p.core is not None else ""
             lines.append(f"population {n}: {p.size} LIF, refractory {p.refractory}{q}{cores}")
         for c in self.connections.values():
-            nnz = int(np.count_nonzero(c.weight))
+            nnz = nonzero_count(c.weight)
             lines.append(
                 f"connection {c.name}: {c.src} -> {c.dst} {c.weight.shape} nnz={nnz}"
                 + (" +bias" if c.bias is not None else "")

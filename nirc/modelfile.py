@@ -17,6 +17,11 @@ Layout (a dict)::
     calibration  optional {raster: tensor [steps, channels]}: the encoded start of the training
                  data, for the compiler's calibration run (written by ``nirc train``)
 
+Sparse weights (version 2): a state tensor that is large and mostly zero (the recurrent weights
+of a 10,000-neuron liquid: 1 % dense, 800 MB as float64) is stored as its COO triplets, a dict
+``{row, col, data, shape}`` of plain tensors (:mod:`nirc.sparse`), and loads as a scipy CSR
+matrix. Files without such a tensor are written as version 1, which older readers accept.
+
 The core reads it without importing ``models`` (the frontend of the compiler).
 """
 
@@ -31,9 +36,11 @@ import numpy as np
 
 from nirc.atomic import atomic_write_bytes
 from nirc.errors import NircError
+from nirc.sparse import TRIPLET_PARTS, as_storable, from_triplets, issparse, to_triplets
 
 MODEL_FORMAT = "nirc-model"
-MODEL_VERSION = 1
+MODEL_VERSION = 2  # the newest this nirc reads; 2 adds sparse state tensors (see above)
+DENSE_MODEL_VERSION = 1  # what a file without sparse tensors is written as
 REQUIRED_STATE = ("liquid.w_in", "liquid.w_rec")
 REQUIRED_NORM = ("x_mean", "x_std", "tau_mean", "tau_std", "feat_mean", "feat_std")
 
@@ -41,8 +48,12 @@ REQUIRED_NORM = ("x_mean", "x_std", "tau_mean", "tau_std", "feat_mean", "feat_st
 def save_model(path: str | os.PathLike, model: dict[str, Any]) -> Path:
     import torch
 
-    model = {"format": MODEL_FORMAT, "version": MODEL_VERSION, **model}
+    state = {k: as_storable(v) if _is_matrix(v) else v for k, v in dict(model.get("state") or {}).items()}
+    sparse = any(issparse(v) for v in state.values())
+    version = MODEL_VERSION if sparse else DENSE_MODEL_VERSION
+    model = {"format": MODEL_FORMAT, "version": version, **model, "state": state}
     validate_model(model, str(path))
+    model["state"] = {k: to_triplets(v) if issparse(v) else v for k, v in state.items()}
     buf = io.BytesIO()
     torch.save(_to_plain(model, torch), buf)
     return atomic_write_bytes(path, buf.getvalue())
@@ -62,8 +73,21 @@ def load_model(path: str | os.PathLike) -> dict[str, Any]:
             f"{path}: not a readable nirc model file ({type(e).__name__}: {str(e)[:200]})"
         ) from None
     model = _to_numpy(raw)
+    if isinstance(model, dict) and isinstance(model.get("state"), dict):
+        model["state"] = {k: _sparse_or_value(v, f"{path}: state {k}") for k, v in model["state"].items()}
     validate_model(model, path)
     return model
+
+
+def _is_matrix(v: Any) -> bool:
+    return issparse(v) or (isinstance(v, np.ndarray) and v.ndim == 2)
+
+
+def _sparse_or_value(v: Any, owner: str) -> Any:
+    """A stored triplet dict → CSR (checked); anything else unchanged."""
+    if isinstance(v, dict) and set(v) == set(TRIPLET_PARTS):
+        return from_triplets(*(np.asarray(v[k]) for k in TRIPLET_PARTS), owner=owner)
+    return v
 
 
 def _to_plain(obj: Any, torch) -> Any:
@@ -114,12 +138,14 @@ def validate_model(model: Any, path: str) -> None:
         if key not in model["norm"]:
             raise NircError(f"{path}: norm lacks {key!r}")
     n = int(cfg["liquid"]["neurons"])
-    w_in, w_rec = np.asarray(state["liquid.w_in"]), np.asarray(state["liquid.w_rec"])
+    w_in, w_rec = (v if issparse(v) else np.asarray(v) for v in (state["liquid.w_in"], state["liquid.w_rec"]))
     if w_rec.shape != (n, n):
         raise NircError(f"{path}: liquid.w_rec has shape {w_rec.shape}, expected ({n}, {n})")
     if w_in.ndim != 2 or w_in.shape[0] != n:
         raise NircError(f"{path}: liquid.w_in has shape {w_in.shape}, expected ({n}, channels)")
     for name, arr in state.items():
-        a = np.asarray(arr)
+        if isinstance(arr, dict):
+            raise NircError(f"{path}: state {name} is a dict but not sparse triplets {TRIPLET_PARTS}")
+        a = arr.data if issparse(arr) else np.asarray(arr)
         if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
             raise NircError(f"{path}: state {name} contains non-finite values")

@@ -35,6 +35,7 @@ import numpy as np
 from nirc import __version__
 from nirc.errors import NircError
 from nirc.ir import Graph, Population
+from nirc.sparse import dense
 
 HOST_NOTE = (
     "nirc: only the spiking part is stored here; nirc's host part (encoder, spike-count window, "
@@ -163,9 +164,9 @@ def graph_to_nir(graph: Graph) -> nir.NIRGraph:
         meta = {"nirc_kind": "connection", "nirc_name": n}
         cname = names[("connection", n)]
         if c.bias is not None:
-            nodes[cname] = nir.Affine(weight=c.weight.copy(), bias=c.bias.copy(), metadata=meta)
+            nodes[cname] = nir.Affine(weight=dense(c.weight).copy(), bias=c.bias.copy(), metadata=meta)
         else:
-            nodes[cname] = nir.Linear(weight=c.weight.copy(), metadata=meta)
+            nodes[cname] = nir.Linear(weight=dense(c.weight).copy(), metadata=meta)
         edges += [(src, cname), (cname, dst)]
     outputs = {n: o.src for n, o in graph.outputs.items()}
     if not outputs:  # a recurrent graph needs an explicit Output for NIR's type inference

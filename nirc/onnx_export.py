@@ -39,6 +39,7 @@ from onnx import TensorProto, helper, numpy_helper
 from nirc.artifact import Artifact
 from nirc.errors import NircError
 from nirc.readout import ReadoutSpec
+from nirc.sparse import dense
 from nirc.targets import FLOAT_TARGETS
 
 ONNX_OPSET = 17  # every op used exists in opset 13+; 17 is run by onnxruntime ≥ 1.12
@@ -164,7 +165,7 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
 
     for conn in art.connections():
         c, src, dst = conn.name, conn.src, conn.dst
-        w = np.asarray(conn.weight, dtype=np.float64)
+        w = np.asarray(dense(conn.weight), dtype=np.float64)  # an ONNX graph embeds dense weights
         if src in m["inputs"]:
             last = g.op("Unsqueeze", state[f"last/{src}"], ax0)
             if T > 1:

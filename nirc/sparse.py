@@ -54,6 +54,13 @@ def as_storable(w: Any):
     return w
 
 
+def nonzero_count(w: Any) -> int:
+    """Nonzero entries of a dense or sparse matrix."""
+    if issparse(w):
+        return int(np.count_nonzero(w.data))
+    return int(np.count_nonzero(w))
+
+
 def dense(w: Any) -> np.ndarray:
     """The dense form (for the targets that need it, e.g. an ONNX graph)."""
     return w.toarray() if issparse(w) else np.asarray(w)

@@ -62,7 +62,7 @@ TARGETS: dict[str, Target] = {
             "float",
             "backends.torch",
             "float, batched, GPU when present",
-            options=("dtype",),
+            options=("dtype", "device"),
             batched=True,
         ),
         Target(

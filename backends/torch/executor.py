@@ -37,6 +37,7 @@ from nirc.hostprog import (
     reset_per_sample,
 )
 from nirc.neuron import LIFParams
+from nirc.sparse import dense
 from nirc.targets import FLOAT_TARGETS
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
@@ -132,7 +133,8 @@ class TorchExecutor(ControlSampleMixin):
 
     def _conn(self, name: str) -> Projection:
         c = self.art.connection(name)
-        wt = self._t(np.ascontiguousarray(c.weight.T))
+        # torch runs dense products (batched, GPU): a sparse stored weight is made dense here
+        wt = self._t(np.ascontiguousarray(dense(c.weight).T))
         return Projection(name, c.src, c.dst, _projection(wt), None if c.bias is None else self._t(c.bias))
 
     def _initial_state(self, batch: int) -> _State:

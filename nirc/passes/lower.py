@@ -17,11 +17,13 @@ from nirc.artifact import (
     connection_key,
     content_hash,
     population_key,
+    put_weight,
     string_array,
 )
 from nirc.ir import Graph
 from nirc.jsonutil import plain as jsonable
 from nirc.passes.base import CompileContext
+from nirc.sparse import issparse
 from nirc.targets import target_spec
 
 
@@ -40,12 +42,14 @@ def lower(g: Graph, ctx: CompileContext) -> Artifact:
             string_array(c.dst),
         )
         if fixed:
-            arrays[connection_key(c.name, "weight")] = np.asarray(c.mantissa, dtype=np.int16)
+            m = c.mantissa
+            m = m.astype(np.int16) if issparse(m) else np.asarray(m, dtype=np.int16)
+            put_weight(arrays, connection_key(c.name, "weight"), m)
             arrays[connection_key(c.name, "exp")] = np.array(int(c.exp), dtype=np.int8)
             if c.bias_mantissa is not None:
                 arrays[connection_key(c.name, "bias")] = np.asarray(c.bias_mantissa, dtype=np.int32)
         else:
-            arrays[connection_key(c.name, "weight")] = c.weight
+            put_weight(arrays, connection_key(c.name, "weight"), c.weight)
             if c.bias is not None:
                 arrays[connection_key(c.name, "bias")] = c.bias
     for p in g.populations.values():

@@ -6,6 +6,7 @@ import numpy as np
 
 from nirc.ir import Graph
 from nirc.passes.base import CompileContext
+from nirc.sparse import issparse, nonzero_count
 
 
 class Normalize:
@@ -14,10 +15,11 @@ class Normalize:
     ensures = frozenset({"normalized"})
 
     def run(self, g: Graph, ctx: CompileContext) -> Graph:
-        dropped = [n for n, c in g.connections.items() if not np.any(c.weight) and c.bias is None]
+        dropped = [n for n, c in g.connections.items() if not nonzero_count(c.weight) and c.bias is None]
         for n in dropped:
             del g.connections[n]
         for c in g.connections.values():
-            c.weight = np.ascontiguousarray(c.weight, dtype=np.float64)
+            if not issparse(c.weight):  # a sparse weight stays sparse (nirc.sparse)
+                c.weight = np.ascontiguousarray(c.weight, dtype=np.float64)
         g.reports[self.name] = {"dropped_empty_connections": dropped}
         return g

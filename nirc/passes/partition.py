@@ -18,39 +18,68 @@ import numpy as np
 from nirc.energy.events import Synapses, hops_per_spike, mesh_positions
 from nirc.ir import Graph
 from nirc.passes.base import CompileContext
+from nirc.sparse import issparse, nonzero_coords
 
-KL_MAX_NODES = 2048  # above this, split by grid order (see split_until_fits)
+# Kernighan–Lin bisection for populations up to this size; larger ones are split by grid order
+# at every level (see split_until_fits): networkx's KL is pure Python, and on a 10,000-neuron
+# liquid its ~340 calls on 1,000–2,000-neuron pieces took 40 of the 50 s of partitioning
+KL_MAX_NODES = 2048
 
 
-def _traffic_graph(idx: np.ndarray, w_rec: np.ndarray | None, rate: np.ndarray) -> nx.Graph:
+def _submatrix(w, idx: np.ndarray):
+    """Rows and columns ``idx`` of a square dense or CSR matrix."""
+    return w[idx][:, idx] if issparse(w) else w[np.ix_(idx, idx)]
+
+
+def _traffic_edges(idx: np.ndarray, w_rec, rate: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Undirected edges (a < b, positions in ``idx``) and their spike traffic: the rate of each
+    presynaptic side of every nonzero synapse between the two, summed both ways."""
+    post, pre = nonzero_coords(_submatrix(w_rec, idx))
+    traffic = rate[idx][pre]
+    a, b = np.minimum(post, pre), np.maximum(post, pre)
+    keep = a != b
+    a, b, traffic = a[keep], b[keep], traffic[keep]
+    key = a * len(idx) + b
+    uniq, inv = np.unique(key, return_inverse=True)
+    total = np.bincount(inv, weights=traffic, minlength=uniq.size)
+    ua, ub = np.divmod(uniq, len(idx))
+    on = total > 0
+    return ua[on], ub[on], total[on]
+
+
+def _traffic_graph(idx: np.ndarray, edges: tuple[np.ndarray, np.ndarray, np.ndarray]) -> nx.Graph:
     g = nx.Graph()
     g.add_nodes_from(idx.tolist())
-    if w_rec is None:
-        return g
-    sub = w_rec[np.ix_(idx, idx)] != 0  # [post, pre]
-    traffic = sub * rate[idx][None, :]
-    sym = traffic + traffic.T
-    r, c = np.nonzero(np.triu(sym, 1) > 0)
-    g.add_weighted_edges_from(
-        (int(idx[a]), int(idx[b]), float(sym[a, b]) + 1e-3) for a, b in zip(r, c, strict=True)
-    )
+    a, b, wt = edges
+    g.add_weighted_edges_from(zip(idx[a].tolist(), idx[b].tolist(), (wt + 1e-3).tolist(), strict=True))
     return g
 
 
-def _fits(idx: np.ndarray, incoming: list[np.ndarray], chip) -> bool:
+def _fits(idx: np.ndarray, incoming: list, chip) -> bool:
     if len(idx) > chip.max_neurons_per_core:
         return False
-    syn = sum(int(np.count_nonzero(w[idx])) for w in incoming)
-    axons = sum(int(np.count_nonzero(np.any(w[idx] != 0, axis=0))) for w in incoming)
+    syn = axons = 0
+    for w in incoming:
+        _, cols = nonzero_coords(w[idx])
+        syn += cols.size
+        axons += np.unique(cols).size
     return syn <= chip.max_synapses_per_core and axons <= chip.max_input_axons
 
 
 def split_until_fits(
-    idx: np.ndarray, w_rec, rate, incoming, chip, seed: int = 0, parts: int | None = None
+    idx: np.ndarray,
+    w_rec,
+    rate,
+    incoming,
+    chip,
+    seed: int = 0,
+    parts: int | None = None,
+    use_kl: bool = True,
 ) -> list[np.ndarray]:
     """Split ``idx`` into ``parts`` (default ⌈size / max neurons per core⌉) traffic-aware pieces by
-    recursive Kernighan–Lin bisection with size-preserving swaps; a piece that still breaks a
-    core limit (synapses, input axons) is split further."""
+    recursive Kernighan–Lin bisection with size-preserving swaps (``use_kl``; else, and above
+    :data:`KL_MAX_NODES`, by grid order); a piece that still breaks a core limit (synapses, input
+    axons) is split further."""
     if parts is None:
         parts = max(1, -(-len(idx) // chip.max_neurons_per_core))
     if len(idx) <= 1 or (parts == 1 and _fits(idx, incoming, chip)):
@@ -58,20 +87,21 @@ def split_until_fits(
     parts = max(parts, 2)
     k_a = parts // 2
     size_a = int(round(len(idx) * k_a / parts))
-    if len(idx) > KL_MAX_NODES:
+    if len(idx) > KL_MAX_NODES or not use_kl:
         # Kernighan–Lin is quadratic; neurons are numbered in grid order and connect by distance,
         # so contiguous index ranges are already spatially compact pieces.
-        return split_until_fits(idx[:size_a], w_rec, rate, incoming, chip, seed, k_a) + split_until_fits(
-            idx[size_a:], w_rec, rate, incoming, chip, seed, parts - k_a
-        )
-    g = _traffic_graph(idx, w_rec, rate)
+        return split_until_fits(
+            idx[:size_a], w_rec, rate, incoming, chip, seed, k_a, use_kl
+        ) + split_until_fits(idx[size_a:], w_rec, rate, incoming, chip, seed, parts - k_a, use_kl)
+    no_edges = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+    g = _traffic_graph(idx, no_edges if w_rec is None else _traffic_edges(idx, w_rec, rate))
     init = (set(idx[:size_a].tolist()), set(idx[size_a:].tolist()))  # index order ≈ grid order: local
     a, b = nx.community.kernighan_lin_bisection(g, partition=init, weight="weight", seed=seed)
     a, b = np.array(sorted(a)), np.array(sorted(b))
     if len(a) != size_a:  # networkx does not promise to return the halves in the order given
         a, b = b, a
-    return split_until_fits(a, w_rec, rate, incoming, chip, seed, k_a) + split_until_fits(
-        b, w_rec, rate, incoming, chip, seed, parts - k_a
+    return split_until_fits(a, w_rec, rate, incoming, chip, seed, k_a, use_kl) + split_until_fits(
+        b, w_rec, rate, incoming, chip, seed, parts - k_a, use_kl
     )
 
 
@@ -86,11 +116,21 @@ class Partition:
         for p in g.populations.values():
             incoming = [c.weight for c in g.incoming(p.name)]
             rec = [c.weight for c in g.incoming(p.name) if c.src == p.name]
-            w_rec = sum(rec) if rec else None
+            w_rec = None
+            for w in rec:  # (abs: two recurrent connections never cancel into "no synapse")
+                w_rec = abs(w) if w_rec is None else w_rec + abs(w)
             rate = ctx.calibration.get(p.name, {}).get("spike_counts", np.zeros(p.size)).astype(np.float64)
             want = None
             for _ in range(6):  # more, smaller cores until every core's output axons fit
-                parts = split_until_fits(np.arange(p.size), w_rec, rate, incoming, ctx.chip, parts=want)
+                parts = split_until_fits(
+                    np.arange(p.size),
+                    w_rec,
+                    rate,
+                    incoming,
+                    ctx.chip,
+                    parts=want,
+                    use_kl=p.size <= KL_MAX_NODES,
+                )
                 core = np.empty(p.size, dtype=np.int64)
                 for k, part in enumerate(parts):
                     core[part] = k
@@ -112,10 +152,10 @@ def output_axons_per_core(src_core: np.ndarray, dst_core: np.ndarray, weight: np
     """Output axons one connection needs on each source core: for every presynaptic neuron, the
     number of distinct destination cores (own core included) holding one of its targets."""
     cores = int(max(src_core.max(initial=0), dst_core.max(initial=0))) + 1
-    onehot = np.zeros((dst_core.size, cores), dtype=np.int32)
-    onehot[np.arange(dst_core.size), dst_core] = 1
-    reach = ((weight != 0).T.astype(np.int32) @ onehot) > 0  # [pre, destination core]
-    return np.bincount(src_core, weights=reach.sum(1), minlength=cores).astype(np.int64)
+    post, pre = nonzero_coords(weight)
+    pairs = np.unique(pre * cores + np.asarray(dst_core, dtype=np.int64)[post])  # (pre, destination core)
+    per_pre = np.bincount(pairs // cores, minlength=weight.shape[1])
+    return np.bincount(src_core, weights=per_pre, minlength=cores).astype(np.int64)
 
 
 def max_output_axons(core: np.ndarray, weights: list[np.ndarray]) -> int:

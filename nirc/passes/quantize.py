@@ -51,6 +51,7 @@ from nirc.loihi1 import (
     sign_mode,
 )
 from nirc.passes.base import CompileContext
+from nirc.sparse import issparse, scipy_sparse
 
 # a decay rounded by more than this (relative) earns a warning
 DECAY_WARN = 0.01
@@ -223,6 +224,12 @@ def quantize_weights(
     ``W = round(w·s / 2^(e+6))`` (mixed sign: ``2·round(w·s / 2^(e+7))``, the even mantissas of
     Loihi 1), with the smallest exponent that fits the largest |w| in the sign mode's range.
     """
+    if issparse(weight):  # the stored values alone: zeros stay zeros, the pattern is kept
+        csr = weight.tocsr()
+        w_int, exp, b_int, mode, rep = quantize_weights(name, csr.data.reshape(1, -1), bias, scale)
+        mant = scipy_sparse().csr_matrix((w_int.ravel(), csr.indices, csr.indptr), shape=csr.shape)
+        mant.eliminate_zeros()
+        return mant, exp, b_int, mode, rep
     mode = sign_mode(weight, bias)
     lo, hi = WEIGHT_RANGES[mode]
     x = weight * (scale / 2**ACT_SHIFT)  # the mantissa·2^e the integer core should see
@@ -272,6 +279,11 @@ def quantize_weights(
     return w_int, exp, b_int, mode, rep
 
 
+def _float_weight(w):
+    """float64 weights, kept sparse (CSR) when they are."""
+    return w.tocsr().astype(np.float64) if issparse(w) else np.asarray(w, dtype=np.float64)
+
+
 Incoming = list[tuple[str, np.ndarray, np.ndarray | None]]  # (connection name, weight [dst, src], bias [dst])
 
 
@@ -303,7 +315,8 @@ def choose_scale(
     top = 2 ** (EXP_RANGE[1] + ACT_SHIFT)
     for cname, w, b in incoming:
         lo, hi = WEIGHT_RANGES[sign_mode(w, b)]
-        vals = w.ravel() if b is None else np.concatenate([w.ravel(), b])
+        flat = w.data if issparse(w) else w.ravel()
+        vals = flat if b is None else np.concatenate([flat, b])
         wp, wn = float(vals.max(initial=0.0)), float(-vals.min(initial=0.0))
         lim = min(hi * top / wp if wp > 0 else math.inf, -lo * top / wn if wn > 0 else math.inf)
         if math.isfinite(lim):
@@ -361,7 +374,7 @@ def quantize(
         incoming = [
             (
                 cn,
-                np.asarray(c.weight, dtype=np.float64),
+                _float_weight(c.weight),
                 None if c.bias is None else np.asarray(c.bias, dtype=np.float64),
             )
             for cn, c in connections.items()
@@ -411,9 +424,11 @@ def quantize(
         if c.dst not in qpops:
             raise NircError(f"connection {cname}: destination {c.dst!r} is not a population")
         scale = qpops[c.dst].scale
-        w = np.asarray(c.weight, dtype=np.float64)
+        w = _float_weight(c.weight)
         b = None if c.bias is None else np.asarray(c.bias, dtype=np.float64)
-        if not np.all(np.isfinite(w)) or (b is not None and not np.all(np.isfinite(b))):
+        if not np.all(np.isfinite(w.data if issparse(w) else w)) or (
+            b is not None and not np.all(np.isfinite(b))
+        ):
             raise NircError(f"connection {cname}: weights contain non-finite values")
         mant, exp, bmant, mode, rep = quantize_weights(cname, w, b, scale)
         qconns[cname] = QuantConnection(cname, c.src, c.dst, mant, exp, bmant, mode)

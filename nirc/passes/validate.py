@@ -16,6 +16,7 @@ from nirc.errors import DesignRuleError
 from nirc.ir import Graph
 from nirc.loihi1 import MIN_DECAY_I, VTH_MAX
 from nirc.passes.base import CompileContext
+from nirc.sparse import nonzero_coords
 from nirc.targets import target_spec
 
 Check = Callable[[Graph, CompileContext], list[str]]
@@ -133,10 +134,9 @@ def check_core_limits(g: Graph, ctx: CompileContext) -> list[str]:
         info["neurons"] += len(idx)
         info["names"].add(p.name)
         for conn in g.incoming(p.name):
-            w = conn.weight[idx]
-            used = np.flatnonzero(np.any(w != 0, axis=0))
-            info["sources"] |= {(conn.src, int(j)) for j in used}
-            info["synapses"] += int(np.count_nonzero(w))
+            _, cols = nonzero_coords(conn.weight[idx])
+            info["sources"] |= {(conn.src, int(j)) for j in np.unique(cols)}
+            info["synapses"] += int(cols.size)
             if conn.bias is not None:
                 info["sources"].add((f"{conn.name}.bias", 0))
     # output axons: distinct destination cores per neuron and connection, summed per source core

@@ -1,0 +1,141 @@
+"""Sparse weights end to end (issue 12): the model file stores large mostly-zero weights as COO
+triplets (weights_only-loadable), the IR and the artifacts keep a sparse weight sparse, and every
+target gives the same spikes and counters as with the dense form."""
+
+from __future__ import annotations
+
+import io
+import zipfile
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import torch
+
+from backends.registry import load_executor
+from nirc import sparse
+from nirc.artifact import load_artifact, save_artifact
+from nirc.compiler import compile_graph
+from nirc.errors import NircError
+from nirc.ir import Connection
+from nirc.modelfile import DENSE_MODEL_VERSION, MODEL_VERSION, load_model, save_model
+from tests.test_compiler import small_graph
+
+
+def test_triplets_round_trip_and_bad_triplets_are_clear_errors():
+    w = sp.random(50, 40, density=0.05, random_state=1, format="csr")
+    parts = sparse.to_triplets(w)
+    assert parts["row"].dtype == np.int32 and list(parts["shape"]) == [50, 40]
+    back = sparse.from_triplets(parts["row"], parts["col"], parts["data"], parts["shape"])
+    np.testing.assert_array_equal(back.toarray(), w.toarray())
+    with pytest.raises(NircError, match="index out of the shape"):
+        sparse.from_triplets(parts["row"] + 50, parts["col"], parts["data"], parts["shape"], owner="w")
+    with pytest.raises(NircError, match="differ in length"):
+        sparse.from_triplets(parts["row"][:-1], parts["col"], parts["data"], parts["shape"], owner="w")
+
+
+def test_the_sparsity_rule():
+    assert sparse.should_be_sparse((2000, 2000), 40_000)  # 1 %
+    assert not sparse.should_be_sparse((2000, 2000), 2_000_000)  # 50 %
+    assert not sparse.should_be_sparse((100, 100), 10)  # small: dense
+    assert isinstance(sparse.as_storable(np.zeros((10, 10))), np.ndarray)
+
+
+def _model(n: int, w_rec) -> dict:
+    n_in = 6
+    return {
+        "config": {
+            "dof": 1,
+            "steps": 2,
+            "encoding": "delta",
+            "liquid": {"neurons": n},
+            "prev_torque": False,
+            "residual": False,
+        },
+        "state": {"liquid.w_in": np.ones((n, n_in)), "liquid.w_rec": w_rec},
+        "norm": {k: np.zeros(3) for k in ("x_mean", "x_std", "tau_mean", "tau_std", "feat_mean", "feat_std")},
+        "encoder": {"theta": np.ones(3)},
+    }
+
+
+def test_model_file_stores_a_large_sparse_weight_as_triplets(tmp_path):
+    n = 1100  # 1.2 M entries, 1 % nonzero: above the sparsity rule's size
+    w = sp.random(n, n, density=0.01, random_state=2, format="csr").toarray()
+    path = tmp_path / "m.pt"
+    save_model(path, _model(n, w))
+    assert path.stat().st_size < 0.2 * w.nbytes  # not the dense float64 matrix
+    raw = torch.load(path, weights_only=True)  # plain tensors only
+    assert raw["version"] == MODEL_VERSION and set(raw["state"]["liquid.w_rec"]) == {
+        "row",
+        "col",
+        "data",
+        "shape",
+    }
+    m = load_model(path)
+    assert sparse.issparse(m["state"]["liquid.w_rec"])
+    np.testing.assert_array_equal(m["state"]["liquid.w_rec"].toarray(), w)
+    small = tmp_path / "s.pt"
+    save_model(small, _model(20, np.eye(20)))  # nothing sparse: the older version, dense arrays
+    assert torch.load(small, weights_only=True)["version"] == DENSE_MODEL_VERSION
+    assert isinstance(load_model(small)["state"]["liquid.w_rec"], np.ndarray)
+
+
+def test_model_file_rejects_malformed_triplets(tmp_path):
+    n = 1100
+    w = sp.random(n, n, density=0.01, random_state=3, format="csr")
+    path = tmp_path / "m.pt"
+    save_model(path, _model(n, w))
+    raw = torch.load(path, weights_only=True)
+    raw["state"]["liquid.w_rec"]["col"] = raw["state"]["liquid.w_rec"]["col"] + n
+    torch.save(raw, path)
+    with pytest.raises(NircError, match="liquid.w_rec: sparse weight index out of the shape"):
+        load_model(path)
+
+
+def _sparse_graph(seed: int):
+    g = small_graph(40, seed=seed)
+    c = g.connections["liquid_to_liquid"]
+    g.connections["liquid_to_liquid"] = Connection(c.name, c.src, c.dst, sp.csr_matrix(c.weight))
+    return g
+
+
+@pytest.mark.parametrize("target", ["fixedpoint", "numpy", "torch"])
+def test_a_sparse_weight_stays_sparse_and_runs_like_the_dense_one(target, tmp_path):
+    dense_art = compile_graph(small_graph(40, seed=4), target)
+    sparse_art = compile_graph(_sparse_graph(4), target)
+    assert sparse.issparse(sparse_art.weight("liquid_to_liquid"))
+    path = tmp_path / "s.nirc"
+    save_artifact(sparse_art, path)
+    names = zipfile.ZipFile(path).namelist()
+    assert "connections/liquid_to_liquid/weight.row.npy" in names
+    assert "connections/liquid_to_liquid/weight.npy" not in names
+    loaded = load_artifact(path)
+    np.testing.assert_array_equal(
+        sparse.dense(loaded.weight("liquid_to_liquid")), sparse.dense(dense_art.weight("liquid_to_liquid"))
+    )
+    raster = (np.random.default_rng(4).random((300, 6)) < 0.3).astype(np.uint8)
+    runs = []
+    for art in (dense_art, loaded):
+        ex = load_executor(art)
+        runs.append((ex.run_raster(raster)["spikes/liquid"], ex.counters.as_dict()))
+    assert runs[0][0].any()
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    assert runs[0][1] == runs[1][1]
+
+
+def test_artifact_with_bad_sparse_weight_is_refused(tmp_path):
+    art = compile_graph(_sparse_graph(5), "fixedpoint")
+    path = tmp_path / "s.nirc"
+    save_artifact(art, path)
+    buf = io.BytesIO()
+    with zipfile.ZipFile(path) as zin, zipfile.ZipFile(buf, "w") as zout:
+        for i in zin.infolist():
+            data = zin.read(i)
+            if i.filename.endswith("liquid_to_liquid/weight.data.npy"):
+                b = io.BytesIO()
+                np.save(b, np.full(np.load(io.BytesIO(data)).shape, 999, dtype=np.int16))
+                data = b.getvalue()
+            zout.writestr(i, data)
+    path.write_bytes(buf.getvalue())
+    with pytest.raises(NircError, match="weight mantissa range"):
+        load_artifact(path)
