@@ -201,7 +201,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--synaptic-memory", type=_positive_int, default=None, help="bytes of synaptic memory per core"
     )
-    s.add_argument("--max-cores", type=_positive_int, default=None)
+    s.add_argument("--max-cores", type=_positive_int, default=None, help="cores per chip (default 128)")
+    s.add_argument("--max-chips", type=_positive_int, default=None, help="chips of the system (default 64)")
     s.add_argument(
         "--dt", type=_positive_float, default=None, help="time step (s) for a .nir file that carries none"
     )

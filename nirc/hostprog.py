@@ -78,7 +78,8 @@ def event_counter(art: Artifact, to_backend=None) -> EventCounter:
         n_cores = int(max(int(np.max(ids, initial=-1)) for ids in cores.values())) + 1
         pos = info.get("positions")
         positions = np.asarray(pos, dtype=np.int64).reshape(-1, 2) if pos else mesh_positions(max(n_cores, 1))
-        hops = hops_per_spike(synapses, cores, positions)
+        shape = info.get("chip_shape")
+        hops = hops_per_spike(synapses, cores, positions, tuple(shape) if shape else None)
     sizes = {n: int(i["size"]) for n, i in m["inputs"].items()}
     pops = {p: int(i["size"]) for p, i in m["populations"].items()}
     return EventCounter(sizes, pops, synapses, hops, to_backend)

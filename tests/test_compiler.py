@@ -120,9 +120,36 @@ def test_rule_core_synaptic_memory():
 
 
 @needs_fixedpoint
-def test_rule_cores_per_chip():
-    with pytest.raises(DesignRuleError, match=r"cores used \(\d+\) exceed the per-chip limit \(2\)"):
-        compile_graph(small_graph(), "fixedpoint", chip=chip_profile(max_neurons_per_core=8, max_cores=2))
+def test_rule_cores_per_chip_and_chips():
+    # 30 neurons on cores of 8: 4 cores, on chips of 2 cores: 2 chips, more than a 1-chip system
+    with pytest.raises(
+        DesignRuleError, match=r"cores used \(4\) need 2 chips of 2 cores, more than the limit \(1\)"
+    ):
+        compile_graph(
+            small_graph(), "fixedpoint", chip=chip_profile(max_neurons_per_core=8, max_cores=2, max_chips=1)
+        )
+
+
+@needs_fixedpoint
+def test_more_cores_than_a_chip_holds_span_several_chips_with_chip_hops_counted():
+    from backends.fixedpoint import load
+
+    one = compile_graph(small_graph(), "fixedpoint", chip=chip_profile(max_neurons_per_core=8))
+    many = compile_graph(small_graph(), "fixedpoint", chip=chip_profile(max_neurons_per_core=8, max_cores=2))
+    assert one.manifest["cores"]["chips"] == 1 and "chip_shape" not in one.manifest["cores"]
+    cores = many.manifest["cores"]
+    assert cores["count"] == 4 and cores["chips"] == 2 and cores["chip_of_core"] == [0, 0, 1, 1]
+    assert cores["chip_shape"] == [2, 1]  # two cores side by side per chip
+    raster = (np.random.default_rng(0).random((200, 6)) < 0.3).astype(np.uint8)
+    runs = {}
+    for name, art in (("one", one), ("many", many)):
+        for kernel in ("numba", "numpy"):
+            ex = load(art, kernel=kernel)
+            runs[name, kernel] = (ex.run_raster(raster)["spikes/liquid"], ex.counters.as_dict())
+    np.testing.assert_array_equal(runs["one", "numba"][0], runs["many", "numba"][0])  # spikes: same
+    assert runs["many", "numba"][1] == runs["many", "numpy"][1]  # the kernel counts like the reference
+    assert runs["one", "numba"][1]["hops_chip"] == 0 < runs["many", "numba"][1]["hops_chip"]
+    assert many.manifest["reports"]["place"]["calibration_hops_chip"] > 0
 
 
 def test_chip_overrides_are_checked():

@@ -473,8 +473,10 @@ class FixedPointCore:
         core_positions: np.ndarray | None = None,
         sparse: bool | str = "auto",
         chunk_steps: int = 0,
+        chip_shape: tuple[int, int] | None = None,
     ):
         self.net = net
+        self.chip_shape = chip_shape
         n = net.n_neurons
         pops = net.populations
         cat = (
@@ -570,7 +572,7 @@ class FixedPointCore:
             net.inputs,
             {p: q.size for p, q in net.populations.items()},
             synapses,
-            hops_per_spike(synapses, placed, pos),
+            hops_per_spike(synapses, placed, pos, getattr(self, "chip_shape", None)),
         )
         self._per_neuron = {k: np.zeros(n, dtype=np.int64) for k in ("spikes", "synops_in", "active")}
 

@@ -51,7 +51,8 @@ def int_network(art: Artifact) -> IntNetwork:
 
 
 def core_map(art: Artifact) -> tuple[dict[str, np.ndarray] | None, np.ndarray | None]:
-    """Core id per neuron and the cores' mesh positions, when the artifact was partitioned."""
+    """Core id per neuron and the cores' mesh positions, when the artifact was partitioned
+    (:func:`chip_shape` gives the chip tiling of a multi-chip artifact)."""
     cores = {
         p: art.population_array(p, "core")
         for p in art.population_names()
@@ -60,6 +61,12 @@ def core_map(art: Artifact) -> tuple[dict[str, np.ndarray] | None, np.ndarray | 
     info = art.manifest.get("cores") or {}
     pos = np.asarray(info["positions"], dtype=np.int64).reshape(-1, 2) if info.get("positions") else None
     return (cores or None), pos
+
+
+def chip_shape(art: Artifact) -> tuple[int, int] | None:
+    """One chip's mesh (width, height) when the artifact spans several chips, else None."""
+    shape = (art.manifest.get("cores") or {}).get("chip_shape")
+    return (int(shape[0]), int(shape[1])) if shape else None
 
 
 def int8_readout(art: Artifact) -> QuantReadout | None:
@@ -101,9 +108,13 @@ class FixedPointExecutor(ControlSampleMixin):
         if kernel == "numba":
             from backends.fixedpoint.kernel import KernelCore  # imports numba only when used
 
-            self.core = KernelCore(self.net, cores=cores, core_positions=positions)
+            self.core = KernelCore(
+                self.net, cores=cores, core_positions=positions, chip_shape=chip_shape(art)
+            )
         else:
-            self.core = FixedPointCore(self.net, cores=cores, core_positions=positions, sparse=sparse)
+            self.core = FixedPointCore(
+                self.net, cores=cores, core_positions=positions, sparse=sparse, chip_shape=chip_shape(art)
+            )
         self.inputs = dict(self.net.inputs)
         self.host = host_side(art) if art.manifest.get("host") else None
         self.reset_per_sample = reset_per_sample(art)

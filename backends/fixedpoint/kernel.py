@@ -247,9 +247,11 @@ class KernelCore(FixedPointCore):
         sparse: bool | str = "auto",
         chunk_steps: int = 0,
         non_spiking: Iterable[str] = (),
+        chip_shape: tuple[int, int] | None = None,
     ):
         # the reference's float-path setup is not needed; its counting setup is shared
         self.net = net
+        self.chip_shape = chip_shape
         self.chunk_steps = 0
         non_spiking = set(non_spiking)
         unknown = non_spiking - set(net.populations)
@@ -343,10 +345,17 @@ class KernelCore(FixedPointCore):
         for name, f in fan_out.items():
             o = self.source_offset(name)
             self._sources[SRC_FAN_OUT, o : o + net.source_size(name)] = f
-        for name, (ew, ns) in hops.items():
+        # chip-to-chip hops per spike (multi-chip artifacts): totalled from the per-source spike
+        # counts after each run, so the compiled step is the same for one chip and many
+        self._chip_hops: np.ndarray | None = None
+        for name, (ew, ns, *chip) in hops.items():
             o = self.source_offset(name)
             self._sources[SRC_HOPS_EW, o : o + ew.size] = ew
             self._sources[SRC_HOPS_NS, o : o + ns.size] = ns
+            if chip and chip[0].any():
+                if self._chip_hops is None:
+                    self._chip_hops = np.zeros(n_src, np.int64)
+                self._chip_hops[o : o + chip[0].size] = chip[0]
         # each synapse's destination neuron and source, for the per-core totals
         dst = slot[order]
         for d0, f_off, size, _ in floored:
@@ -466,7 +475,10 @@ class KernelCore(FixedPointCore):
         if raster.dtype not in _READY:
             load_cached(args)
             _READY.add(raster.dtype)
+        before = None if self._chip_hops is None else self._sources[SRC_COUNT].copy()
         run_steps(*args)
+        if before is not None:
+            self.counters.hops_chip += int((self._sources[SRC_COUNT] - before) @ self._chip_hops)
         wraps, clips, n_spikes, synops, active, in_spikes, hops_ew, hops_ns = totals.tolist()
         c = self.counters
         c.steps += steps

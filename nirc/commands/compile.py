@@ -20,6 +20,7 @@ def chip_from_args(a) -> ChipProfile:
         max_output_axons=a.max_output_axons,
         synaptic_memory_bytes=a.synaptic_memory,
         max_cores=a.max_cores,
+        max_chips=getattr(a, "max_chips", None),
     )
 
 

@@ -26,6 +26,7 @@ class Counters:
     host_macs: int = 0  # readout multiply-accumulates on the host
     wraps: int = 0  # fixed point only: current wrap-arounds
     clips: int = 0  # fixed point only: voltage clips
+    hops_chip: int = 0  # chip-to-chip hops (a multi-chip system), on top of the mesh hops
 
     def add(self, other: Counters) -> None:
         for f in fields(self):
@@ -56,6 +57,7 @@ def energy_breakdown(c: Counters, profile: str = "loihi1") -> dict[str, float]:
         "neuron_updates_inactive": c.updates_inactive * e["update_inactive"],
         "spikes": c.spikes * e["spike"],
         "mesh_hops": c.hops_ew * e["hop_ew"] + c.hops_ns * e["hop_ns"],
+        "chip_hops": c.hops_chip * e["hop_chip"],
         "host_macs": c.host_macs * e["host_mac"],
     }
 

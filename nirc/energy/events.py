@@ -17,6 +17,9 @@ spikes count the same events)::
     mesh hops per spike      = for each distinct destination core other than the source's own
                                core, |Δx| east-west and |Δy| north-south (the spike is sent once
                                per core, :func:`hops_per_spike`)
+    chip hops per spike      = on a multi-chip system (cores tiled chip by chip, ``chip_shape``
+                               cores wide and high), for each such destination core, the chip
+                               boundaries crossed: |Δchip x| + |Δchip y|
 
 Every backend builds one :class:`EventCounter` from its network's connectivity and calls
 :meth:`EventCounter.count` with the spikes of a run; none counts events itself.
@@ -95,11 +98,17 @@ class Synapses:
 
 
 def hops_per_spike(
-    synapses: list[Synapses], cores: Mapping[str, np.ndarray], positions: np.ndarray
-) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Mesh hops (east-west, north-south) per spike of every neuron/channel of each source that has
-    core ids in ``cores``: one message to every distinct other core holding one of its targets
-    (destinations without core ids cost nothing)."""
+    synapses: list[Synapses],
+    cores: Mapping[str, np.ndarray],
+    positions: np.ndarray,
+    chip_shape: tuple[int, int] | None = None,
+) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Mesh hops (east-west, north-south) and chip-to-chip hops per spike of every neuron/channel
+    of each source that has core ids in ``cores``: one message to every distinct other core
+    holding one of its targets (destinations without core ids cost nothing). ``positions`` are
+    the cores' global mesh coordinates; with ``chip_shape`` (one chip's mesh width, height) the
+    chip of a core is its position // chip_shape, and each message also crosses |Δchip x| +
+    |Δchip y| chip boundaries (zeros without it: one chip)."""
     pos = np.asarray(positions, dtype=np.int64).reshape(-1, 2)
     n_cores = pos.shape[0]
     out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
@@ -122,9 +131,15 @@ def hops_per_spike(
             raise ValueError(f"core id {int(core.max())} has no mesh position ({n_cores} given)")
         dx = np.abs(pos[core, 0] - pos[own[col], 0])
         dy = np.abs(pos[core, 1] - pos[own[col], 1])
+        if chip_shape is None:
+            dc = np.zeros(core.size)
+        else:
+            shape = np.asarray(chip_shape, dtype=np.int64).reshape(2)
+            dc = np.abs(pos[core] // shape - pos[own[col]] // shape).sum(axis=1)
         out[src] = (
             np.bincount(col, weights=dx, minlength=own.size).astype(np.int64),
             np.bincount(col, weights=dy, minlength=own.size).astype(np.int64),
+            np.bincount(col, weights=dc, minlength=own.size).astype(np.int64),
         )
     return out
 
@@ -290,9 +305,11 @@ class EventCounter:
         for src, cnt in counts.items():
             c.synops += int(cnt @ self.fan_out[src])
             if src in self.hops:
-                ew, ns = self.hops[src]
+                ew, ns, *chip = self.hops[src]
                 c.hops_ew += int(cnt @ ew)
                 c.hops_ns += int(cnt @ ns)
+                if chip:
+                    c.hops_chip += int(cnt @ chip[0])
         c.synops += self.bias_synops_per_step * steps * streams
         active = {p: (s.clone() if _is_torch(s) else np.array(s, dtype=bool)) for p, s in spikes.items()}
         for p, k in (known or {}).items():

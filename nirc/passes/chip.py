@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, replace
 
 from nirc.errors import NircError
@@ -15,10 +16,20 @@ class ChipProfile:
     max_output_axons: int = 4096
     synaptic_memory_bytes: int = 128 * 1024
     bits_per_synapse: int = 24  # nirc's approximation of Loihi's synapse encoding
-    max_cores: int = 128
+    max_cores: int = 128  # per chip
+    max_chips: int = 64  # a multi-chip system (Intel's Pohoiki Beach board: 64 Loihi chips)
 
     def as_dict(self) -> dict:
         return asdict(self)
+
+    @property
+    def chip_mesh(self) -> tuple[int, int]:
+        """Width and height of one chip's core mesh (near-square: 128 cores → 12 × 11)."""
+        w = max(1, math.ceil(math.sqrt(self.max_cores)))
+        return w, max(1, -(-self.max_cores // w))
+
+    def chips_for(self, cores: int) -> int:
+        return max(1, -(-int(cores) // self.max_cores))
 
     @property
     def max_synapses_per_core(self) -> int:

@@ -165,16 +165,36 @@ def max_output_axons(core: np.ndarray, weights: list[np.ndarray]) -> int:
     return int(sum(output_axons_per_core(core, core, w) for w in weights).max(initial=0))
 
 
-def spike_hops(g: Graph, src: str, spike_counts: np.ndarray, pos: np.ndarray) -> tuple[int, int]:
-    """Hops for ``spike_counts`` spikes of population ``src`` (the rule of ``nirc.energy.events``:
-    each spike travels once to every distinct other core holding one of its targets)."""
+def spike_hops(
+    g: Graph, src: str, spike_counts: np.ndarray, pos: np.ndarray, chip_shape: tuple[int, int] | None = None
+) -> tuple[int, int, int]:
+    """Mesh (east-west, north-south) and chip-to-chip hops for ``spike_counts`` spikes of
+    population ``src`` (the rule of ``nirc.energy.events``: each spike travels once to every
+    distinct other core holding one of its targets)."""
     synapses = [Synapses.of(c.src, c.dst, c.weight) for c in g.connections.values() if c.src == src]
     cores = {p.name: p.core for p in g.populations.values() if p.core is not None}
-    hops = hops_per_spike(synapses, cores, pos).get(src)
+    hops = hops_per_spike(synapses, cores, pos, chip_shape).get(src)
     if hops is None:
-        return 0, 0
+        return 0, 0, 0
     counts = np.asarray(spike_counts, dtype=np.int64)
-    return int(counts @ hops[0]), int(counts @ hops[1])
+    return int(counts @ hops[0]), int(counts @ hops[1]), int(counts @ hops[2])
+
+
+def place_cores(count: int, chip) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, tuple[int, int] | None]:
+    """Mesh positions of ``count`` cores: on one chip, the near-square mesh of ``count`` cores; on
+    several (more cores than one chip holds), chip by chip in partition order, each chip a
+    ``chip.chip_mesh`` tile of the global mesh and the chips on a near-square grid of chips.
+    Returns (positions [count, 2], chip of each core or None, chip positions [chips, 2], chip
+    shape or None)."""
+    chips = chip.chips_for(count) if chip is not None else 1
+    if chips <= 1:
+        return mesh_positions(count), None, np.zeros((1, 2), np.int64), None
+    w, h = chip.chip_mesh
+    ids = np.arange(count)
+    chip_of, local = np.divmod(ids, chip.max_cores)
+    chip_pos = mesh_positions(chips)
+    pos = chip_pos[chip_of] * np.array([w, h]) + np.stack([local % w, local // w], axis=1)
+    return pos.astype(np.int64), chip_of, chip_pos, (w, h)
 
 
 class Place:
@@ -184,23 +204,30 @@ class Place:
 
     def run(self, g: Graph, ctx: CompileContext) -> Graph:
         count = int(g.reports["partition"]["cores"])
-        pos = mesh_positions(count)
+        pos, chip_of, chip_pos, chip_shape = place_cores(count, ctx.chip)
         g.cores = {
             "count": count,
             "positions": pos.tolist(),
             "mesh": [int(pos[:, 0].max()) + 1 if count else 0, int(pos[:, 1].max()) + 1 if count else 0],
+            "chips": 1 if chip_of is None else int(chip_of.max()) + 1,
         }
-        ew = ns = 0
+        if chip_of is not None:
+            g.cores["chip_shape"] = list(chip_shape)
+            g.cores["chip_of_core"] = chip_of.tolist()
+            g.cores["chip_positions"] = chip_pos.tolist()
+        ew = ns = chip_hops = 0
         for p in g.populations.values():
             counts = ctx.calibration.get(p.name, {}).get("spike_counts")
             if counts is not None:
-                e, n = spike_hops(g, p.name, counts, pos)
-                ew, ns = ew + e, ns + n
+                e, n, c = spike_hops(g, p.name, counts, pos, chip_shape)
+                ew, ns, chip_hops = ew + e, ns + n, chip_hops + c
         steps = g.reports.get("calibrate", {}).get("steps", 1) or 1
         g.reports[self.name] = {
             "mesh": g.cores["mesh"],
             "calibration_hops_ew": ew,
             "calibration_hops_ns": ns,
+            "calibration_hops_chip": chip_hops,
+            "chips": g.cores["chips"],
             "hops_per_step": (ew + ns) / steps,
         }
         return g

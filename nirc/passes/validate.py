@@ -175,9 +175,11 @@ def check_core_limits(g: Graph, ctx: CompileContext) -> list[str]:
                 f"{tag}: output axons ({out_axons[c]}) exceed the per-core limit "
                 f"({chip.max_output_axons}); raise --max-output-axons"
             )
-    if len(cores) > chip.max_cores:
+    chips = chip.chips_for(len(cores))  # cores beyond one chip's fill further chips
+    if chips > chip.max_chips:
         out.append(
-            f"chip: cores used ({len(cores)}) exceed the per-chip limit ({chip.max_cores}); raise --max-cores"
+            f"chip: cores used ({len(cores)}) need {chips} chips of {chip.max_cores} cores, more than "
+            f"the limit ({chip.max_chips}); raise --max-chips or --max-cores"
         )
     return out
 
