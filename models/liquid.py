@@ -142,7 +142,7 @@ def grid_positions(n: int) -> np.ndarray:
 @dataclass
 class Liquid:
     w_in: np.ndarray  # [n, channels]
-    w_rec: np.ndarray  # [n, n], [post, pre]
+    w_rec: np.ndarray  # [n, n], [post, pre]; scipy CSR above SPARSE_ABOVE_NEURONS
     positions: np.ndarray  # [n, 3]
     inhibitory: np.ndarray  # [n] bool
     delta_i: np.ndarray | None = None  # [n] per-neuron current decay (heterogeneous liquids only)
@@ -167,6 +167,9 @@ def _skip(rng: np.random.Generator, draws: int) -> np.random.Generator:
 
 
 ROW_CHUNK = 256  # rows of the recurrent matrix drawn at once: a 10,000-neuron liquid needs no n×n temporaries
+# above this many neurons the recurrent matrix is built and kept as scipy CSR (the same values as
+# the dense one: the random stream is unchanged); a 100,000-neuron liquid dense would be 80 GB
+SPARSE_ABOVE_NEURONS = 4096
 
 
 def build_liquid(cfg: LiquidConfig, channels: int) -> Liquid:
@@ -189,7 +192,9 @@ def build_liquid(cfg: LiquidConfig, channels: int) -> Liquid:
     c_tab = np.array([[cfg.c_ee, cfg.c_ei], [cfg.c_ie, cfg.c_ii]])
     w_tab = np.array([[cfg.w_ee, cfg.w_ei], [cfg.w_ie, cfg.w_ii]])
     pre_i = inhib.astype(np.int64)
-    w_rec = np.zeros((n, n))
+    sparse = n > SPARSE_ABOVE_NEURONS
+    w_rec = None if sparse else np.zeros((n, n))
+    chunks = []  # CSR row blocks of a large liquid
     for s in range(0, n, ROW_CHUNK):
         post = np.arange(s, min(n, s + ROW_CHUNK))
         d = np.linalg.norm(pos[post][:, None, :] - pos[None, :, :], axis=-1)  # [post, pre]
@@ -197,7 +202,17 @@ def build_liquid(cfg: LiquidConfig, channels: int) -> Liquid:
         prob = np.clip(c_tab[pre_i[None, :], post_i] * np.exp(-d / cfg.lam), 0.0, 1.0)
         connected = conn_rng.random((len(post), n)) < prob
         jitter = jitter_rng.uniform(0.5, 1.5, size=(len(post), n))
-        w_rec[post] = connected * w_tab[pre_i[None, :], post_i] * jitter * np.where(inhib[None, :], -1.0, 1.0)
+        rows = connected * w_tab[pre_i[None, :], post_i] * jitter * np.where(inhib[None, :], -1.0, 1.0)
+        if sparse:
+            import scipy.sparse as sp
+
+            chunks.append(sp.csr_matrix(rows))
+        else:
+            w_rec[post] = rows
+    if sparse:
+        import scipy.sparse as sp
+
+        w_rec = sp.vstack(chunks, format="csr")
     in_mask = (rng.random((n, channels)) < cfg.p_input) & ~inhib[:, None]
     w_in = in_mask * cfg.w_in * rng.uniform(0.5, 1.5, size=(n, channels))
     w_in = w_in * input_signs(channels, cfg.signed_input)

@@ -305,3 +305,17 @@ def test_normalization_uses_the_training_split_only():
     a, b = normalization(ds), normalization(ds2)
     for k in a:
         assert np.array_equal(a[k], b[k])
+
+
+def test_a_large_liquid_is_built_sparse_with_the_same_synapses(monkeypatch):
+    import scipy.sparse as sp
+
+    import models.liquid as liquid_mod
+
+    cfg = liquid_mod.LiquidConfig(neurons=300, seed=3)
+    dense_liq = liquid_mod.build_liquid(cfg, 12)
+    monkeypatch.setattr(liquid_mod, "SPARSE_ABOVE_NEURONS", 100)
+    sparse_liq = liquid_mod.build_liquid(cfg, 12)
+    assert isinstance(dense_liq.w_rec, np.ndarray) and sp.issparse(sparse_liq.w_rec)
+    np.testing.assert_array_equal(sparse_liq.w_rec.toarray(), dense_liq.w_rec)
+    np.testing.assert_array_equal(sparse_liq.w_in, dense_liq.w_in)
