@@ -354,3 +354,16 @@ def test_model_file_compiles_and_matches_training_features(tiny_model, icub_smal
     net = liquid_network(liq, LiquidConfig.from_dict(cfg["liquid"]), enc.channels)
     ref = liquid_counts(net, enc, x, ds.episode[:50], cfg["steps"])
     assert np.array_equal(np.array(counts), ref)
+
+
+@needs_fixedpoint
+def test_calibration_in_chunks_gives_the_same_artifact(monkeypatch):
+    import nirc.passes.calibrate as calibrate
+
+    whole = compile_graph(small_graph(), "fixedpoint")
+    monkeypatch.setattr(calibrate, "TRACE_BYTES", 16 * 30 * 7)  # 7 steps per chunk
+    chunked = compile_graph(small_graph(), "fixedpoint")
+    assert whole.arrays.keys() == chunked.arrays.keys()
+    for k, a in whole.arrays.items():
+        np.testing.assert_array_equal(a, chunked.arrays[k], err_msg=k)
+    assert whole.manifest["reports"]["calibrate"] == chunked.manifest["reports"]["calibrate"]

@@ -39,6 +39,31 @@ def calibration_rasters(g: Graph, ctx: CompileContext, steps: int = 2000, rate: 
     return {n: (rng.random((steps, i.size)) < rate).astype(np.float64) for n, i in g.inputs.items()}
 
 
+# state traces are reduced to their ranges chunk by chunk: float64 i and v of every step would
+# be 3.2 GB for 2000 steps of a 100,000-neuron liquid
+TRACE_BYTES = 1 << 28
+
+
+def run_for_ranges(
+    net: FloatNetwork, rasters: dict[str, np.ndarray], steps: int
+) -> tuple[dict[str, np.ndarray], dict[str, float], dict[str, float]]:
+    """Spikes (bool [steps, n]) and max |i|, max |v| of every population over the run."""
+    n_total = max(1, sum(p.size for p in net.populations))
+    chunk = max(1, TRACE_BYTES // (16 * n_total))
+    state = net.initial_state()
+    spikes = {p.name: np.zeros((steps, p.size), dtype=bool) for p in net.populations}
+    max_i = {p.name: 0.0 for p in net.populations}
+    max_v = {p.name: 0.0 for p in net.populations}
+    for a in range(0, steps, chunk):
+        b = min(steps, a + chunk)
+        out = net.run({k: r[a:b] for k, r in rasters.items()}, state, record_state=True)
+        for p in net.populations:
+            spikes[p.name][a:b] = out[f"spikes/{p.name}"]
+            max_i[p.name] = max(max_i[p.name], float(np.abs(out[f"i/{p.name}"]).max(initial=0)))
+            max_v[p.name] = max(max_v[p.name], float(np.abs(out[f"v/{p.name}"]).max(initial=0)))
+    return spikes, max_i, max_v
+
+
 class Calibrate:
     name = "calibrate"
     requires = frozenset({"normalized"})
@@ -47,23 +72,23 @@ class Calibrate:
     def run(self, g: Graph, ctx: CompileContext) -> Graph:
         rasters = calibration_rasters(g, ctx)
         net = float_network(g)
-        out = net.run(rasters, net.initial_state(), record_state=True)
         steps = len(next(iter(rasters.values())))
+        spikes, max_i, max_v = run_for_ranges(net, rasters, steps)
         rep = {"steps": steps, "populations": {}}
         for p in g.populations.values():
-            s, i, v = out[f"spikes/{p.name}"], out[f"i/{p.name}"], out[f"v/{p.name}"]
+            s = spikes[p.name]
             counts = s.sum(0)
             ctx.calibration[p.name] = {
                 "spike_counts": counts,
-                "max_abs_i": float(np.abs(i).max(initial=0)),
-                "max_abs_v": float(np.abs(v).max(initial=0)),
+                "max_abs_i": max_i[p.name],
+                "max_abs_v": max_v[p.name],
                 "spikes": s,
             }
             rep["populations"][p.name] = {
                 "spikes": int(counts.sum()),
-                "rate_per_step": float(s.mean()),
-                "max_abs_i": float(np.abs(i).max(initial=0)),
-                "max_abs_v": float(np.abs(v).max(initial=0)),
+                "rate_per_step": float(s.mean()) if s.size else 0.0,
+                "max_abs_i": max_i[p.name],
+                "max_abs_v": max_v[p.name],
             }
             if counts.sum() == 0:
                 ctx.warnings.append(f"calibration: population {p.name} produced no spikes in {steps} steps")
