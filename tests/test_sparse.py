@@ -139,3 +139,23 @@ def test_artifact_with_bad_sparse_weight_is_refused(tmp_path):
     path.write_bytes(buf.getvalue())
     with pytest.raises(NircError, match="weight mantissa range"):
         load_artifact(path)
+
+
+@pytest.mark.parametrize(
+    "device",
+    [
+        "cpu",
+        pytest.param("cuda", marks=pytest.mark.skipif(not torch.cuda.is_available(), reason="no GPU here")),
+    ],
+)
+def test_torch_batched_streams_of_a_sparse_artifact_equal_numpy_single_streams(device):
+    art = compile_graph(_sparse_graph(6), "torch")
+    ex = load_executor(art, device=device)
+    assert ex.device.type == device
+    rasters = (np.random.default_rng(6).random((5, 120, 6)) < 0.3).astype(np.uint8)
+    batch = ex.run_batch(rasters)["spikes/liquid"]
+    ref = load_executor(compile_graph(_sparse_graph(6), "numpy"))
+    for b in range(len(rasters)):
+        ref.reset()
+        np.testing.assert_array_equal(batch[b], ref.run_raster(rasters[b])["spikes/liquid"])
+    assert batch.any()
