@@ -30,6 +30,8 @@ def estimated_energy_per_step(art: Artifact) -> dict[str, float] | None:
         fan[c.src] = fan.get(c.src, 0.0) + mean
     synops = sum(spikes * fan.get(p, 0) / max(1, len(cal["populations"])) for p in cal["populations"])
     hops = rep.get("place", {}).get("hops_per_step", 0.0) * T
+    cal_steps = rep.get("calibrate", {}).get("steps", 1) or 1
+    chip_hops = rep.get("place", {}).get("calibration_hops_chip", 0) / cal_steps * T
     host = art.manifest.get("host") or {}
     macs = sum(art.array(f"host/readout/{k}/weight").size for k in range(int(host.get("readout_layers", 0))))
     parts = {
@@ -37,6 +39,7 @@ def estimated_energy_per_step(art: Artifact) -> dict[str, float] | None:
         "neuron_updates": neurons * T * e["update_inactive"],
         "spikes": spikes * e["spike"],
         "mesh_hops": hops * 0.5 * (e["hop_ew"] + e["hop_ns"]),
+        "chip_hops": chip_hops * e["hop_chip"],
         "host_macs": macs * e["host_mac"],
     }
     parts["total"] = sum(parts.values())
@@ -78,7 +81,12 @@ def inspect_dict(art: Artifact) -> dict[str, Any]:
         "connections": {
             c: {**v, "nonzero": nonzero_count(art.weight(c))} for c, v in m["connections"].items()
         },
-        "cores": {"count": cores.get("count"), "mesh": cores.get("mesh"), "map": core_rows},
+        "cores": {
+            "count": cores.get("count"),
+            "mesh": cores.get("mesh"),
+            "chips": cores.get("chips", 1),
+            "map": core_rows,
+        },
         "quantization": m.get("reports", {}).get("quantize"),
         "estimated_energy_per_step_j": estimated_energy_per_step(art),
         "host": m.get("host"),
@@ -111,7 +119,9 @@ def inspect_text(art: Artifact) -> str:
             + (" + bias" if c.get("bias") else "")
         )
     cores = d["cores"]
-    L.append(f"  cores: {cores['count']} on a {cores['mesh']} mesh")
+    chips = cores.get("chips", 1)
+    on = f", {chips} chips of {cores['chip_shape']}" if chips > 1 and cores.get("chip_shape") else ""
+    L.append(f"  cores: {cores['count']} on a {cores['mesh']} mesh{on}")
     for r in cores["map"]:
         util = (
             f"  neurons {100 * r['neuron_utilization']:.0f}%"
