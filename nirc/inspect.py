@@ -85,6 +85,7 @@ def inspect_dict(art: Artifact) -> dict[str, Any]:
             "count": cores.get("count"),
             "mesh": cores.get("mesh"),
             "chips": cores.get("chips", 1),
+            "chip_shape": cores.get("chip_shape"),
             "map": core_rows,
         },
         "quantization": m.get("reports", {}).get("quantize"),
