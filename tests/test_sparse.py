@@ -42,6 +42,7 @@ def test_the_sparsity_rule():
 
 
 def _model(n: int, w_rec) -> dict:
+    """A minimal valid model file body: 1 joint, delta encoding (6 channels), a linear readout."""
     n_in = 6
     return {
         "config": {
@@ -52,8 +53,20 @@ def _model(n: int, w_rec) -> dict:
             "prev_torque": False,
             "residual": False,
         },
-        "state": {"liquid.w_in": np.ones((n, n_in)), "liquid.w_rec": w_rec},
-        "norm": {k: np.zeros(3) for k in ("x_mean", "x_std", "tau_mean", "tau_std", "feat_mean", "feat_std")},
+        "state": {
+            "liquid.w_in": np.ones((n, n_in)),
+            "liquid.w_rec": w_rec,
+            "readout.0.weight": np.zeros((1, n)),
+            "readout.0.bias": np.zeros(1),
+        },
+        "norm": {
+            "x_mean": np.zeros(3),
+            "x_std": np.ones(3),
+            "tau_mean": np.zeros(1),
+            "tau_std": np.ones(1),
+            "feat_mean": np.zeros(n),
+            "feat_std": np.ones(n),
+        },
         "encoder": {"theta": np.ones(3)},
     }
 
@@ -159,3 +172,14 @@ def test_torch_batched_streams_of_a_sparse_artifact_equal_numpy_single_streams(d
         ref.reset()
         np.testing.assert_array_equal(batch[b], ref.run_raster(rasters[b])["spikes/liquid"])
     assert batch.any()
+
+
+def test_the_digest_covers_the_stored_triplets(tmp_path):
+    n = 1100
+    path = tmp_path / "m.pt"
+    save_model(path, _model(n, sp.random(n, n, density=0.01, random_state=4, format="csr")))
+    raw = torch.load(path, weights_only=True)
+    raw["state"]["liquid.w_rec"]["data"][0] += 1.0  # a changed synapse, same shape and pattern
+    torch.save(raw, path)
+    with pytest.raises(NircError, match="digest"):
+        load_model(path)
