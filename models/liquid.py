@@ -31,6 +31,7 @@ import numpy as np
 from nirc.errors import NircError
 from nirc.loihi1 import MIN_DECAY_I
 from nirc.neuron import LIFParams
+from nirc.sparse import LIQUID_SPARSE_ABOVE_NEURONS
 
 # Paper Table I: the search ranges, also the validity bounds of a liquid config.
 PSO_BOUNDS = {
@@ -169,7 +170,7 @@ def _skip(rng: np.random.Generator, draws: int) -> np.random.Generator:
 ROW_CHUNK = 256  # rows of the recurrent matrix drawn at once: a 10,000-neuron liquid needs no n×n temporaries
 # above this many neurons the recurrent matrix is built and kept as scipy CSR (the same values as
 # the dense one: the random stream is unchanged); a 100,000-neuron liquid dense would be 80 GB
-SPARSE_ABOVE_NEURONS = 4096
+SPARSE_ABOVE_NEURONS = LIQUID_SPARSE_ABOVE_NEURONS
 
 
 def build_liquid(cfg: LiquidConfig, channels: int) -> Liquid:

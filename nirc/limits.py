@@ -94,12 +94,24 @@ def is_number(v) -> bool:
 
 
 def liquid_bytes(neurons: int, channels: int) -> int:
-    """Dense weights: ``LIQUID_COPIES`` float64 copies of the [n, n] recurrent and [n, channels] input."""
+    """``LIQUID_COPIES`` float64 copies of the [n, n] recurrent and [n, channels] input weights;
+    above ``nirc.sparse.LIQUID_SPARSE_ABOVE_NEURONS`` the recurrent matrix is CSR (value + index,
+    16 bytes per synapse, at most ``LIQUID_SYNAPSES_PER_NEURON_BOUND`` per neuron)."""
+    from nirc.sparse import LIQUID_SPARSE_ABOVE_NEURONS, LIQUID_SYNAPSES_PER_NEURON_BOUND
+
+    if neurons > LIQUID_SPARSE_ABOVE_NEURONS:
+        recurrent = 2 * FLOAT * min(neurons, LIQUID_SYNAPSES_PER_NEURON_BOUND)
+        return LIQUID_COPIES * neurons * (recurrent + FLOAT * channels)
     return LIQUID_COPIES * FLOAT * neurons * (neurons + channels)
 
 
 def max_neurons(channels: int) -> int:
     """The largest liquid whose weights fit the budget."""
+    from nirc.sparse import LIQUID_SPARSE_ABOVE_NEURONS, LIQUID_SYNAPSES_PER_NEURON_BOUND
+
+    per_sparse = LIQUID_COPIES * (2 * FLOAT * LIQUID_SYNAPSES_PER_NEURON_BOUND + FLOAT * channels)
+    if liquid_bytes(LIQUID_SPARSE_ABOVE_NEURONS + 1, channels) <= memory_budget():
+        return int(memory_budget() // per_sparse)
     a = memory_budget() / (LIQUID_COPIES * FLOAT)  # n² + c·n ≤ a
     return max(0, int((-channels + math.sqrt(channels * channels + 4 * a)) / 2))
 

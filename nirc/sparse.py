@@ -20,6 +20,10 @@ import numpy as np
 SPARSE_MIN_ENTRIES = 1 << 20
 SPARSE_MAX_DENSITY = 0.1
 TRIPLET_PARTS = ("row", "col", "data", "shape")
+# liquids above this many neurons are built and kept with a CSR recurrent matrix (models/liquid.py)
+LIQUID_SPARSE_ABOVE_NEURONS = 4096
+# what a memory estimate assumes per neuron of such a liquid: a bound, the default liquid draws ~85
+LIQUID_SYNAPSES_PER_NEURON_BOUND = 1024
 
 
 def issparse(x: Any) -> bool:
