@@ -111,3 +111,52 @@ def plot_pso(pso: dict, path: Path) -> None:
     ax.grid(alpha=0.3)
     ax.legend()
     _save_png(fig, path)
+
+
+def plot_learning_curve(curves: list[dict], path: Path) -> None:
+    """Test nMSE against training samples without torque input: the LSM, the MLP on x, and the
+    nominal RNEA (flat), one panel per dataset."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(5.6 * max(1, len(curves)), 4.2))
+    axes = np.atleast_1d(fig.subplots(1, max(1, len(curves))))
+    for ax, c in zip(axes, curves, strict=False):
+        n = np.asarray(c["sizes"], dtype=float)
+        for key, label, style in (("lsm", "LSM (no torque input)", "o-"), ("mlp", "MLP on x", "s--")):
+            y = np.array([np.nan if v is None else v for v in c[key]], dtype=float)
+            ax.plot(n, y, style, label=label)
+        if c.get("rnea") is not None:
+            ax.axhline(c["rnea"], color="k", lw=1, ls=":", label="nominal RNEA")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("training samples")
+        ax.set_ylabel("test nMSE (mean over joints)")
+        ax.set_title(f"Learning curve ({DATASETS[c['dataset']][0]})")
+        ax.grid(which="both", alpha=0.3)
+        ax.legend()
+    _save_png(fig, path)
+
+
+def plot_front(fronts: dict[str, dict[str, dict]], path: Path) -> None:
+    """Accuracy–energy front per plant: test nMSE against energy per control step (log–log), one
+    marker per model family (``models.experiments.accuracy_energy_front``)."""
+    fig, axes = _figure(5.5 * max(1, len(fronts)), 4.2)
+    axes = np.atleast_1d(axes) if len(fronts) <= 1 else None
+    if axes is None:
+        fig.clear()
+        axes = fig.subplots(1, len(fronts))
+    style = {"lsm": ("s", "tab:blue"), "snn": ("o", "tab:red"), "mlp": ("^", "tab:green")}
+    for ax, (plant, pts) in zip(np.atleast_1d(axes), fronts.items(), strict=False):
+        for label, p in pts.items():
+            if "nmse_mean" not in p:
+                continue
+            m, c = style.get(p["family"], ("x", "gray"))
+            ax.scatter(max(p["j_per_step"], 1e-15), p["nmse_mean"], marker=m, color=c)
+            ax.annotate(label, (max(p["j_per_step"], 1e-15), p["nmse_mean"]), fontsize=6)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("energy per control step (J, log)")
+        ax.set_ylabel("test nMSE, no torque input (log)")
+        ax.set_title(f"accuracy–energy front: {plant}")
+        ax.grid(which="both", alpha=0.3)
+    _save_png(fig, path)

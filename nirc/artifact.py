@@ -32,6 +32,7 @@ import numpy as np
 
 from nirc.atomic import atomic_write
 from nirc.errors import NircError
+from nirc.ir import POPULATION_KINDS
 from nirc.jsonutil import plain
 from nirc.loihi1 import EXP_RANGE, INT_POP_RANGES, WEIGHT_MANT_BOUNDS
 from nirc.sparse import TRIPLET_PARTS, from_triplets, issparse, to_triplets
@@ -117,6 +118,13 @@ class Artifact:
 
     def population_array_or_none(self, pop: str, quantity: str) -> np.ndarray | None:
         return self.arrays.get(population_key(pop, quantity))
+
+    def population_kind(self, pop: str) -> str:
+        """``lif`` (spiking) or ``li`` (non-spiking leaky integrator); older artifacts: ``lif``."""
+        return str(self.manifest["populations"][pop].get("kind", "lif"))
+
+    def population_spiking(self, pop: str) -> bool:
+        return self.population_kind(pop) == "lif"
 
     def population_size(self, pop: str) -> int:
         return int(self.manifest["populations"][pop]["size"])
@@ -398,6 +406,12 @@ def validate_artifact(art: Artifact) -> None:
     for name, pop in m["populations"].items():
         n = sizes[name] = int(pop["size"])
         params: dict[str, np.ndarray] = {}
+        if pop.get("kind", "lif") not in POPULATION_KINDS:
+            problems.append(
+                f"population {name}: kind {pop.get('kind')!r} is not one of {', '.join(POPULATION_KINDS)}"
+            )
+        elif pop.get("kind") == "li" and int(pop.get("refractory", 0)) != 0:
+            problems.append(f"population {name}: a non-spiking (li) population has refractory 0")
         for q in INT_POP_PARAMS if fixed else FLOAT_POP_PARAMS:
             a = art.arrays.get(population_key(name, q))
             if a is None:
@@ -422,7 +436,7 @@ def validate_artifact(art: Artifact) -> None:
             params[q] = a
         where = f"population {name}"
         if fixed:
-            if "vth" in params:
+            if "vth" in params and pop.get("kind", "lif") == "lif":  # a non-spiking (li) one has none
                 problems += threshold_violations(where, params["vth"], integer=True)
         else:
             for q in ("delta_i", "delta_v"):
@@ -476,17 +490,35 @@ def validate_artifact(art: Artifact) -> None:
     )
     h = m.get("host")
     if h:
+        window = int(m["populations"][h["window_population"]]["size"])
+        # the encoder's parameters: scalars in the manifest, per-value arrays under host/encoder/
+        enc_p, enc_a = h.get("encoder_params", {}), h.get("encoder_arrays", [])
+        if not isinstance(enc_p, dict):
+            problems.append(f"host: encoder_params = {str(enc_p)[:40]!r} must be an object")
+            enc_p = {}
+        if not isinstance(enc_a, list) or not all(isinstance(k, str) for k in enc_a):
+            problems.append(f"host: encoder_arrays = {str(enc_a)[:40]!r} must be a list of array names")
+            enc_a = []
+        enc = dict(enc_p)
+        for k in enc_a:
+            a = _numeric_or_none(art.arrays.get(f"host/encoder/{k}"))
+            if a is None:
+                problems.append(f"host encoder: array host/encoder/{k} is missing or not numeric")
+            else:
+                enc[str(k)] = a
         problems += host_violations(
-            h,
+            {**h, "encoder_params": enc},
             {q: _numeric_or_none(art.arrays.get(f"host/{q}")) for q in HOST_ARRAYS},
             _readout_layers(art, int(h["readout_layers"])),
-            int(m["populations"][h["window_population"]]["size"]),
+            window,
             channels,
         )
         if fixed:
-            problems += _int8_readout_violations(
-                art, h, int(m["populations"][h["window_population"]]["size"])
-            )
+            from nirc.readout import FEATURES, feature_width
+
+            feats = h.get("features", "liquid")
+            n_feat = feature_width(feats, window, channels) if feats in FEATURES else window
+            problems += _int8_readout_violations(art, h, n_feat)
     if problems:
         more = f" (and {len(problems) - 6} more)" if len(problems) > 6 else ""
         raise NircError(f"{p}: invalid artifact: " + "; ".join(problems[:6]) + more)

@@ -10,8 +10,11 @@ import argparse
 import os
 import sys
 
+from nirc.encoding import ENCODINGS
 from nirc.errors import NircError
 from nirc.plants import PLANT_NAMES as PLANTS
+from nirc.profiles import TRAIN_PROFILES, profile_text
+from nirc.readout import BASES, FEATURES, PREV_TORQUE_MODES, READOUTS
 from nirc.targets import FIXEDPOINT_KERNELS
 from nirc.targets import TARGET_NAMES as TARGETS
 
@@ -23,6 +26,16 @@ def _positive_float(s: str) -> float:
         raise argparse.ArgumentTypeError(f"{s!r} is not a number") from None
     if not v > 0:
         raise argparse.ArgumentTypeError(f"must be > 0, got {s}")
+    return v
+
+
+def _sizes(s: str) -> list[int]:
+    try:
+        v = [int(x) for x in s.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{s!r} is not a comma-separated list of integers") from None
+    if not v or min(v) < 1:
+        raise argparse.ArgumentTypeError(f"hidden sizes must be integers ≥ 1, got {s}")
     return v
 
 
@@ -165,18 +178,61 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser(
         "train",
         help="train the LSM controller on a dataset",
-        description="Delta-encode the dataset, run the fixed random liquid, train the MLP readout "
-        "(with the previous torque) with Adam; optionally search the liquid by PSO.",
+        description="Encode the dataset, run the fixed random liquid, train the readout with Adam; "
+        "optionally search the liquid by PSO. The model's configuration follows --prev-torque "
+        "unless set by the flags below: "
+        + "; ".join(f"{k}: {profile_text(v)}" for k, v in TRAIN_PROFILES.items())
+        + " (--base rnea uses the 'none' profile).",
     )
     s.add_argument("data", help="dataset (.npz from `nirc data`, or a .mat recording)")
     s.add_argument("-o", "--output", required=True, help="output model.pt")
-    # becomes tuple(nirc.encoding.ENCODERS) once the encoder registry lands (issue 9, another part)
-    s.add_argument("--encoding", choices=("delta", "direct", "rate"), default="delta")
-    s.add_argument("--neurons", type=_positive_int, default=None, help="liquid size (paper range 100–512)")
-    s.add_argument("--steps", type=_positive_int, default=None, help="chip timesteps per control sample (T)")
     s.add_argument(
-        "--no-prev-torque", action="store_true", help="ablation: readout without the previous torque"
+        "--prev-torque",
+        choices=PREV_TORQUE_MODES,
+        default=None,
+        help="the readout's torque input: none (it must know the dynamics), applied (the paper's: "
+        "the previous applied torque), feedforward (its own previous output; trained on the logged "
+        "applied torque). Default: applied for the LSM; a trained SNN (--model snn) takes none",
     )
+    s.add_argument(
+        "--no-prev-torque",
+        action="store_true",
+        help="deprecated alias of --prev-torque none",
+    )
+    s.add_argument(
+        "--base",
+        choices=BASES,
+        default="none",
+        help="rnea: grey box, the network learns τ − RNEA(x) of the plant's nominal model and the "
+        "host adds RNEA back (needs a simulated plant's dataset and --prev-torque none)",
+    )
+    s.add_argument(
+        "--encoding", choices=ENCODINGS, default=None, help="input encoder (default: the profile's)"
+    )
+    s.add_argument(
+        "--fields", type=_positive_int, default=None, help="population code: receptive fields per value"
+    )
+    s.add_argument(
+        "--width", type=_positive_float, default=None, help="population code: field σ in centre spacings"
+    )
+    s.add_argument(
+        "--gain",
+        type=_positive_float,
+        default=None,
+        help="population code: peak rate in spikes per step (≤ 1)",
+    )
+    s.add_argument(
+        "--features", choices=FEATURES, default=None, help="readout features (default: the profile's)"
+    )
+    s.add_argument("--readout", choices=READOUTS, default=None, help="readout kind (default: the profile's)")
+    s.add_argument(
+        "--hidden",
+        type=_sizes,
+        default=None,
+        help="LSM: readout MLP hidden sizes, e.g. 128,64; --model snn: LIF neurons per hidden layer",
+    )
+    s.add_argument("--neurons", type=_positive_int, default=None, help="liquid size (default: the profile's)")
+    s.add_argument("--steps", type=_positive_int, default=None, help="chip timesteps per control sample (T)")
     s.add_argument("--epochs", type=_positive_int, default=None)
     s.add_argument("--search", choices=("pso",), default=None, help="search the liquid structure by PSO")
     s.add_argument(
@@ -191,6 +247,23 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--cluster", default=None, metavar="ADDRESS", help="run the PSO on this Ray cluster")
     s.add_argument("--resume", action="store_true", help="resume the PSO from its checkpoint")
     s.add_argument("--seed", type=int, default=0)
+    # the trained spiking network (models/snn.py; DESIGN §2 "Trained spiking networks")
+    s.add_argument(
+        "--model", choices=("lsm", "snn"), default="lsm", help="lsm: the paper's liquid; snn: a trained SNN"
+    )
+    g = s.add_argument_group("--model snn (defaults: models.snn.SNNConfig)")
+    g.add_argument("--layers", type=_positive_int, default=None, help="hidden LIF layers")
+    g.add_argument("--recurrent", action="store_true", help="recurrent connections in every hidden layer")
+    g.add_argument("--rate-scale", type=float, default=None, help="peak input rate (spikes per step, ≤ 1)")
+    g.add_argument("--prune", type=float, default=None, help="fraction of input synapses pruned (magnitude)")
+    g.add_argument("--dropout", type=float, default=None, help="dropout on hidden spikes while training")
+    g.add_argument(
+        "--input-noise", type=float, default=None, help="Gaussian noise on normalized x (training)"
+    )
+    g.add_argument("--weight-decay", type=float, default=None)
+    g.add_argument("--lr", type=float, default=None)
+    g.add_argument("--qat-epochs", type=int, default=None, help="quantisation-aware fine-tuning epochs")
+    g.add_argument("--max-seconds", type=float, default=None, help="time cap of the main training phase")
     s.set_defaults(func=cmd_train)
 
     s = sub.add_parser(

@@ -12,18 +12,22 @@ Layout (a dict)::
                  (heterogeneous liquids), readout.<k>.weight [out, in] / readout.<k>.bias [out]
     norm         {x_mean, x_std, tau_mean, tau_std, feat_mean, feat_std, delta_std}: tensors
                  (delta_std: σ_Δ of the residual readout's output, per joint)
-    encoder      {theta: tensor [3·dof]} (delta thresholds; stored for every encoder)
+    encoder      {theta: tensor [3·dof]} (delta thresholds; stored for every encoder) and every other
+                 registry parameter of the encoder (nirc.encoding): the population code's training
+                 range lo/hi [3·dof], fields, width, gain, stochastic, seed
     history      plain dict (training curves, validation nMSE, PSO best-so-far per iteration)
     calibration  optional {raster: tensor [steps, channels]}: the encoded start of the training
                  data, for the compiler's calibration run (written by ``nirc train``)
 
-Sparse weights (version 3): a state tensor that is large and mostly zero (the recurrent weights
-of a 10,000-neuron liquid: 1 % dense, 800 MB as float64) is stored as its COO triplets, a dict
-``{row, col, data, shape}`` of plain tensors (:mod:`nirc.sparse`), and loads as a scipy CSR
-matrix; the digest covers the stored triplets. Files without such a tensor are written as
-version 2, which the previous reader accepts.
-
 The core reads it without importing ``models`` (the frontend of the compiler).
+
+Large sparse state arrays (the recurrent weights of a big liquid: ~12 % of entries nonzero) are
+stored as ``{"sparse_shape": [..], "index": int32 [ndim, nnz], "value": [nnz]}`` (version 3) and
+come back dense from :func:`load_model`, so a 1024-neuron liquid ships in a few MB; a 2-D array
+large and sparse enough for :func:`nirc.sparse.should_be_sparse` (a 10,000-neuron liquid's
+recurrent weights, 1 % dense) comes back as scipy CSR instead, and a CSR array given to
+:func:`save_model` is stored without being made dense. The digest is of the dense values either
+way (a CSR array is hashed row block by row block, never densified whole).
 """
 
 from __future__ import annotations
@@ -38,11 +42,12 @@ import numpy as np
 
 from nirc.atomic import atomic_write_bytes
 from nirc.errors import NircError
-from nirc.sparse import TRIPLET_PARTS, as_storable, from_triplets, issparse, to_triplets
+from nirc.sparse import issparse, should_be_sparse
 
 MODEL_FORMAT = "nirc-model"
-MODEL_VERSION = 3  # 2: a digest of every tensor and value; 3: sparse state tensors as triplets
-DENSE_MODEL_VERSION = 2  # what a file without sparse tensors is written as
+MODEL_VERSION = 3  # 2: a digest of every tensor and value; 3: large sparse arrays stored sparse
+SPARSE_MIN_SIZE = 65_536  # arrays this large ...
+SPARSE_MAX_DENSITY = 0.25  # ... and at most this dense are stored as their nonzeros
 FIRST_DIGEST_VERSION = 2
 """Model files of version 1 predate the digest and are read without one (the shipped models among
 them); from version 2 the digest is required and checked."""
@@ -55,15 +60,15 @@ def save_model(path: str | os.PathLike, model: dict[str, Any]) -> Path:
     import torch
 
     body = {k: v for k, v in model.items() if k not in ENVELOPE}
-    state = {k: as_storable(v) if _is_matrix(v) else v for k, v in dict(body.get("state") or {}).items()}
-    sparse = any(issparse(v) for v in state.values())
-    version = MODEL_VERSION if sparse else DENSE_MODEL_VERSION
-    model = {"format": MODEL_FORMAT, "version": version, **body, "state": state}
+    model = {"format": MODEL_FORMAT, "version": MODEL_VERSION, **body}
     validate_model(model, str(path))
-    model["state"] = {k: to_triplets(v) if issparse(v) else v for k, v in state.items()}
-    model["digest"] = {"sha256": model_digest(model)}  # over what is stored
+    # arrays stored sparse come back with +0.0 where they held −0.0: canonicalize them first, so
+    # the digest (of the dense arrays, as load_model returns them) matches
+    model["state"] = {k: (_plus_zero(v) if _sparse(v) else v) for k, v in model["state"].items()}
+    model["digest"] = {"sha256": model_digest(model)}
+    stored = {**model, "state": {k: _pack(v) for k, v in model["state"].items()}}
     buf = io.BytesIO()
-    torch.save(_to_plain(model, torch), buf)
+    torch.save(_to_plain(stored, torch), buf)
     return atomic_write_bytes(path, buf.getvalue())
 
 
@@ -92,23 +97,70 @@ def load_model(path: str | os.PathLike) -> dict[str, Any]:
         text = " ".join(str(e).split("\n")[0].split())[:200]
         raise NircError(f"{path}: not a readable nirc model file ({type(e).__name__}: {text})") from None
     model = _to_numpy(raw)
-    stored = model.get("state") if isinstance(model, dict) else None
-    if isinstance(stored, dict):
-        model["state"] = {k: _sparse_or_value(v, f"{path}: state {k}") for k, v in stored.items()}
+    if isinstance(model, dict) and isinstance(model.get("state"), dict):
+        model["state"] = {k: _unpack(v, path, k) for k, v in model["state"].items()}
     validate_model(model, path)
-    _check_digest({**model, "state": stored}, path)  # the digest is over the stored triplets
+    _check_digest(model, path)
     return model
 
 
-def _is_matrix(v: Any) -> bool:
-    return issparse(v) or (isinstance(v, np.ndarray) and v.ndim == 2)
+def _plus_zero(v: Any) -> Any:
+    if issparse(v):
+        v = v.tocsr().copy()
+        v.data = v.data + 0.0
+        return v
+    return np.asarray(v) + 0.0
 
 
-def _sparse_or_value(v: Any, owner: str) -> Any:
-    """A stored triplet dict → CSR (checked); anything else unchanged."""
-    if isinstance(v, dict) and set(v) == set(TRIPLET_PARTS):
-        return from_triplets(*(np.asarray(v[k]) for k in TRIPLET_PARTS), owner=owner)
-    return v
+def _sparse(a: Any) -> bool:
+    """Whether ``a`` is stored as its nonzeros: a large, mostly-zero float array."""
+    if issparse(a):
+        return True
+    a = np.asarray(a)
+    return (
+        a.dtype.kind == "f"
+        and a.size >= SPARSE_MIN_SIZE
+        and np.count_nonzero(a) <= SPARSE_MAX_DENSITY * a.size
+    )
+
+
+def _pack(a: Any) -> Any:
+    """A large, mostly-zero float array as its nonzero entries (see the module docstring)."""
+    if issparse(a):
+        csr = a.tocsr()
+        csr.sum_duplicates()
+        coo = csr.tocoo()
+        keep = coo.data != 0
+        index = np.stack([coo.row[keep], coo.col[keep]]).astype(np.int32)
+        return {"sparse_shape": list(coo.shape), "index": index, "value": coo.data[keep]}
+    a = np.asarray(a)
+    if not _sparse(a):
+        return a
+    nz = np.nonzero(a)
+    return {"sparse_shape": list(a.shape), "index": np.stack(nz).astype(np.int32), "value": a[nz]}
+
+
+def _unpack(v: Any, path: str, name: str) -> Any:
+    if not isinstance(v, dict):
+        return v
+    try:
+        shape = tuple(int(n) for n in v["sparse_shape"])
+        idx, val = np.asarray(v["index"], dtype=np.int64), np.asarray(v["value"])
+        if len(shape) < 1 or idx.shape != (len(shape), val.shape[0]) or val.ndim != 1:
+            raise ValueError("index and value shapes disagree")
+        if np.any(idx < 0) or np.any(idx.T >= np.array(shape)):
+            raise ValueError("index out of range")
+        if len(shape) == 2 and should_be_sparse(shape, val.shape[0]):
+            import scipy.sparse as sp
+
+            return sp.csr_matrix((val, (idx[0], idx[1])), shape=shape)
+        if int(np.prod(shape)) > 2**32:
+            raise ValueError(f"shape {shape} too large")
+        out = np.zeros(shape, dtype=val.dtype)
+        out[tuple(idx)] = val
+        return out
+    except (KeyError, TypeError, ValueError) as e:
+        raise NircError(f"{path}: state {name} is a malformed sparse array ({e})") from None
 
 
 def model_digest(model: dict[str, Any]) -> str:
@@ -131,6 +183,12 @@ def _feed(h, obj: Any) -> None:
         for v in obj:
             _feed(h, v)
         h.update(b"]")
+    elif issparse(obj):  # the same bytes as the dense array, fed row block by row block
+        csr = obj.tocsr()
+        h.update(f"<{csr.dtype.str}{csr.shape}>".encode())
+        step = max(1, (1 << 24) // max(1, csr.shape[1]))
+        for a in range(0, csr.shape[0], step):
+            h.update(np.ascontiguousarray(csr[a : a + step].toarray()).view(np.uint8).reshape(-1).data)
     elif hasattr(obj, "detach") and hasattr(obj, "numpy"):
         _feed(h, obj.detach().cpu().numpy())
     elif isinstance(obj, np.ndarray):
@@ -194,9 +252,16 @@ def validate_model(model: Any, path: str) -> None:
         if not isinstance(model.get(key), dict):
             raise NircError(f"{path}: missing or malformed section {key!r}")
     cfg, state = model["config"], model["state"]
-    for key in ("dof", "steps", "encoding", "liquid", "prev_torque", "residual"):
+    needs = ("dof", "steps", "encoding", "prev_torque", "residual")
+    for key in needs + (("liquid",) if cfg.get("model", "lsm") != "snn" else ()):
         if key not in cfg:
             raise NircError(f"{path}: config lacks {key!r}")
+    if cfg.get("model", "lsm") == "snn":
+        _validate_snn(cfg, state, path)
+        for key in REQUIRED_NORM:
+            if key not in model["norm"]:
+                raise NircError(f"{path}: norm lacks {key!r}")
+        return
     for key in REQUIRED_STATE:
         if key not in state:
             raise NircError(f"{path}: state lacks {key!r}")
@@ -263,6 +328,11 @@ def _check_semantics(model: dict, path: str) -> None:
         "encoder_seed": cfg.get("seed", 0),
         "plant": cfg.get("plant", ""),
         "joints": cfg.get("joints", []),
+        "features": (cfg.get("readout") or {}).get("features", cfg.get("features", "liquid"))
+        if isinstance(cfg.get("readout"), dict)
+        else cfg.get("features", "liquid"),
+        "base": cfg.get("base"),
+        "encoder_params": {k: v for k, v in model["encoder"].items() if k != "theta"},
     }
     vectors = {k: norm.get(k) for k in HOST_VECTORS}
     if vectors["delta_std"] is None and isinstance(cfg["dof"], int):  # older files: unit σ_Δ
@@ -280,3 +350,38 @@ def _check_semantics(model: dict, path: str) -> None:
     if problems:
         more = f" (and {len(problems) - 6} more)" if len(problems) > 6 else ""
         raise NircError(f"{path}: invalid model: " + "; ".join(problems[:6]) + more)
+
+
+def _validate_snn(cfg: dict, state: dict, path: str) -> None:
+    """A trained SNN (``config.model == "snn"``): ``config.snn`` lists populations
+    {name, size, kind, delta_i, delta_v, v_th, bias} and connections {name, src, dst, shape,
+    bias}; ``state`` holds ``snn.<connection>.weight`` [dst, src] (and ``.bias``) and the
+    membrane readout ``readout.0.weight`` / ``readout.0.bias``."""
+    net = cfg.get("snn")
+    if not isinstance(net, dict) or not isinstance(net.get("populations"), list):
+        raise NircError(f"{path}: an snn model lacks config.snn.populations")
+    sizes = {str(net.get("input", "input")): None}
+    for p in net["populations"]:
+        if not isinstance(p, dict) or "name" not in p or "size" not in p:
+            raise NircError(f"{path}: config.snn.populations holds a malformed entry")
+        sizes[str(p["name"])] = int(p["size"])
+    for c in net.get("connections") or []:
+        key = f"snn.{c.get('name')}.weight"
+        if key not in state:
+            raise NircError(f"{path}: state lacks {key!r}")
+        w = np.asarray(state[key])
+        if c.get("src") not in sizes or c.get("dst") not in sizes or sizes[c["dst"]] is None:
+            raise NircError(
+                f"{path}: connection {c.get('name')} names unknown nodes {c.get('src')} -> {c.get('dst')}"
+            )
+        want0, want1 = sizes[c["dst"]], sizes[c["src"]]
+        if w.ndim != 2 or w.shape[0] != want0 or (want1 is not None and w.shape[1] != want1):
+            raise NircError(f"{path}: {key} has shape {w.shape}, expected ({want0}, {want1 or 'channels'})")
+        if c.get("bias") and f"snn.{c['name']}.bias" not in state:
+            raise NircError(f"{path}: state lacks 'snn.{c['name']}.bias'")
+    if str(net.get("output")) not in sizes:
+        raise NircError(f"{path}: config.snn.output {net.get('output')!r} is not a population")
+    for name, arr in state.items():
+        a = np.asarray(arr)
+        if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+            raise NircError(f"{path}: state {name} contains non-finite values")

@@ -13,6 +13,7 @@ import pytest
 
 from nirc.cli import main
 from nirc.commands.reproduce import DATASETS, ROWS
+from nirc.encoding import ENCODINGS
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -50,7 +51,7 @@ def test_report_has_three_experiments_and_every_row(quick_run):
         assert report.count(f"| {name} |") == len(available), name
     assert report.count("Best model overall:") == len(available)
     assert report.count("LSM vs the best trivial baseline") == len(available)
-    assert "| dataset | readout | delta | direct | rate | best |" in report
+    assert "| dataset | readout | " + " | ".join(ENCODINGS) + " | best |" in report
     assert "| Simulated iCub | prev torque |" in report and "| Simulated Baxter | no prev torque |" in report
 
 
@@ -83,7 +84,7 @@ def test_verdicts_follow_the_measured_numbers(quick_run):
 def test_encoding_and_pso_results(quick_run):
     _, _, res = quick_run
     for plant in ("icub", "baxter"):
-        for enc in ("delta", "direct", "rate"):
+        for enc in ("delta", "direct", "rate", "population", "hybrid"):
             for sfx in ("prev torque", "no prev torque"):
                 assert res["encoding"][plant][enc][sfx]["nmse_mean"] > 0
     runs = res["pso"]["runs"]
@@ -107,3 +108,13 @@ def test_without_shared_datasets_and_one_plant(tmp_path, monkeypatch):
     for name in ROWS:
         assert report.count(f"| {name} |") == 1
     assert set(res["encoding"]) == {"icub"} and res["pso"]["dataset"] == "icub"
+
+
+def test_learning_curve_section(quick_run):
+    out, report, res = quick_run
+    assert "## 4. Learning curve without torque input" in report
+    assert (out / res["curve_figure"]).read_bytes()[:8] == PNG_MAGIC
+    for c in res["curves"]:
+        assert c["sizes"] == sorted(c["sizes"]) and len(c["lsm"]) == len(c["mlp"]) == len(c["sizes"])
+        assert all(v is not None and v > 0 for v in c["lsm"] + c["mlp"]), c.get("failures")
+        assert c["rnea"] is not None and f"| {c['sizes'][-1]} |" in report

@@ -18,7 +18,7 @@ from nirc.artifact import load_artifact, save_artifact
 from nirc.compiler import compile_graph
 from nirc.errors import NircError
 from nirc.ir import Connection
-from nirc.modelfile import DENSE_MODEL_VERSION, MODEL_VERSION, load_model, save_model
+from nirc.modelfile import MODEL_VERSION, load_model, save_model
 from tests.test_compiler import small_graph
 
 
@@ -79,18 +79,19 @@ def test_model_file_stores_a_large_sparse_weight_as_triplets(tmp_path):
     assert path.stat().st_size < 0.2 * w.nbytes  # not the dense float64 matrix
     raw = torch.load(path, weights_only=True)  # plain tensors only
     assert raw["version"] == MODEL_VERSION and set(raw["state"]["liquid.w_rec"]) == {
-        "row",
-        "col",
-        "data",
-        "shape",
+        "sparse_shape",
+        "index",
+        "value",
     }
     m = load_model(path)
     assert sparse.issparse(m["state"]["liquid.w_rec"])
     np.testing.assert_array_equal(m["state"]["liquid.w_rec"].toarray(), w)
     small = tmp_path / "s.pt"
-    save_model(small, _model(20, np.eye(20)))  # nothing sparse: the older version, dense arrays
-    assert torch.load(small, weights_only=True)["version"] == DENSE_MODEL_VERSION
+    save_model(small, _model(20, np.eye(20)))  # small: dense arrays
     assert isinstance(load_model(small)["state"]["liquid.w_rec"], np.ndarray)
+    given_csr = tmp_path / "c.pt"  # a CSR weight is stored sparse without densifying, same digest rule
+    save_model(given_csr, _model(n, sp.csr_matrix(w)))
+    np.testing.assert_array_equal(load_model(given_csr)["state"]["liquid.w_rec"].toarray(), w)
 
 
 def test_model_file_rejects_malformed_triplets(tmp_path):
@@ -99,9 +100,9 @@ def test_model_file_rejects_malformed_triplets(tmp_path):
     path = tmp_path / "m.pt"
     save_model(path, _model(n, w))
     raw = torch.load(path, weights_only=True)
-    raw["state"]["liquid.w_rec"]["col"] = raw["state"]["liquid.w_rec"]["col"] + n
+    raw["state"]["liquid.w_rec"]["index"] = raw["state"]["liquid.w_rec"]["index"] + n
     torch.save(raw, path)
-    with pytest.raises(NircError, match="liquid.w_rec: sparse weight index out of the shape"):
+    with pytest.raises(NircError, match="liquid.w_rec is a malformed sparse array"):
         load_model(path)
 
 
@@ -179,7 +180,7 @@ def test_the_digest_covers_the_stored_triplets(tmp_path):
     path = tmp_path / "m.pt"
     save_model(path, _model(n, sp.random(n, n, density=0.01, random_state=4, format="csr")))
     raw = torch.load(path, weights_only=True)
-    raw["state"]["liquid.w_rec"]["data"][0] += 1.0  # a changed synapse, same shape and pattern
+    raw["state"]["liquid.w_rec"]["value"][0] += 1.0  # a changed synapse, same shape and pattern
     torch.save(raw, path)
     with pytest.raises(NircError, match="digest"):
         load_model(path)

@@ -14,7 +14,7 @@ from backends.fixedpoint.readout import QuantReadout, run_readout
 from nirc.artifact import INT_POP_PARAMS, Artifact
 from nirc.energy import Counters
 from nirc.errors import NircError
-from nirc.hostprog import ControlSampleMixin, check_raster, host_side, reset_per_sample
+from nirc.hostprog import MEMBRANE_CHUNK, ControlSampleMixin, check_raster, host_side, reset_per_sample
 from nirc.readout import mlp_forward
 from nirc.sparse import issparse, scipy_sparse
 from nirc.targets import FIXEDPOINT_KERNELS
@@ -38,7 +38,11 @@ def int_network(art: Artifact) -> IntNetwork:
     pops = []
     for name, p in m["populations"].items():
         params = [art.population_array(name, q) for q in INT_POP_PARAMS]
-        pops.append(IntPopulation(name, int(p["size"]), *params, int(p.get("refractory", 0))))
+        pops.append(
+            IntPopulation(
+                name, int(p["size"]), *params, int(p.get("refractory", 0)), art.population_spiking(name)
+            )
+        )
     conns = []
     for c in art.connections():
         w = c.weight
@@ -162,8 +166,15 @@ class FixedPointExecutor(ControlSampleMixin):
 
     # ----- the host part ------------------------------------------------------------------------
     def window_counts(self, raster: np.ndarray) -> np.ndarray:
-        """Spike counts [N, n] of the window population over the encoded raster of N samples."""
+        """Features [N, n] of the window population over the encoded raster of N samples: spike
+        counts, or the window-end membranes v_int / scale of a non-spiking window."""
         h = self._need_host()
+        if h.membrane:
+            rows = []  # membranes are recorded for every step: bound the memory by whole-window chunks
+            for k in range(0, len(raster), MEMBRANE_CHUNK * h.steps):
+                out = self.run_raster(raster[k : k + MEMBRANE_CHUNK * h.steps], record_uv=True)
+                rows.append(h.window_features(None, out[f"v/{h.window}"]))
+            return np.concatenate(rows) if rows else np.zeros((0, self.art.population_size(h.window)))
         if self.kernel == "numba":  # the encoder's raster is valid by construction: no re-checks
             spikes = self.core.run_joined(raster)[0][:, self.net.slice(h.window)]
         else:
@@ -174,10 +185,13 @@ class FixedPointExecutor(ControlSampleMixin):
         """Zero the neuron state only (the encoder keeps its memory): a per-sample reset."""
         self.core.reset()
 
-    def readout(self, counts: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
-        """Counts [N, n] and previous torque [N, dof] → torque [N, dof] (int8 or float MLP)."""
+    def readout(
+        self, counts: np.ndarray, prev_tau: np.ndarray, input_counts: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Counts [N, n] and previous torque [N, dof] (and the input counts for skip features) →
+        torque [N, dof] (int8 or float MLP)."""
         spec = self._need_host().readout
-        z0 = spec.inputs(counts, prev_tau)
+        z0 = spec.inputs(counts, prev_tau, input_counts)
         if self.quant_readout is not None:
             out = run_readout(self.quant_readout, z0)
         else:

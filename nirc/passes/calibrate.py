@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from nirc.floatsim import FloatConnection, FloatNetwork, FloatPopulation
-from nirc.ir import Graph
+from nirc.ir import Graph, is_spiking
 from nirc.neuron import LIFParams
 from nirc.passes.base import CompileContext
 
@@ -19,7 +19,11 @@ def float_network(g: Graph) -> FloatNetwork:
     return FloatNetwork(
         inputs={n: i.size for n, i in g.inputs.items()},
         populations=[
-            FloatPopulation(p.name, p.size, LIFParams(p.delta_i, p.delta_v, p.v_th, p.bias, p.refractory))
+            FloatPopulation(
+                p.name,
+                p.size,
+                LIFParams(p.delta_i, p.delta_v, p.v_th, p.bias, p.refractory, is_spiking(p.kind)),
+            )
             for p in g.populations.values()
         ],
         connections=[FloatConnection(c.name, c.src, c.dst, c.weight, c.bias) for c in g.connections.values()],
@@ -45,17 +49,20 @@ TRACE_BYTES = 1 << 28
 
 
 def run_for_ranges(
-    net: FloatNetwork, rasters: dict[str, np.ndarray], steps: int
+    net: FloatNetwork, rasters: dict[str, np.ndarray], steps: int, reset_every: int | None = None
 ) -> tuple[dict[str, np.ndarray], dict[str, float], dict[str, float]]:
-    """Spikes (bool [steps, n]) and max |i|, max |v| of every population over the run."""
+    """Spikes (bool [steps, n]) and max |i|, max |v| of every population over the run; with
+    ``reset_every`` the state restarts every that many steps (a per-sample reset)."""
     n_total = max(1, sum(p.size for p in net.populations))
-    chunk = max(1, TRACE_BYTES // (16 * n_total))
+    chunk = reset_every or max(1, TRACE_BYTES // (16 * n_total))
     state = net.initial_state()
     spikes = {p.name: np.zeros((steps, p.size), dtype=bool) for p in net.populations}
     max_i = {p.name: 0.0 for p in net.populations}
     max_v = {p.name: 0.0 for p in net.populations}
     for a in range(0, steps, chunk):
         b = min(steps, a + chunk)
+        if reset_every:
+            state = net.initial_state()
         out = net.run({k: r[a:b] for k, r in rasters.items()}, state, record_state=True)
         for p in net.populations:
             spikes[p.name][a:b] = out[f"spikes/{p.name}"]
@@ -73,7 +80,12 @@ class Calibrate:
         rasters = calibration_rasters(g, ctx)
         net = float_network(g)
         steps = len(next(iter(rasters.values())))
-        spikes, max_i, max_v = run_for_ranges(net, rasters, steps)
+        T = int(g.discretization.steps_per_sample)
+        reset = g.host is not None and g.host.reset_per_sample and steps >= T
+        if reset:  # the state restarts at every sample on every target: calibrate the ranges that way
+            steps -= steps % T
+            rasters = {k: r[:steps] for k, r in rasters.items()}
+        spikes, max_i, max_v = run_for_ranges(net, rasters, steps, reset_every=T if reset else None)
         rep = {"steps": steps, "populations": {}}
         for p in g.populations.values():
             s = spikes[p.name]
@@ -90,9 +102,9 @@ class Calibrate:
                 "max_abs_i": max_i[p.name],
                 "max_abs_v": max_v[p.name],
             }
-            if counts.sum() == 0:
+            if counts.sum() == 0 and is_spiking(p.kind):
                 ctx.warnings.append(f"calibration: population {p.name} produced no spikes in {steps} steps")
         for n, r in rasters.items():
-            ctx.calibration[n] = {"spike_counts": r.sum(0)}
+            ctx.calibration[n] = {"spike_counts": r.sum(0), "raster": r}
         g.reports[self.name] = rep
         return g

@@ -355,7 +355,10 @@ def quantize(
     qconns: dict[str, QuantConnection] = {}
     for name, p in populations.items():
         size = int(p.size)
-        theta, bias = _vec(p.v_th, size), _vec(p.bias, size)
+        spiking = getattr(p, "kind", "lif") == "lif"
+        # a non-spiking (li) population has no threshold: nothing to represent, vth stays 0
+        theta = _vec(p.v_th, size) if spiking else np.zeros(size)
+        bias = _vec(p.bias, size)
         delta_i, delta_v = _vec(p.delta_i, size), _vec(p.delta_v, size)
         for q, arr in (("delta_i", delta_i), ("delta_v", delta_v), ("v_th", theta), ("bias", bias)):
             if not np.all(np.isfinite(arr)):
@@ -366,7 +369,7 @@ def quantize(
                 "negative; the fixed-point threshold vth·2^6 must be ≥ 0"
             )
         max_i, max_v, spikes = _calibration_entry(calibration, name)
-        if spikes == 0:
+        if spikes == 0 and spiking:
             warnings.append(
                 f"population {name}: the calibration run produced no spikes; its scale rests on "
                 "the observed ranges only and the spiking behaviour is untested"
@@ -480,11 +483,25 @@ def readout_calibration_inputs(graph: Graph, ctx: CompileContext, seed: int = 0)
 
     counts = spikes[: samples * T].reshape(samples, T, -1).sum(1)
     spec = ReadoutSpec(
-        h.layers, h.feat_mean, h.feat_std, h.tau_mean, h.tau_std, h.prev_torque, h.residual, h.delta_std
+        h.layers,
+        h.feat_mean,
+        h.feat_std,
+        h.tau_mean,
+        h.tau_std,
+        h.prev_torque,
+        h.residual,
+        h.delta_std,
+        features=h.features,
+        base=h.base,
     )
+    inp = None
+    if h.features != "liquid":  # skip features: the calibration raster's input counts
+        (name,) = graph.inputs
+        raster = np.asarray(ctx.calibration[name]["raster"])
+        inp = raster[: samples * T].reshape(samples, T, -1).sum(1)
     tau_mean, tau_std = np.asarray(h.tau_mean, np.float64), np.asarray(h.tau_std, np.float64)
     prev = tau_mean + tau_std * np.random.default_rng(seed).standard_normal((samples, int(h.dof)))
-    return spec.inputs(counts, prev)  # the readout's own normalization (nirc.readout)
+    return spec.inputs(counts, prev, inp)  # the readout's own normalization (nirc.readout)
 
 
 class Quantize:
@@ -524,7 +541,11 @@ class Quantize:
         for name, qc in q.connections.items():
             c = graph.connections[name]
             c.mantissa, c.exp, c.bias_mantissa = qc.mantissa, qc.exp, qc.bias_mantissa
-        if self.readout_quantizer is not None and graph.host is not None and graph.host.layers:
+        membrane = graph.host is not None and graph.host.window_population in graph.populations
+        membrane = membrane and graph.populations[graph.host.window_population].kind == "li"
+        if membrane:  # window-end membranes: the host's per-joint affine stays float (7 MACs)
+            report["readout_int8"] = {"skipped": "membrane readout of a non-spiking window"}
+        elif self.readout_quantizer is not None and graph.host is not None and graph.host.layers:
             z0 = readout_calibration_inputs(graph, ctx)
             if z0 is None:
                 report["warnings"].append(
