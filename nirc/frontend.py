@@ -47,9 +47,8 @@ def liquid_graph(
         populations={LIQUID: pop},
         connections={
             "input_to_liquid": Connection("input_to_liquid", INPUT, LIQUID, w_in),
-            "liquid_to_liquid": Connection(
-                "liquid_to_liquid", LIQUID, LIQUID, np.asarray(state["liquid.w_rec"], dtype=np.float64)
-            ),
+            # a sparse (CSR) recurrent weight stays sparse in the graph
+            "liquid_to_liquid": Connection("liquid_to_liquid", LIQUID, LIQUID, state["liquid.w_rec"]),
         },
         outputs={"counts": OutputNode("counts", LIQUID)},
         discretization=disc,

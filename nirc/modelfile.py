@@ -23,7 +23,11 @@ The core reads it without importing ``models`` (the frontend of the compiler).
 
 Large sparse state arrays (the recurrent weights of a big liquid: ~12 % of entries nonzero) are
 stored as ``{"sparse_shape": [..], "index": int32 [ndim, nnz], "value": [nnz]}`` (version 3) and
-come back dense from :func:`load_model`, so a 1024-neuron liquid ships in a few MB.
+come back dense from :func:`load_model`, so a 1024-neuron liquid ships in a few MB; a 2-D array
+large and sparse enough for :func:`nirc.sparse.should_be_sparse` (a 10,000-neuron liquid's
+recurrent weights, 1 % dense) comes back as scipy CSR instead, and a CSR array given to
+:func:`save_model` is stored without being made dense. The digest is of the dense values either
+way (a CSR array is hashed row block by row block, never densified whole).
 """
 
 from __future__ import annotations
@@ -38,6 +42,7 @@ import numpy as np
 
 from nirc.atomic import atomic_write_bytes
 from nirc.errors import NircError
+from nirc.sparse import issparse, should_be_sparse
 
 MODEL_FORMAT = "nirc-model"
 MODEL_VERSION = 3  # 2: a digest of every tensor and value; 3: large sparse arrays stored sparse
@@ -59,7 +64,7 @@ def save_model(path: str | os.PathLike, model: dict[str, Any]) -> Path:
     validate_model(model, str(path))
     # arrays stored sparse come back with +0.0 where they held −0.0: canonicalize them first, so
     # the digest (of the dense arrays, as load_model returns them) matches
-    model["state"] = {k: (np.asarray(v) + 0.0 if _sparse(v) else v) for k, v in model["state"].items()}
+    model["state"] = {k: (_plus_zero(v) if _sparse(v) else v) for k, v in model["state"].items()}
     model["digest"] = {"sha256": model_digest(model)}
     stored = {**model, "state": {k: _pack(v) for k, v in model["state"].items()}}
     buf = io.BytesIO()
@@ -99,8 +104,18 @@ def load_model(path: str | os.PathLike) -> dict[str, Any]:
     return model
 
 
+def _plus_zero(v: Any) -> Any:
+    if issparse(v):
+        v = v.tocsr().copy()
+        v.data = v.data + 0.0
+        return v
+    return np.asarray(v) + 0.0
+
+
 def _sparse(a: Any) -> bool:
     """Whether ``a`` is stored as its nonzeros: a large, mostly-zero float array."""
+    if issparse(a):
+        return True
     a = np.asarray(a)
     return (
         a.dtype.kind == "f"
@@ -111,6 +126,13 @@ def _sparse(a: Any) -> bool:
 
 def _pack(a: Any) -> Any:
     """A large, mostly-zero float array as its nonzero entries (see the module docstring)."""
+    if issparse(a):
+        csr = a.tocsr()
+        csr.sum_duplicates()
+        coo = csr.tocoo()
+        keep = coo.data != 0
+        index = np.stack([coo.row[keep], coo.col[keep]]).astype(np.int32)
+        return {"sparse_shape": list(coo.shape), "index": index, "value": coo.data[keep]}
     a = np.asarray(a)
     if not _sparse(a):
         return a
@@ -128,6 +150,10 @@ def _unpack(v: Any, path: str, name: str) -> Any:
             raise ValueError("index and value shapes disagree")
         if np.any(idx < 0) or np.any(idx.T >= np.array(shape)):
             raise ValueError("index out of range")
+        if len(shape) == 2 and should_be_sparse(shape, val.shape[0]):
+            import scipy.sparse as sp
+
+            return sp.csr_matrix((val, (idx[0], idx[1])), shape=shape)
         if int(np.prod(shape)) > 2**32:
             raise ValueError(f"shape {shape} too large")
         out = np.zeros(shape, dtype=val.dtype)
@@ -157,6 +183,12 @@ def _feed(h, obj: Any) -> None:
         for v in obj:
             _feed(h, v)
         h.update(b"]")
+    elif issparse(obj):  # the same bytes as the dense array, fed row block by row block
+        csr = obj.tocsr()
+        h.update(f"<{csr.dtype.str}{csr.shape}>".encode())
+        step = max(1, (1 << 24) // max(1, csr.shape[1]))
+        for a in range(0, csr.shape[0], step):
+            h.update(np.ascontiguousarray(csr[a : a + step].toarray()).view(np.uint8).reshape(-1).data)
     elif hasattr(obj, "detach") and hasattr(obj, "numpy"):
         _feed(h, obj.detach().cpu().numpy())
     elif isinstance(obj, np.ndarray):
@@ -256,7 +288,7 @@ def _check_semantics(model: dict, path: str) -> None:
     if not isinstance(liquid, dict):
         raise NircError(f"{path}: config.liquid must be an object, got {type(liquid).__name__}")
     for name, arr in state.items():
-        a = _numeric(arr, f"{path}: state {name}")
+        a = _numeric(arr.data if issparse(arr) else arr, f"{path}: state {name}")
         if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
             raise NircError(f"{path}: state {name} contains non-finite values")
     n = as_count(liquid.get("neurons"), f"{path}: config.liquid.neurons")

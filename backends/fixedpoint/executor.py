@@ -8,7 +8,6 @@ steps are the sample's features. Inputs presented at step t reach the current at
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse as sp
 
 from backends.fixedpoint.core import FixedPointCore, IntConnection, IntNetwork, IntPopulation
 from backends.fixedpoint.readout import QuantReadout, run_readout
@@ -17,10 +16,12 @@ from nirc.energy import Counters
 from nirc.errors import NircError
 from nirc.hostprog import MEMBRANE_CHUNK, ControlSampleMixin, check_raster, host_side, reset_per_sample
 from nirc.readout import mlp_forward
+from nirc.sparse import issparse, scipy_sparse
+from nirc.targets import FIXEDPOINT_KERNELS
 
 READOUT_PREFIX = "host/readout_int8/"
 # the step implementations: the compiled kernel (default) and the numpy reference
-KERNELS = ("numba", "numpy")
+KERNELS = FIXEDPOINT_KERNELS
 # above this many weight entries a connection is handed to the core as CSR (the 10k-neuron liquid)
 _SPARSE_ENTRIES = 1 << 22
 
@@ -44,7 +45,9 @@ def int_network(art: Artifact) -> IntNetwork:
         )
     conns = []
     for c in art.connections():
-        w = sp.csr_matrix(c.weight) if c.weight.size > _SPARSE_ENTRIES else c.weight
+        w = c.weight
+        if not issparse(w) and w.size > _SPARSE_ENTRIES:
+            w = scipy_sparse().csr_matrix(w)
         if c.exp is None:
             raise NircError(f"{art.path}: connection {c.name} lacks its exponent (exp.npy)")
         conns.append(IntConnection(c.name, c.src, c.dst, w, c.exp, c.bias))
@@ -52,7 +55,8 @@ def int_network(art: Artifact) -> IntNetwork:
 
 
 def core_map(art: Artifact) -> tuple[dict[str, np.ndarray] | None, np.ndarray | None]:
-    """Core id per neuron and the cores' mesh positions, when the artifact was partitioned."""
+    """Core id per neuron and the cores' mesh positions, when the artifact was partitioned
+    (:func:`chip_shape` gives the chip tiling of a multi-chip artifact)."""
     cores = {
         p: art.population_array(p, "core")
         for p in art.population_names()
@@ -61,6 +65,12 @@ def core_map(art: Artifact) -> tuple[dict[str, np.ndarray] | None, np.ndarray | 
     info = art.manifest.get("cores") or {}
     pos = np.asarray(info["positions"], dtype=np.int64).reshape(-1, 2) if info.get("positions") else None
     return (cores or None), pos
+
+
+def chip_shape(art: Artifact) -> tuple[int, int] | None:
+    """One chip's mesh (width, height) when the artifact spans several chips, else None."""
+    shape = (art.manifest.get("cores") or {}).get("chip_shape")
+    return (int(shape[0]), int(shape[1])) if shape else None
 
 
 def int8_readout(art: Artifact) -> QuantReadout | None:
@@ -102,9 +112,13 @@ class FixedPointExecutor(ControlSampleMixin):
         if kernel == "numba":
             from backends.fixedpoint.kernel import KernelCore  # imports numba only when used
 
-            self.core = KernelCore(self.net, cores=cores, core_positions=positions)
+            self.core = KernelCore(
+                self.net, cores=cores, core_positions=positions, chip_shape=chip_shape(art)
+            )
         else:
-            self.core = FixedPointCore(self.net, cores=cores, core_positions=positions, sparse=sparse)
+            self.core = FixedPointCore(
+                self.net, cores=cores, core_positions=positions, sparse=sparse, chip_shape=chip_shape(art)
+            )
         self.inputs = dict(self.net.inputs)
         self.host = host_side(art) if art.manifest.get("host") else None
         self.reset_per_sample = reset_per_sample(art)

@@ -42,13 +42,13 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 
 import numpy as np
-import scipy.sparse as sp
 from numba import njit
 
 from backends.fixedpoint.core import FixedPointCore, IntNetwork, PopState
 from nirc.energy import Counters
 from nirc.errors import NircError
 from nirc.loihi1 import ACT_SHIFT, DECAY_SHIFT, DECAY_UNITY, U_MODULUS, U_WRAP, V_LIMIT, VTH_SHIFT
+from nirc.sparse import nonzero_entries
 
 COUNT_BITS = 24
 COUNT_MASK = (1 << COUNT_BITS) - 1
@@ -248,9 +248,11 @@ class KernelCore(FixedPointCore):
         sparse: bool | str = "auto",
         chunk_steps: int = 0,
         non_spiking: Iterable[str] = (),
+        chip_shape: tuple[int, int] | None = None,
     ):
         # the reference's float-path setup is not needed; its counting setup is shared
         self.net = net
+        self.chip_shape = chip_shape
         self.chunk_steps = 0
         non_spiking = set(non_spiking)
         unknown = non_spiking - set(net.populations)
@@ -299,10 +301,9 @@ class KernelCore(FixedPointCore):
         for c in net.connections.values():
             d0 = net.offsets[c.dst]
             n_dst = net.populations[c.dst].size
-            coo = sp.coo_matrix(c.weight)
-            rows = coo.row.astype(np.int64)
-            w = coo.data.astype(np.int64)
-            srcs.append(self.source_offset(c.src) + coo.col.astype(np.int64))
+            rows, cols, w = nonzero_entries(c.weight)  # row-major order
+            w = w.astype(np.int64)
+            srcs.append(self.source_offset(c.src) + cols)
             slots.append((d0 if c.exp >= 0 else off) + rows)
             ws.append(w << c.exp if c.exp >= 0 else w)
             b = np.zeros(n_dst, np.int64) if c.bias is None else c.bias.astype(np.int64)
@@ -345,10 +346,17 @@ class KernelCore(FixedPointCore):
         for name, f in fan_out.items():
             o = self.source_offset(name)
             self._sources[SRC_FAN_OUT, o : o + net.source_size(name)] = f
-        for name, (ew, ns) in hops.items():
+        # chip-to-chip hops per spike (multi-chip artifacts): totalled from the per-source spike
+        # counts after each run, so the compiled step is the same for one chip and many
+        self._chip_hops: np.ndarray | None = None
+        for name, (ew, ns, *chip) in hops.items():
             o = self.source_offset(name)
             self._sources[SRC_HOPS_EW, o : o + ew.size] = ew
             self._sources[SRC_HOPS_NS, o : o + ns.size] = ns
+            if chip and chip[0].any():
+                if self._chip_hops is None:
+                    self._chip_hops = np.zeros(n_src, np.int64)
+                self._chip_hops[o : o + chip[0].size] = chip[0]
         # each synapse's destination neuron and source, for the per-core totals
         dst = slot[order]
         for d0, f_off, size, _ in floored:
@@ -468,7 +476,10 @@ class KernelCore(FixedPointCore):
         if raster.dtype not in _READY:
             load_cached(args)
             _READY.add(raster.dtype)
+        before = None if self._chip_hops is None else self._sources[SRC_COUNT].copy()
         run_steps(*args)
+        if before is not None:
+            self.counters.hops_chip += int((self._sources[SRC_COUNT] - before) @ self._chip_hops)
         wraps, clips, n_spikes, synops, active, in_spikes, hops_ew, hops_ns = totals.tolist()
         c = self.counters
         c.steps += steps

@@ -37,7 +37,7 @@ def chip_from_args(a) -> ChipProfile:
                 f"{flag} {v}: a {hw.name} core has at most {cap} {what}; a value above the chip's "
                 "hardware would compile an artifact no chip can run (lower it or leave it out)"
             )
-    return chip_profile(a.chip, **given, max_cores=a.max_cores)
+    return chip_profile(a.chip, **given, max_cores=a.max_cores, max_chips=getattr(a, "max_chips", None))
 
 
 def run_compile_command(a) -> str:

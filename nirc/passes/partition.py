@@ -18,39 +18,68 @@ import numpy as np
 from nirc.energy.events import Synapses, hops_per_spike, mesh_positions
 from nirc.ir import Graph
 from nirc.passes.base import CompileContext
+from nirc.sparse import issparse, nonzero_coords
 
-KL_MAX_NODES = 2048  # above this, split by grid order (see split_until_fits)
+# Kernighan–Lin bisection for populations up to this size; larger ones are split by grid order
+# at every level (see split_until_fits): networkx's KL is pure Python, and on a 10,000-neuron
+# liquid its ~340 calls on 1,000–2,000-neuron pieces took 40 of the 50 s of partitioning
+KL_MAX_NODES = 2048
 
 
-def _traffic_graph(idx: np.ndarray, w_rec: np.ndarray | None, rate: np.ndarray) -> nx.Graph:
+def _submatrix(w, idx: np.ndarray):
+    """Rows and columns ``idx`` of a square dense or CSR matrix."""
+    return w[idx][:, idx] if issparse(w) else w[np.ix_(idx, idx)]
+
+
+def _traffic_edges(idx: np.ndarray, w_rec, rate: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Undirected edges (a < b, positions in ``idx``) and their spike traffic: the rate of each
+    presynaptic side of every nonzero synapse between the two, summed both ways."""
+    post, pre = nonzero_coords(_submatrix(w_rec, idx))
+    traffic = rate[idx][pre]
+    a, b = np.minimum(post, pre), np.maximum(post, pre)
+    keep = a != b
+    a, b, traffic = a[keep], b[keep], traffic[keep]
+    key = a * len(idx) + b
+    uniq, inv = np.unique(key, return_inverse=True)
+    total = np.bincount(inv, weights=traffic, minlength=uniq.size)
+    ua, ub = np.divmod(uniq, len(idx))
+    on = total > 0
+    return ua[on], ub[on], total[on]
+
+
+def _traffic_graph(idx: np.ndarray, edges: tuple[np.ndarray, np.ndarray, np.ndarray]) -> nx.Graph:
     g = nx.Graph()
     g.add_nodes_from(idx.tolist())
-    if w_rec is None:
-        return g
-    sub = w_rec[np.ix_(idx, idx)] != 0  # [post, pre]
-    traffic = sub * rate[idx][None, :]
-    sym = traffic + traffic.T
-    r, c = np.nonzero(np.triu(sym, 1) > 0)
-    g.add_weighted_edges_from(
-        (int(idx[a]), int(idx[b]), float(sym[a, b]) + 1e-3) for a, b in zip(r, c, strict=True)
-    )
+    a, b, wt = edges
+    g.add_weighted_edges_from(zip(idx[a].tolist(), idx[b].tolist(), (wt + 1e-3).tolist(), strict=True))
     return g
 
 
-def _fits(idx: np.ndarray, incoming: list[np.ndarray], chip) -> bool:
+def _fits(idx: np.ndarray, incoming: list, chip) -> bool:
     if len(idx) > chip.max_neurons_per_core:
         return False
-    syn = sum(int(np.count_nonzero(w[idx])) for w in incoming)
-    axons = sum(int(np.count_nonzero(np.any(w[idx] != 0, axis=0))) for w in incoming)
+    syn = axons = 0
+    for w in incoming:
+        _, cols = nonzero_coords(w[idx])
+        syn += cols.size
+        axons += np.unique(cols).size
     return syn <= chip.max_synapses_per_core and axons <= chip.max_input_axons
 
 
 def split_until_fits(
-    idx: np.ndarray, w_rec, rate, incoming, chip, seed: int = 0, parts: int | None = None
+    idx: np.ndarray,
+    w_rec,
+    rate,
+    incoming,
+    chip,
+    seed: int = 0,
+    parts: int | None = None,
+    use_kl: bool = True,
 ) -> list[np.ndarray]:
     """Split ``idx`` into ``parts`` (default ⌈size / max neurons per core⌉) traffic-aware pieces by
-    recursive Kernighan–Lin bisection with size-preserving swaps; a piece that still breaks a
-    core limit (synapses, input axons) is split further."""
+    recursive Kernighan–Lin bisection with size-preserving swaps (``use_kl``; else, and above
+    :data:`KL_MAX_NODES`, by grid order); a piece that still breaks a core limit (synapses, input
+    axons) is split further."""
     if parts is None:
         parts = max(1, -(-len(idx) // chip.max_neurons_per_core))
     if len(idx) <= 1 or (parts == 1 and _fits(idx, incoming, chip)):
@@ -58,20 +87,21 @@ def split_until_fits(
     parts = max(parts, 2)
     k_a = parts // 2
     size_a = int(round(len(idx) * k_a / parts))
-    if len(idx) > KL_MAX_NODES:
+    if len(idx) > KL_MAX_NODES or not use_kl:
         # Kernighan–Lin is quadratic; neurons are numbered in grid order and connect by distance,
         # so contiguous index ranges are already spatially compact pieces.
-        return split_until_fits(idx[:size_a], w_rec, rate, incoming, chip, seed, k_a) + split_until_fits(
-            idx[size_a:], w_rec, rate, incoming, chip, seed, parts - k_a
-        )
-    g = _traffic_graph(idx, w_rec, rate)
+        return split_until_fits(
+            idx[:size_a], w_rec, rate, incoming, chip, seed, k_a, use_kl
+        ) + split_until_fits(idx[size_a:], w_rec, rate, incoming, chip, seed, parts - k_a, use_kl)
+    no_edges = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+    g = _traffic_graph(idx, no_edges if w_rec is None else _traffic_edges(idx, w_rec, rate))
     init = (set(idx[:size_a].tolist()), set(idx[size_a:].tolist()))  # index order ≈ grid order: local
     a, b = nx.community.kernighan_lin_bisection(g, partition=init, weight="weight", seed=seed)
     a, b = np.array(sorted(a)), np.array(sorted(b))
     if len(a) != size_a:  # networkx does not promise to return the halves in the order given
         a, b = b, a
-    return split_until_fits(a, w_rec, rate, incoming, chip, seed, k_a) + split_until_fits(
-        b, w_rec, rate, incoming, chip, seed, parts - k_a
+    return split_until_fits(a, w_rec, rate, incoming, chip, seed, k_a, use_kl) + split_until_fits(
+        b, w_rec, rate, incoming, chip, seed, parts - k_a, use_kl
     )
 
 
@@ -86,11 +116,21 @@ class Partition:
         for p in g.populations.values():
             incoming = [c.weight for c in g.incoming(p.name)]
             rec = [c.weight for c in g.incoming(p.name) if c.src == p.name]
-            w_rec = sum(rec) if rec else None
+            w_rec = None
+            for w in rec:  # (abs: two recurrent connections never cancel into "no synapse")
+                w_rec = abs(w) if w_rec is None else w_rec + abs(w)
             rate = ctx.calibration.get(p.name, {}).get("spike_counts", np.zeros(p.size)).astype(np.float64)
             want = None
             for _ in range(6):  # more, smaller cores until every core's output axons fit
-                parts = split_until_fits(np.arange(p.size), w_rec, rate, incoming, ctx.chip, parts=want)
+                parts = split_until_fits(
+                    np.arange(p.size),
+                    w_rec,
+                    rate,
+                    incoming,
+                    ctx.chip,
+                    parts=want,
+                    use_kl=p.size <= KL_MAX_NODES,
+                )
                 core = np.empty(p.size, dtype=np.int64)
                 for k, part in enumerate(parts):
                     core[part] = k
@@ -112,10 +152,10 @@ def output_axons_per_core(src_core: np.ndarray, dst_core: np.ndarray, weight: np
     """Output axons one connection needs on each source core: for every presynaptic neuron, the
     number of distinct destination cores (own core included) holding one of its targets."""
     cores = int(max(src_core.max(initial=0), dst_core.max(initial=0))) + 1
-    onehot = np.zeros((dst_core.size, cores), dtype=np.int32)
-    onehot[np.arange(dst_core.size), dst_core] = 1
-    reach = ((weight != 0).T.astype(np.int32) @ onehot) > 0  # [pre, destination core]
-    return np.bincount(src_core, weights=reach.sum(1), minlength=cores).astype(np.int64)
+    post, pre = nonzero_coords(weight)
+    pairs = np.unique(pre * cores + np.asarray(dst_core, dtype=np.int64)[post])  # (pre, destination core)
+    per_pre = np.bincount(pairs // cores, minlength=weight.shape[1])
+    return np.bincount(src_core, weights=per_pre, minlength=cores).astype(np.int64)
 
 
 def max_output_axons(core: np.ndarray, weights: list[np.ndarray]) -> int:
@@ -125,16 +165,36 @@ def max_output_axons(core: np.ndarray, weights: list[np.ndarray]) -> int:
     return int(sum(output_axons_per_core(core, core, w) for w in weights).max(initial=0))
 
 
-def spike_hops(g: Graph, src: str, spike_counts: np.ndarray, pos: np.ndarray) -> tuple[int, int]:
-    """Hops for ``spike_counts`` spikes of population ``src`` (the rule of ``nirc.energy.events``:
-    each spike travels once to every distinct other core holding one of its targets)."""
+def spike_hops(
+    g: Graph, src: str, spike_counts: np.ndarray, pos: np.ndarray, chip_shape: tuple[int, int] | None = None
+) -> tuple[int, int, int]:
+    """Mesh (east-west, north-south) and chip-to-chip hops for ``spike_counts`` spikes of
+    population ``src`` (the rule of ``nirc.energy.events``: each spike travels once to every
+    distinct other core holding one of its targets)."""
     synapses = [Synapses.of(c.src, c.dst, c.weight) for c in g.connections.values() if c.src == src]
     cores = {p.name: p.core for p in g.populations.values() if p.core is not None}
-    hops = hops_per_spike(synapses, cores, pos).get(src)
+    hops = hops_per_spike(synapses, cores, pos, chip_shape).get(src)
     if hops is None:
-        return 0, 0
+        return 0, 0, 0
     counts = np.asarray(spike_counts, dtype=np.int64)
-    return int(counts @ hops[0]), int(counts @ hops[1])
+    return int(counts @ hops[0]), int(counts @ hops[1]), int(counts @ hops[2])
+
+
+def place_cores(count: int, chip) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, tuple[int, int] | None]:
+    """Mesh positions of ``count`` cores: on one chip, the near-square mesh of ``count`` cores; on
+    several (more cores than one chip holds), chip by chip in partition order, each chip a
+    ``chip.chip_mesh`` tile of the global mesh and the chips on a near-square grid of chips.
+    Returns (positions [count, 2], chip of each core or None, chip positions [chips, 2], chip
+    shape or None)."""
+    chips = chip.chips_for(count) if chip is not None else 1
+    if chips <= 1:
+        return mesh_positions(count), None, np.zeros((1, 2), np.int64), None
+    w, h = chip.chip_mesh
+    ids = np.arange(count)
+    chip_of, local = np.divmod(ids, chip.max_cores)
+    chip_pos = mesh_positions(chips)
+    pos = chip_pos[chip_of] * np.array([w, h]) + np.stack([local % w, local // w], axis=1)
+    return pos.astype(np.int64), chip_of, chip_pos, (w, h)
 
 
 class Place:
@@ -144,23 +204,30 @@ class Place:
 
     def run(self, g: Graph, ctx: CompileContext) -> Graph:
         count = int(g.reports["partition"]["cores"])
-        pos = mesh_positions(count)
+        pos, chip_of, chip_pos, chip_shape = place_cores(count, ctx.chip)
         g.cores = {
             "count": count,
             "positions": pos.tolist(),
             "mesh": [int(pos[:, 0].max()) + 1 if count else 0, int(pos[:, 1].max()) + 1 if count else 0],
+            "chips": 1 if chip_of is None else int(chip_of.max()) + 1,
         }
-        ew = ns = 0
+        if chip_of is not None:
+            g.cores["chip_shape"] = list(chip_shape)
+            g.cores["chip_of_core"] = chip_of.tolist()
+            g.cores["chip_positions"] = chip_pos.tolist()
+        ew = ns = chip_hops = 0
         for p in g.populations.values():
             counts = ctx.calibration.get(p.name, {}).get("spike_counts")
             if counts is not None:
-                e, n = spike_hops(g, p.name, counts, pos)
-                ew, ns = ew + e, ns + n
+                e, n, c = spike_hops(g, p.name, counts, pos, chip_shape)
+                ew, ns, chip_hops = ew + e, ns + n, chip_hops + c
         steps = g.reports.get("calibrate", {}).get("steps", 1) or 1
         g.reports[self.name] = {
             "mesh": g.cores["mesh"],
             "calibration_hops_ew": ew,
             "calibration_hops_ns": ns,
+            "calibration_hops_chip": chip_hops,
+            "chips": g.cores["chips"],
             "hops_per_step": (ew + ns) / steps,
         }
         return g

@@ -22,6 +22,7 @@ from nirc.errors import DesignRuleError
 from nirc.ir import Graph
 from nirc.loihi1 import MIN_DECAY_I, VTH_MAX
 from nirc.passes.base import CompileContext
+from nirc.sparse import nonzero_coords
 from nirc.targets import target_spec
 
 Check = Callable[[Graph, CompileContext], list[str]]
@@ -343,10 +344,9 @@ def check_core_limits(g: Graph, ctx: CompileContext) -> list[str]:
         info["neurons"] += len(idx)
         info["names"].add(p.name)
         for conn in g.incoming(p.name):
-            w = conn.weight[idx]
-            used = np.flatnonzero(np.any(w != 0, axis=0))
-            info["sources"] |= {(conn.src, int(j)) for j in used}
-            info["synapses"] += int(np.count_nonzero(w))
+            _, cols = nonzero_coords(conn.weight[idx])
+            info["sources"] |= {(conn.src, int(j)) for j in np.unique(cols)}
+            info["synapses"] += int(cols.size)
             if conn.bias is not None:
                 info["sources"].add((f"{conn.name}.bias", 0))
     # output axons: distinct destination cores per neuron and connection, summed per source core
@@ -385,9 +385,11 @@ def check_core_limits(g: Graph, ctx: CompileContext) -> list[str]:
                 f"{tag}: output axons ({out_axons[c]}) exceed the per-core limit "
                 f"({chip.max_output_axons}); raise --max-output-axons"
             )
-    if len(cores) > chip.max_cores:
+    chips = chip.chips_for(len(cores))  # cores beyond one chip's fill further chips
+    if chips > chip.max_chips:
         out.append(
-            f"chip: cores used ({len(cores)}) exceed the per-chip limit ({chip.max_cores}); raise --max-cores"
+            f"chip: cores used ({len(cores)}) need {chips} chips of {chip.max_cores} cores, more than "
+            f"the limit ({chip.max_chips}); raise --max-chips or --max-cores"
         )
     return out
 
