@@ -215,7 +215,7 @@ def closed_loop_bench(quick: bool = False, plants: tuple[str, ...] = PLANT_NAMES
             if why:
                 out["runs"].append({"plant": plant_name, "target": t, "skipped": why})
                 continue
-            res = run_model(ref, artifact_for(model, t), "applied", progress=False)
+            res = run_model(ref, artifact_for(model, t), None, progress=False)  # the model's own torque input
             lat = np.asarray(res.latency_s)
             row = {
                 "plant": plant_name,
