@@ -16,6 +16,17 @@ LIQUID = "liquid"
 INPUT = "input"
 
 
+def host_vectors(model: dict, dof: int) -> dict[str, np.ndarray]:
+    """The encoder threshold and the normalisation statistics a host program carries (float64);
+    files written before ``delta_std`` existed get a unit σ_Δ."""
+    norm = model["norm"]
+    vec = {k: np.asarray(norm[k], dtype=np.float64) for k in ("x_mean", "x_std", "tau_mean", "tau_std")}
+    vec |= {k: np.asarray(norm[k], dtype=np.float64) for k in ("feat_mean", "feat_std")}
+    vec["delta_std"] = np.asarray(norm.get("delta_std", np.ones(dof)), dtype=np.float64)
+    vec["theta"] = np.asarray(model["encoder"]["theta"], dtype=np.float64)
+    return vec
+
+
 def readout_layers(state: dict) -> list[tuple[np.ndarray, np.ndarray]]:
     layers, k = [], 0
     while f"readout.{k}.weight" in state:
@@ -59,21 +70,14 @@ def liquid_graph(
 def model_to_graph(model: dict, source: str = "") -> Graph:
     if model["config"].get("model", "lsm") == "snn":
         return snn_to_graph(model, source)
-    cfg, st, norm = model["config"], model["state"], model["norm"]
+    cfg, st = model["config"], model["state"]
     steps = int(cfg["steps"])
     control_dt = float(cfg.get("dt", 0.01))
     readout = cfg.get("readout", {}) if isinstance(cfg.get("readout"), dict) else {}
     host = HostProgram(
         encoding=cfg["encoding"],
         dof=int(cfg["dof"]),
-        theta=np.asarray(model["encoder"]["theta"], dtype=np.float64),
-        x_mean=np.asarray(norm["x_mean"], dtype=np.float64),
-        x_std=np.asarray(norm["x_std"], dtype=np.float64),
-        tau_mean=np.asarray(norm["tau_mean"], dtype=np.float64),
-        tau_std=np.asarray(norm["tau_std"], dtype=np.float64),
-        feat_mean=np.asarray(norm["feat_mean"], dtype=np.float64),
-        feat_std=np.asarray(norm["feat_std"], dtype=np.float64),
-        delta_std=np.asarray(norm.get("delta_std", np.ones(int(cfg["dof"]))), dtype=np.float64),
+        **host_vectors(model, int(cfg["dof"])),
         layers=readout_layers(st),
         prev_torque=prev_torque_mode(cfg["prev_torque"]),
         residual=bool(cfg["residual"]),
@@ -100,7 +104,7 @@ def snn_to_graph(model: dict, source: str = "") -> Graph:
     ``config.snn`` (plain data), weights ``snn.<connection>.weight`` / ``.bias``; the host reads
     the non-spiking output's membranes at the window's end (a "membrane" readout) and the state
     restarts at every sample as in training."""
-    cfg, st, norm = model["config"], model["state"], model["norm"]
+    cfg, st = model["config"], model["state"]
     net = cfg["snn"]
     steps = int(cfg["steps"])
     control_dt = float(cfg.get("dt", 0.01))
@@ -132,14 +136,7 @@ def snn_to_graph(model: dict, source: str = "") -> Graph:
     host = HostProgram(
         encoding=cfg["encoding"],
         dof=dof,
-        theta=np.asarray(model["encoder"]["theta"], dtype=np.float64),
-        x_mean=np.asarray(norm["x_mean"], dtype=np.float64),
-        x_std=np.asarray(norm["x_std"], dtype=np.float64),
-        tau_mean=np.asarray(norm["tau_mean"], dtype=np.float64),
-        tau_std=np.asarray(norm["tau_std"], dtype=np.float64),
-        feat_mean=np.asarray(norm["feat_mean"], dtype=np.float64),
-        feat_std=np.asarray(norm["feat_std"], dtype=np.float64),
-        delta_std=np.asarray(norm.get("delta_std", np.ones(dof)), dtype=np.float64),
+        **host_vectors(model, dof),
         layers=readout_layers(st),
         prev_torque="none",
         residual=False,

@@ -86,15 +86,7 @@ def population_to_cubalif(p: Population, dt: float) -> nir.CubaLIF:
             f"population {p.name}: refractory period {p.refractory} cannot be expressed in NIR's "
             "CubaLIF (no refractory field); export needs refractory 0"
         )
-    for q in ("delta_i", "delta_v"):
-        a = getattr(p, q)
-        bad = ~((a > 0) & (a <= 1))
-        if np.any(bad):
-            j = int(np.argmax(bad))
-            raise NircError(
-                f"population {p.name}: {q} = {a[j]:.6g} at neuron {j} is outside (0, 1]; "
-                "NIR's CubaLIF needs a finite time constant dt/δ"
-            )
+    _check_decays(p, "CubaLIF")
     tau_syn = _exact_inverse(dt, p.delta_i)
     tau_mem = _exact_inverse(dt, p.delta_v)
     v_leak = _exact_quotient(p.bias, dt / tau_mem)  # the reader computes b = (dt/τ_mem)·v_leak
@@ -110,8 +102,8 @@ def population_to_cubalif(p: Population, dt: float) -> nir.CubaLIF:
     )
 
 
-def population_to_li(p: Population, dt: float) -> nir.LI | nir.CubaLI:
-    """The NIR ``LI`` (δ_i = 1) or ``CubaLI`` of a non-spiking population (module docstring)."""
+def _check_decays(p: Population, node: str) -> None:
+    """δ_i and δ_v in (0, 1]: NIR's time constants are dt/δ, finite only for δ > 0."""
     for q in ("delta_i", "delta_v"):
         a = getattr(p, q)
         bad = ~((a > 0) & (a <= 1))
@@ -119,8 +111,13 @@ def population_to_li(p: Population, dt: float) -> nir.LI | nir.CubaLI:
             j = int(np.argmax(bad))
             raise NircError(
                 f"population {p.name}: {q} = {a[j]:.6g} at neuron {j} is outside (0, 1]; "
-                "NIR's LI/CubaLI needs a finite time constant dt/δ"
+                f"NIR's {node} needs a finite time constant dt/δ"
             )
+
+
+def population_to_li(p: Population, dt: float) -> nir.LI | nir.CubaLI:
+    """The NIR ``LI`` (δ_i = 1) or ``CubaLI`` of a non-spiking population (module docstring)."""
+    _check_decays(p, "LI/CubaLI")
     tau_mem = _exact_inverse(dt, p.delta_v)
     v_leak = _exact_quotient(p.bias, dt / tau_mem)
     meta = {"nirc_kind": "population", "nirc_name": p.name}
