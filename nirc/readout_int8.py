@@ -10,9 +10,12 @@ For layer l with input scale ``s_l`` (float value ≈ int8 value · s_l)::
              with m_l·2^(−k_l) ≈ sw_l[o]·s_l / s_{l+1}               ReLU output, unsigned in int8
     last:    y = acc_L · (sw_L[o]·s_L)                                float output for the host
 
-The activation scales ``s_l`` come from calibration inputs (the largest |value| seen at each
-layer's input → 127); requantization uses an integer multiplier ``m`` ∈ [2^30, 2^31) and a
-right shift ``k`` per output channel, as integer-only inference does. The program is plain
+The activation scales ``s_l`` come from calibration inputs: a high percentile
+(:data:`ACT_PERCENTILE`) of |value| at each layer's input → 127. Not the largest: one transient
+(a liquid starting from rest produces features hundreds of σ out) would otherwise set the scale
+and round every ordinary value to 0; the rare larger values saturate at ±127 instead.
+Requantization uses an integer multiplier ``m`` ∈ [2^30, 2^31) and a right shift ``k`` per
+output channel, as integer-only inference does. The program is plain
 arrays (:meth:`QuantReadout.to_arrays`), so it is stored in a ``.nirc`` as ``.npy`` files and
 rebuilt with :meth:`QuantReadout.from_arrays`.
 
@@ -33,6 +36,8 @@ from nirc.readout import mlp_activations
 
 INT8_MAX = 127
 INT32_MAX = 2**31 - 1
+# percentile of |activation| over the calibration inputs that maps to 127 (see the module docstring)
+ACT_PERCENTILE = 99.99
 MULT_BITS = 31  # requantization multipliers are m ∈ [2^30, 2^31)
 SCHEME = (
     "int8 weights (symmetric, per output channel), int8 activations (symmetric input, "
@@ -140,9 +145,14 @@ def _requant_multiplier(real: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return m.astype(np.int64), np.clip(k, 1, 62).astype(np.int64)
 
 
-def quantize_readout(layers: list[tuple[np.ndarray, np.ndarray]], calib_inputs: np.ndarray) -> QuantReadout:
+def quantize_readout(
+    layers: list[tuple[np.ndarray, np.ndarray]],
+    calib_inputs: np.ndarray,
+    percentile: float = ACT_PERCENTILE,
+) -> QuantReadout:
     """Quantize a float ReLU MLP (list of (W [out, in], b [out]); last layer linear) with activation
-    ranges from ``calib_inputs`` [N, in] (normalized readout inputs the float model sees)."""
+    ranges from ``calib_inputs`` [N, in] (normalized readout inputs the float model sees): the
+    ``percentile`` of |value| at each layer's input maps to 127 (100: the largest)."""
     if not layers:
         raise NircError("int8 readout: the MLP has no layers")
     x = np.atleast_2d(np.asarray(calib_inputs, dtype=np.float64))
@@ -151,10 +161,12 @@ def quantize_readout(layers: list[tuple[np.ndarray, np.ndarray]], calib_inputs: 
         raise NircError(f"int8 readout: calibration inputs have shape {x.shape}, expected [N ≥ 1, {n_in}]")
     if not np.all(np.isfinite(x)):
         raise NircError("int8 readout: calibration inputs contain non-finite values")
+    if not 0.0 < float(percentile) <= 100.0:
+        raise NircError(f"int8 readout: activation percentile must be in (0, 100], got {percentile}")
     acts = mlp_activations([(np.asarray(w, np.float64), np.asarray(b, np.float64)) for w, b in layers], x)
     act_scale = []
     for a in acts[:-1]:
-        peak = float(np.abs(a).max())
+        peak = float(np.percentile(np.abs(a), percentile))
         act_scale.append(peak / INT8_MAX if peak > 0 else 1.0)
     weights, biases, wscales, mults, shifts = [], [], [], [], []
     bias_clipped = 0
@@ -177,7 +189,11 @@ def quantize_readout(layers: list[tuple[np.ndarray, np.ndarray]], calib_inputs: 
             m, s = _requant_multiplier(acc_scale / act_scale[k + 1])
             mults.append(m)
             shifts.append(s)
-    report = {"calibration_samples": int(x.shape[0]), "bias_clipped": bias_clipped}
+    report = {
+        "calibration_samples": int(x.shape[0]),
+        "bias_clipped": bias_clipped,
+        "activation_percentile": float(percentile),
+    }
     qr = QuantReadout(weights, biases, wscales, act_scale, mults, shifts, report)
     y_float = acts[-1]
     y_int = run_readout(qr, x)

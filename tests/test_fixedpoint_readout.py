@@ -101,3 +101,23 @@ def test_cached_float_weights_follow_the_weights():
     h = np.clip((acc * qr.mult[0] + (1 << (qr.shift[0] - 1))) >> qr.shift[0], 0, 127)
     np.testing.assert_array_equal(run_readout_int(qr, x), h @ qr.weight[1].T + qr.bias[1])
     assert not np.array_equal(run_readout_int(qr, x), first)
+
+
+def test_one_transient_does_not_set_the_activation_scales():
+    """A rare sample (here 1 in 20,000) with features hundreds of σ out: with the largest value as
+    the scale every ordinary input would round to 0. The percentile scale saturates it instead
+    and keeps ordinary inputs accurate. (The calibration run's start-up transient, a whole run of
+    such samples, is left out before this: ``READOUT_WARMUP_SAMPLES``.)"""
+    rng = np.random.default_rng(4)
+    layers = random_mlp(rng, (300, 64, 7))
+    calib = rng.normal(0, 1, (20000, 300))
+    calib[0, :10] = 1500.0  # the rare sample
+    x = rng.normal(0, 1, (500, 300))
+    y_float = mlp_forward(layers, x)
+    robust = quantize_readout(layers, calib)
+    assert rel_rms(run_readout(robust, x), y_float) < 0.03
+    assert robust.report["activation_percentile"] < 100
+    largest = quantize_readout(layers, calib, percentile=100.0)
+    assert rel_rms(run_readout(largest, x), y_float) > 0.3
+    with pytest.raises(NircError, match="percentile"):
+        quantize_readout(layers, calib, percentile=0.0)

@@ -462,9 +462,14 @@ def quantize(
     return QuantizedNetwork(qpops, qconns), report
 
 
+# samples at the start of the calibration run left out of the int8 readout's ranges
+READOUT_WARMUP_SAMPLES = 16
+
+
 def readout_calibration_inputs(graph: Graph, ctx: CompileContext, seed: int = 0) -> np.ndarray | None:
     """The readout inputs z0 the calibration run implies, for choosing int8 activation scales:
-    spike counts of the window population per T-step sample, normalized like the host does,
+    spike counts of the window population per T-step sample (without the first
+    :data:`READOUT_WARMUP_SAMPLES`, at most a quarter), normalized like the host does,
     and, with the previous-torque input, seeded standard-normal columns (the normalized torque;
     the calibration has no torques). None when there is no host program or no recorded spikes."""
     h = graph.host
@@ -482,6 +487,8 @@ def readout_calibration_inputs(graph: Graph, ctx: CompileContext, seed: int = 0)
     from nirc.readout import ReadoutSpec
 
     counts = spikes[: samples * T].reshape(samples, T, -1).sum(1)
+    # the first samples of a run from rest are a transient no deployed step resembles: leave them out
+    skip = min(READOUT_WARMUP_SAMPLES, samples // 4)
     spec = ReadoutSpec(
         h.layers,
         h.feat_mean,
@@ -498,9 +505,10 @@ def readout_calibration_inputs(graph: Graph, ctx: CompileContext, seed: int = 0)
     if h.features != "liquid":  # skip features: the calibration raster's input counts
         (name,) = graph.inputs
         raster = np.asarray(ctx.calibration[name]["raster"])
-        inp = raster[: samples * T].reshape(samples, T, -1).sum(1)
+        inp = raster[: samples * T].reshape(samples, T, -1).sum(1)[skip:]
+    counts = counts[skip:]
     tau_mean, tau_std = np.asarray(h.tau_mean, np.float64), np.asarray(h.tau_std, np.float64)
-    prev = tau_mean + tau_std * np.random.default_rng(seed).standard_normal((samples, int(h.dof)))
+    prev = tau_mean + tau_std * np.random.default_rng(seed).standard_normal((len(counts), int(h.dof)))
     return spec.inputs(counts, prev, inp)  # the readout's own normalization (nirc.readout)
 
 
