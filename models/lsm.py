@@ -173,14 +173,16 @@ class TrainConfig:
         return p
 
 
-def config_for(prev_torque: str = "applied", base: str = "none", seed: int = 0, **overrides) -> TrainConfig:
-    """The training config of ``nirc train``: the profile of the torque input and base
-    (``nirc.profiles``), then ``overrides`` (TrainConfig fields, or the liquid's ``neurons``,
-    ``w_in``, ``p_input``; a None value keeps the profile's)."""
+def config_for(
+    prev_torque: str = "applied", base: str = "none", seed: int = 0, data: str = "simulated", **overrides
+) -> TrainConfig:
+    """The training config of ``nirc train``: the profile of the torque input, base and data kind
+    (``nirc.profiles``: ``simulated`` or ``recording``), then ``overrides`` (TrainConfig fields, or
+    the liquid's ``neurons``, ``w_in``, ``p_input``; a None value keeps the profile's)."""
     from nirc.profiles import LIQUID_KEYS, train_profile
 
     mode = prev_torque_mode(prev_torque)
-    prof = train_profile(mode, base)
+    prof = train_profile(mode, base, data)
     prof.update({k: v for k, v in overrides.items() if v is not None})
     liquid_kw = {k: prof.pop(k) for k in LIQUID_KEYS if k in prof}
     liquid = replace(prof.pop("liquid", LiquidConfig(seed=seed)), **liquid_kw)

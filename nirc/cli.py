@@ -13,7 +13,7 @@ import sys
 from nirc.encoding import ENCODINGS
 from nirc.errors import NircError
 from nirc.plants import PLANT_NAMES as PLANTS
-from nirc.profiles import TRAIN_PROFILES, profile_text
+from nirc.profiles import RECORDING_PROFILES, TRAIN_PROFILES, profile_text
 from nirc.readout import BASES, FEATURES, PREV_TORQUE_MODES, READOUTS
 from nirc.targets import FIXEDPOINT_KERNELS
 from nirc.targets import TARGET_NAMES as TARGETS
@@ -182,7 +182,10 @@ def build_parser() -> argparse.ArgumentParser:
         "optionally search the liquid by PSO. The model's configuration follows --prev-torque "
         "unless set by the flags below: "
         + "; ".join(f"{k}: {profile_text(v)}" for k, v in TRAIN_PROFILES.items())
-        + " (--base rnea uses the 'none' profile).",
+        + " (--base rnea uses the 'none' profile). On recorded data (a dataset whose plant is not "
+        "a simulated one, e.g. the real Baxter .mat) a torque-input model uses instead "
+        + "; ".join(f"{k} (recording): {profile_text(v)}" for k, v in RECORDING_PROFILES.items())
+        + ". `nirc train` prints the profile it runs.",
     )
     s.add_argument("data", help="dataset (.npz from `nirc data`, or a .mat recording)")
     s.add_argument("-o", "--output", required=True, help="output model.pt")
@@ -260,8 +263,12 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument(
         "--input-noise", type=float, default=None, help="Gaussian noise on normalized x (training)"
     )
-    g.add_argument("--weight-decay", type=float, default=None)
-    g.add_argument("--lr", type=float, default=None)
+    g.add_argument(
+        "--weight-decay", type=float, default=None, help="also the LSM readout's (default: the profile's)"
+    )
+    g.add_argument(
+        "--lr", type=float, default=None, help="also the LSM readout's (default: the protocol's by target)"
+    )
     g.add_argument("--qat-epochs", type=int, default=None, help="quantisation-aware fine-tuning epochs")
     g.add_argument("--max-seconds", type=float, default=None, help="time cap of the main training phase")
     s.set_defaults(func=cmd_train)

@@ -18,10 +18,23 @@ Plain data, so the parser imports it without importing ``models``.
   The grey box (τ − RNEA) reaches 0.024–0.025 (iCub) / 0.038–0.040 (Baxter). Hidden 256,256 (512,512
   was no better at 80k and would make the shipped file ~10 MB); batches of 1024 and a short
   early-stopping budget keep the 150k-row readout fit to minutes.
+
+Recordings (a dataset whose plant is not a simulated one, :data:`nirc.plants.PLANT_NAMES`: the
+real Baxter and SARCOS ``.mat`` files, or an ``.npz`` of logged data) with a torque input get
+:data:`RECORDING_PROFILES` instead. Measured on the real Baxter recording (trajectories 1–8
+train, 9–10 test, ``--seed 7``, NOTES-issue10 "real Baxter"), ratio of test nMSE to persistence:
+the paper's profile 0.966; the hybrid code (delta channels for the changes and 10 population
+fields for the absolute state) into a 256-neuron liquid with the population's input weight
+(w_in 0.02, P_input 0.25: the liquid does not saturate), readout on the liquid's and the input
+channels' counts, one hidden layer of 64 with weight decay 1e-2 (15,000 training samples of ten
+trajectories: wider or weakly regularised readouts fit the training trajectories' quirks and lose
+on the held-out ones) 0.888. A simulated dataset keeps the profiles above (the shipped
+``*-paper.pt`` models and ``nirc reproduce`` are the paper's configuration).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 TRAIN_PROFILES: dict[str, dict] = {
@@ -59,20 +72,57 @@ TRAIN_PROFILES: dict[str, dict] = {
 }
 
 
+# the recipe of a torque-input model trained on recorded (not simulated) data; see the docstring
+RECORDING_PROFILES: dict[str, dict] = {
+    mode: {
+        "encoding": "hybrid",
+        "fields": 10,
+        "neurons": 256,
+        "w_in": 0.02,
+        "p_input": 0.25,
+        "features": "both",
+        "readout": "mlp",
+        "hidden": [64],
+        "weight_decay": 1e-2,
+    }
+    for mode in ("applied", "feedforward")
+}
+
+DATA_KINDS = ("simulated", "recording")
+
+
+def data_kind(meta: Mapping[str, Any]) -> str:
+    """``simulated`` for a dataset of one of the simulated plants (``nirc data``), else
+    ``recording``: the one rule that picks the profile family of ``nirc train``."""
+    from nirc.plants import PLANT_NAMES
+
+    return "simulated" if str(meta.get("plant", "")) in PLANT_NAMES else "recording"
+
+
 def profile_text(p: dict) -> str:
     return ", ".join(f"{k} {','.join(map(str, v)) if isinstance(v, list) else v}" for k, v in p.items())
 
 
-def train_profile(prev_torque: str, base: str = "none") -> dict[str, Any]:
-    """The configuration defaults of ``nirc train`` for a torque input and base (TRAIN_PROFILES)."""
-    if prev_torque not in TRAIN_PROFILES:
-        from nirc.errors import NircError
+def profile_name(prev_torque: str, base: str = "none", data: str = "simulated") -> str:
+    """The name of the profile ``nirc train`` uses: the torque input, ``none`` for every grey box,
+    and ``<mode> (recording)`` for a torque-input model on recorded data."""
+    from nirc.errors import NircError
 
+    if prev_torque not in TRAIN_PROFILES:
         raise NircError(f"--prev-torque {prev_torque!r}: valid values are {', '.join(TRAIN_PROFILES)}")
-    return {
-        k: (list(v) if isinstance(v, list) else v)
-        for k, v in TRAIN_PROFILES["none" if base != "none" else prev_torque].items()
-    }
+    if data not in DATA_KINDS:
+        raise NircError(f"data kind {data!r}: valid values are {', '.join(DATA_KINDS)}")
+    mode = "none" if base != "none" else prev_torque
+    return f"{mode} (recording)" if data == "recording" and mode in RECORDING_PROFILES else mode
+
+
+def train_profile(prev_torque: str, base: str = "none", data: str = "simulated") -> dict[str, Any]:
+    """The configuration defaults of ``nirc train`` for a torque input, base and data kind
+    (:data:`DATA_KINDS`): TRAIN_PROFILES, or RECORDING_PROFILES (see :func:`profile_name`)."""
+    name = profile_name(prev_torque, base, data)
+    mode, _, rec = name.partition(" ")
+    table = RECORDING_PROFILES if rec else TRAIN_PROFILES
+    return {k: (list(v) if isinstance(v, list) else v) for k, v in table[mode].items()}
 
 
 # the TrainConfig fields of a profile that belong to the liquid (models.liquid.LiquidConfig)

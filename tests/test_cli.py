@@ -190,6 +190,60 @@ def test_train_profiles_follow_prev_torque_and_flags_override():
     assert (ff.prev_torque, ff.encoding, ff.fields, ff.features) == ("feedforward", "hybrid", 5, "both")
 
 
+def test_recorded_data_gets_the_recording_profile_and_flags_still_override(icub_small, tmp_path, capsys):
+    from dataclasses import replace
+
+    from nirc.cli import RECORDING_PROFILES, TRAIN_PROFILES, build_parser
+    from nirc.commands.train import config_from_args
+    from nirc.dataset import save_dataset
+    from nirc.modelfile import load_model
+    from nirc.profiles import data_kind
+
+    path, sim = icub_small
+    rec = replace(sim, meta={**sim.meta, "plant": "baxter_real", "source": "mat:recording"})
+    assert (data_kind(sim.meta), data_kind(rec.meta), data_kind({})) == (
+        "simulated",
+        "recording",
+        "recording",
+    )
+
+    def cfg(ds, *args):
+        return config_from_args(build_parser().parse_args(["train", "d.npz", "-o", "m.pt", *args]), ds)
+
+    r, p = cfg(rec), RECORDING_PROFILES["applied"]
+    assert (r.encoding, r.features, r.hidden, r.weight_decay) == ("hybrid", "both", [64], p["weight_decay"])
+    assert (r.fields, r.liquid.neurons, r.liquid.w_in, r.prev_torque) == (10, 256, 0.02, "applied")
+    paper = cfg(sim)  # simulated data keeps the paper's configuration
+    assert (paper.encoding, paper.features, paper.hidden) == (
+        "delta",
+        "liquid",
+        TRAIN_PROFILES["applied"]["hidden"],
+    )
+    assert paper.weight_decay == cfg(None).weight_decay and cfg(None).encoding == "delta"
+    over = cfg(rec, "--encoding", "delta", "--hidden", "32", "--weight-decay", "1e-4", "--lr", "1e-3")
+    assert (over.encoding, over.hidden, over.weight_decay, over.readout_lr()) == ("delta", [32], 1e-4, 1e-3)
+    assert over.features == "both"  # the parts no flag set stay the recording profile's
+    none = cfg(rec, "--prev-torque", "none")  # no recording profile without torque input
+    assert (none.encoding, none.liquid.neurons) == (
+        TRAIN_PROFILES["none"]["encoding"],
+        TRAIN_PROFILES["none"]["neurons"],
+    )
+
+    # the command says which recipe ran, and the model file records it
+    data = tmp_path / "rec.npz"
+    save_dataset(rec, data)
+    out_pt = tmp_path / "m.pt"
+    code, out, err = run(["train", data, "-o", out_pt, "--neurons", "24", "--epochs", "2"], capsys)
+    assert code == 0, err
+    assert "profile 'applied (recording)' (recording data): encoding hybrid" in err
+    assert "overridden by --neurons, --epochs" in err and "(profile 'applied (recording)')" in out
+    m = load_model(out_pt)
+    assert m["history"]["profile"] == "applied (recording)" and m["config"]["encoding"] == "hybrid"
+    code, out, err = run(["train", path, "-o", tmp_path / "s.pt", "--neurons", "24", "--epochs", "2"], capsys)
+    assert code == 0, err
+    assert "profile 'applied' (simulated data): encoding delta" in err
+
+
 @pytest.mark.parametrize(
     ("args", "needle"),
     [

@@ -26,20 +26,32 @@ def prev_torque_arg(a) -> str:
     return mode
 
 
-def config_from_args(a) -> TrainConfig:
-    """The training config: the --prev-torque profile (``nirc.profiles``), then the flags."""
-    flags = (
-        "encoding",
-        "neurons",
-        "fields",
-        "width",
-        "gain",
-        "features",
-        "readout",
-        "hidden",
-        "steps",
-        "epochs",
-    )
+TRAIN_FLAGS = (
+    "encoding",
+    "neurons",
+    "fields",
+    "width",
+    "gain",
+    "features",
+    "readout",
+    "hidden",
+    "steps",
+    "epochs",
+    "lr",
+    "weight_decay",
+)
+
+
+def data_kind_of(ds: Dataset | None) -> str:
+    """The dataset's kind for the profile choice (``nirc.profiles.data_kind``); none: simulated."""
+    from nirc.profiles import data_kind
+
+    return "simulated" if ds is None else data_kind(ds.meta)
+
+
+def config_from_args(a, ds: Dataset | None = None) -> TrainConfig:
+    """The training config: the profile of --prev-torque, --base and the dataset's kind
+    (``nirc.profiles``), then the flags."""
     if a.search is None and (a.particles is not None or a.iterations is not None):
         raise NircError("--particles/--iterations apply to a search; add --search pso")
     if a.search and a.neurons is not None:
@@ -48,7 +60,22 @@ def config_from_args(a) -> TrainConfig:
         prev_torque_arg(a),
         getattr(a, "base", "none") or "none",
         a.seed,
-        **{k: getattr(a, k, None) for k in flags},
+        data_kind_of(ds),
+        **{k: getattr(a, k, None) for k in TRAIN_FLAGS},
+    )
+
+
+def profile_line(a, ds: Dataset) -> str:
+    """What `nirc train` says about the recipe it runs: the profile's name and settings, and the
+    flags that override it."""
+    from nirc.profiles import profile_name, profile_text, train_profile
+
+    mode, base, kind = prev_torque_arg(a), getattr(a, "base", "none") or "none", data_kind_of(ds)
+    set_by_flags = [f"--{k}" for k in TRAIN_FLAGS if getattr(a, k, None) is not None]
+    return (
+        f"nirc train: profile {profile_name(mode, base, kind)!r} ({kind} data): "
+        f"{profile_text(train_profile(mode, base, kind))}"
+        + (f"; overridden by {', '.join(set_by_flags)}" if set_by_flags else "")
     )
 
 
@@ -119,7 +146,7 @@ SNN_FLAGS = {  # CLI flag → models.snn.SNNConfig field
 
 
 # flags both model families read (the LSM: readout MLP sizes and population fields)
-SHARED_FLAGS = ("steps", "epochs", "lr", "fields")
+SHARED_FLAGS = ("steps", "epochs", "lr", "fields", "weight_decay")
 
 
 def snn_config_from_args(a):
@@ -181,7 +208,8 @@ def run_train_command(a) -> None:
     for flag in (*SNN_FLAGS, "recurrent"):
         if flag not in SHARED_FLAGS and getattr(a, flag, None) not in (None, False):
             raise NircError(f"--{flag.replace('_', '-')} applies to --model snn")
-    cfg = config_from_args(a)
+    cfg = config_from_args(a, ds)
+    print(profile_line(a, ds), file=sys.stderr)
     check_learnable(ds, a.data)
     check_resources(cfg, ds)
     from nirc import protocol
@@ -189,7 +217,9 @@ def run_train_command(a) -> None:
     protocol.check_size(ds, cfg.settings())  # the one size rule: says what the dataset lacks
     base_fn = base_torque_for(ds, cfg.base, a.data)
     base = None if base_fn is None else base_fn(ds)  # computed once, shared by every PSO particle
-    history = {}
+    from nirc.profiles import profile_name
+
+    history: dict = {"profile": profile_name(cfg.prev_torque, cfg.base, data_kind_of(ds))}
     if a.search == "pso":
         from models.pso import plot_curve, pso_search
 
@@ -221,7 +251,8 @@ def run_train_command(a) -> None:
     save_model(a.output, model)
     h = model["history"]
     print(
-        f"wrote {a.output}: {cfg.liquid.neurons}-neuron liquid, {cfg.encoding} encoding, T={cfg.steps}, "
+        f"wrote {a.output} (profile {h['profile']!r}): {cfg.liquid.neurons}-neuron liquid, "
+        f"{cfg.encoding} encoding, T={cfg.steps}, "
         f"{cfg.readout} readout on {cfg.features} features, previous torque {cfg.prev_torque}"
         f"{', base ' + cfg.base if cfg.base != 'none' else ''}; validation nMSE {h['val_nmse_mean']:.5f}; "
         f"{h['mean_spikes_per_sample']:.0f} spikes/sample; {h['feature_seconds']:.1f} s features, "
