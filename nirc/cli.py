@@ -13,7 +13,7 @@ import sys
 from nirc.encoding import ENCODINGS
 from nirc.errors import NircError
 from nirc.plants import PLANT_NAMES as PLANTS
-from nirc.profiles import RECORDING_PROFILES, TRAIN_PROFILES, profile_text
+from nirc.profiles import DATA_KINDS, RECORDING_PROFILES, TRAIN_PROFILES, profile_text
 from nirc.readout import BASES, FEATURES, PREV_TORQUE_MODES, READOUTS
 from nirc.targets import FIXEDPOINT_KERNELS
 from nirc.targets import TARGET_NAMES as TARGETS
@@ -208,6 +208,13 @@ def build_parser() -> argparse.ArgumentParser:
         default="none",
         help="rnea: grey box, the network learns τ − RNEA(x) of the plant's nominal model and the "
         "host adds RNEA back (needs a simulated plant's dataset and --prev-torque none)",
+    )
+    s.add_argument(
+        "--data-kind",
+        choices=("auto", *DATA_KINDS),
+        default=None,
+        help="profile family: simulated (the paper's recipe) or recording; auto (default) follows "
+        "the dataset: recording when its plant is not a simulated one",
     )
     s.add_argument(
         "--encoding", choices=ENCODINGS, default=None, help="input encoder (default: the profile's)"

@@ -223,6 +223,9 @@ def test_recorded_data_gets_the_recording_profile_and_flags_still_override(icub_
     over = cfg(rec, "--encoding", "delta", "--hidden", "32", "--weight-decay", "1e-4", "--lr", "1e-3")
     assert (over.encoding, over.hidden, over.weight_decay, over.readout_lr()) == ("delta", [32], 1e-4, 1e-3)
     assert over.features == "both"  # the parts no flag set stay the recording profile's
+    forced = cfg(rec, "--data-kind", "simulated")  # the paper's recipe on a recording, and back
+    assert (forced.encoding, forced.liquid.w_in) == ("delta", cfg(sim).liquid.w_in)
+    assert cfg(sim, "--data-kind", "recording").encoding == "hybrid"
     none = cfg(rec, "--prev-torque", "none")  # no recording profile without torque input
     assert (none.encoding, none.liquid.neurons) == (
         TRAIN_PROFILES["none"]["encoding"],

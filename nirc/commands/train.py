@@ -42,10 +42,14 @@ TRAIN_FLAGS = (
 )
 
 
-def data_kind_of(ds: Dataset | None) -> str:
-    """The dataset's kind for the profile choice (``nirc.profiles.data_kind``); none: simulated."""
+def data_kind_of(a, ds: Dataset | None) -> str:
+    """The profile family: ``--data-kind``, else the dataset's kind (``nirc.profiles.data_kind``;
+    no dataset: simulated)."""
     from nirc.profiles import data_kind
 
+    chosen = getattr(a, "data_kind", None)
+    if chosen not in (None, "auto"):
+        return chosen
     return "simulated" if ds is None else data_kind(ds.meta)
 
 
@@ -60,7 +64,7 @@ def config_from_args(a, ds: Dataset | None = None) -> TrainConfig:
         prev_torque_arg(a),
         getattr(a, "base", "none") or "none",
         a.seed,
-        data_kind_of(ds),
+        data_kind_of(a, ds),
         **{k: getattr(a, k, None) for k in TRAIN_FLAGS},
     )
 
@@ -70,7 +74,7 @@ def profile_line(a, ds: Dataset) -> str:
     flags that override it."""
     from nirc.profiles import profile_name, profile_text, train_profile
 
-    mode, base, kind = prev_torque_arg(a), getattr(a, "base", "none") or "none", data_kind_of(ds)
+    mode, base, kind = prev_torque_arg(a), getattr(a, "base", "none") or "none", data_kind_of(a, ds)
     set_by_flags = [f"--{k}" for k in TRAIN_FLAGS if getattr(a, k, None) is not None]
     return (
         f"nirc train: profile {profile_name(mode, base, kind)!r} ({kind} data): "
@@ -219,7 +223,7 @@ def run_train_command(a) -> None:
     base = None if base_fn is None else base_fn(ds)  # computed once, shared by every PSO particle
     from nirc.profiles import profile_name
 
-    history: dict = {"profile": profile_name(cfg.prev_torque, cfg.base, data_kind_of(ds))}
+    history: dict = {"profile": profile_name(cfg.prev_torque, cfg.base, data_kind_of(a, ds))}
     if a.search == "pso":
         from models.pso import plot_curve, pso_search
 
