@@ -28,8 +28,11 @@ fields for the absolute state) into a 256-neuron liquid with the population's in
 (w_in 0.02, P_input 0.25: the liquid does not saturate), readout on the liquid's and the input
 channels' counts, one hidden layer of 64 with weight decay 1e-2 (15,000 training samples of ten
 trajectories: wider or weakly regularised readouts fit the training trajectories' quirks and lose
-on the held-out ones) 0.888. A simulated dataset keeps the profiles above (the shipped
-``*-paper.pt`` models and ``nirc reproduce`` are the paper's configuration).
+on the held-out ones) 0.889 (seeds 0–2: 0.90–0.91; the paper's profile 0.94–0.97). That is short
+of issue 10's 0.85: with the previous torque alone even the best non-spiking model found (an MLP
+on four samples of exact state history) reaches only 0.850–0.86; the rest needs the torque's
+history. A simulated dataset keeps the profiles above (the shipped ``*-paper.pt`` models and
+``nirc reproduce`` are the paper's configuration).
 """
 
 from __future__ import annotations
