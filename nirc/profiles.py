@@ -106,25 +106,30 @@ def profile_text(p: dict) -> str:
     return ", ".join(f"{k} {','.join(map(str, v)) if isinstance(v, list) else v}" for k, v in p.items())
 
 
-def profile_name(prev_torque: str, base: str = "none", data: str = "simulated") -> str:
-    """The name of the profile ``nirc train`` uses: the torque input, ``none`` for every grey box,
-    and ``<mode> (recording)`` for a torque-input model on recorded data."""
+def _choose(prev_torque: str, base: str, data: str) -> tuple[str, bool]:
+    """(the profile's torque mode, whether it is the recording one): the rule, said once."""
     from nirc.errors import NircError
 
     if prev_torque not in TRAIN_PROFILES:
         raise NircError(f"--prev-torque {prev_torque!r}: valid values are {', '.join(TRAIN_PROFILES)}")
     if data not in DATA_KINDS:
         raise NircError(f"data kind {data!r}: valid values are {', '.join(DATA_KINDS)}")
-    mode = "none" if base != "none" else prev_torque
-    return f"{mode} (recording)" if data == "recording" and mode in RECORDING_PROFILES else mode
+    mode = "none" if base != "none" else prev_torque  # every grey box learns without torque input
+    return mode, data == "recording" and mode in RECORDING_PROFILES
+
+
+def profile_name(prev_torque: str, base: str = "none", data: str = "simulated") -> str:
+    """The name of the profile ``nirc train`` uses: the torque input, ``none`` for every grey box,
+    and ``<mode> (recording)`` for a torque-input model on recorded data."""
+    mode, recording = _choose(prev_torque, base, data)
+    return f"{mode} (recording)" if recording else mode
 
 
 def train_profile(prev_torque: str, base: str = "none", data: str = "simulated") -> dict[str, Any]:
     """The configuration defaults of ``nirc train`` for a torque input, base and data kind
     (:data:`DATA_KINDS`): TRAIN_PROFILES, or RECORDING_PROFILES (see :func:`profile_name`)."""
-    name = profile_name(prev_torque, base, data)
-    mode, _, rec = name.partition(" ")
-    table = RECORDING_PROFILES if rec else TRAIN_PROFILES
+    mode, recording = _choose(prev_torque, base, data)
+    table = RECORDING_PROFILES if recording else TRAIN_PROFILES
     return {k: (list(v) if isinstance(v, list) else v) for k, v in table[mode].items()}
 
 
