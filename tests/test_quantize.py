@@ -347,3 +347,28 @@ def test_quantize_pass_on_a_graph():
     assert isinstance(g.connections["rec"].exp, int)
     assert "tensors" in g.reports["quantize"] and "quantized" in ctx.done
     assert all(w.startswith("quantize: ") for w in ctx.warnings)
+
+
+def test_readout_calibration_leaves_out_the_start_up_transient(tiny_model):
+    """The int8 readout's ranges come from the calibration run without its first samples (a
+    liquid from rest), and with the window population's counts normalised as the host does."""
+    from nirc.compiler import load_source
+    from nirc.passes.calibrate import Calibrate
+    from nirc.passes.normalize import Normalize
+    from nirc.passes.quantize import READOUT_WARMUP_SAMPLES, readout_calibration_inputs
+    from nirc.passes.validate import Validate
+
+    g, raster = load_source(str(tiny_model[0]))
+    ctx = CompileContext(target="fixedpoint")
+    ctx.calibration["raster"] = raster
+    g = run_passes(g, [Validate(), Normalize(), Calibrate()], ctx)
+    T = int(g.discretization.steps_per_sample)
+    spikes = np.asarray(ctx.calibration[g.host.window_population]["spikes"])
+    samples = spikes.shape[0] // T
+    z0 = readout_calibration_inputs(g, ctx)
+    skip = min(READOUT_WARMUP_SAMPLES, samples // 4)
+    assert skip > 0 and z0.shape[0] == samples - skip
+    counts = spikes[: samples * T].reshape(samples, T, -1).sum(1)[skip:]
+    n = counts.shape[1]
+    expected = (counts - np.asarray(g.host.feat_mean)[:n]) / np.asarray(g.host.feat_std)[:n]
+    np.testing.assert_allclose(z0[:, :n], expected)
