@@ -213,7 +213,6 @@ def run_train_command(a) -> None:
         if flag not in SHARED_FLAGS and getattr(a, flag, None) not in (None, False):
             raise NircError(f"--{flag.replace('_', '-')} applies to --model snn")
     cfg = config_from_args(a, ds)
-    print(profile_line(a, ds), file=sys.stderr)
     check_learnable(ds, a.data)
     check_resources(cfg, ds)
     from nirc import protocol
@@ -221,6 +220,7 @@ def run_train_command(a) -> None:
     protocol.check_size(ds, cfg.settings())  # the one size rule: says what the dataset lacks
     base_fn = base_torque_for(ds, cfg.base, a.data)
     base = None if base_fn is None else base_fn(ds)  # computed once, shared by every PSO particle
+    print(profile_line(a, ds), file=sys.stderr)  # after the checks: bad input gets one line
     from nirc.profiles import profile_name
 
     history: dict = {"profile": profile_name(cfg.prev_torque, cfg.base, data_kind_of(a, ds))}
