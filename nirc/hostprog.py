@@ -18,6 +18,10 @@ from nirc.errors import NircError
 from nirc.readout import ReadoutSpec
 
 MEMBRANE_CHUNK = 256  # samples per run when a backend records membranes for the window
+# samples per piece of a teacher-forced run: the state and the encoder carry over from piece to
+# piece, so the result is the whole run's; the memory is one piece's raster and traces (a
+# 200,000-sample episode through a 1,024-neuron liquid in one piece took 15 GB and was killed)
+DATASET_CHUNK = 8192
 
 
 @dataclass
@@ -215,13 +219,14 @@ class ControlSampleMixin:
         episode = np.zeros(len(x), dtype=np.int64) if episode is None else np.asarray(episode)
         if episode.shape != (len(x),):
             raise NircError(f"episode has shape {episode.shape}, expected ({len(x)},)")
-        counts = np.zeros((len(x), int(self.art.manifest["populations"][h.window]["size"])))
-        inp = np.zeros((len(x), h.encoder.channels)) if h.features != "liquid" else None
+        prev_tau = np.asarray(prev_tau, dtype=np.float64)
+        out = np.zeros((len(x), int(h.dof)))
         for s, e in episode_slices(episode):
             self.reset()
-            counts[s:e] = self.counts_for(x[s:e])
-            if inp is not None:
-                inp[s:e] = h.last_input_counts
+            for a in range(s, e, DATASET_CHUNK):
+                b = min(e, a + DATASET_CHUNK)
+                counts = self.counts_for(x[a:b])
+                out[a:b] = self.readout(counts, prev_tau[a:b], self._input_counts(h))
         self.counters.samples += len(x)
         self.counters.host_macs += self.macs_per_sample * len(x)
-        return self.readout(counts, np.asarray(prev_tau, dtype=np.float64), inp)
+        return out
