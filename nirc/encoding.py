@@ -32,6 +32,7 @@ dataset.
 from __future__ import annotations
 
 import copy
+import functools
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -51,6 +52,23 @@ def evenly_spread(n: np.ndarray, steps: int) -> np.ndarray:
     return (first_j_after > first_j_at_or_after).astype(np.uint8)
 
 
+@functools.lru_cache(maxsize=16)
+def _spread_table(steps: int) -> np.ndarray:
+    """[steps + 1, steps]: row n is :func:`evenly_spread` of n spikes (read-only)."""
+    table = np.ascontiguousarray(evenly_spread(np.arange(steps + 1), steps).T)
+    table.flags.writeable = False
+    return table
+
+
+def spread_rows(n: np.ndarray, steps: int) -> np.ndarray:
+    """Counts ``n`` [..., N, c] (0 ≤ n ≤ steps) → the raster rows uint8 [..., N·T, c]
+    (sample-major, as the chip sees the steps) of :func:`evenly_spread`, by table lookup: the
+    closed loop encodes one sample per call, where numpy's per-operation cost dominates."""
+    r = _spread_table(int(steps))[n]  # [..., N, c, T]
+    r = np.swapaxes(r, -1, -2)  # [..., N, T, c]
+    return r.reshape(r.shape[:-3] + (r.shape[-3] * steps, r.shape[-1]))
+
+
 def delta_counts(dx: np.ndarray, theta: np.ndarray, steps: int) -> np.ndarray:
     """Spikes per channel for changes ``dx`` [..., d]: ``n = min(floor(|Δx|/θ), T)`` on the sign's channel."""
     n = np.minimum(np.floor(np.abs(dx) / theta), steps).astype(np.int64)
@@ -63,13 +81,6 @@ def delta_counts(dx: np.ndarray, theta: np.ndarray, steps: int) -> np.ndarray:
 def round_half_up(a: np.ndarray) -> np.ndarray:
     """round(a) with halves rounded up (numpy's ``round`` rounds halves to even)."""
     return np.floor(np.asarray(a, dtype=np.float64) + 0.5)
-
-
-def _to_rows(raster: np.ndarray) -> np.ndarray:
-    """[T, ..., N, c] → [..., N·T, c] (sample-major, as the chip sees the steps)."""
-    T = raster.shape[0]
-    r = np.moveaxis(raster, 0, -2)  # [..., N, T, c]
-    return r.reshape(r.shape[:-3] + (r.shape[-3] * T, r.shape[-1]))
 
 
 # ---------------------------------------------------------------- parameters
@@ -132,8 +143,7 @@ def _delta(x: np.ndarray, p: dict, steps: int, prev: np.ndarray | None) -> tuple
     dx = x - np.concatenate([first, x[..., :-1, :]], axis=-2)
     if prev is None:
         dx[..., 0, :] = x[..., 0, :]
-    raster = evenly_spread(delta_counts(dx, p["theta"], steps), steps)  # [T, ..., N, 2d]
-    return _to_rows(raster), x[..., -1, :].copy()
+    return spread_rows(delta_counts(dx, p["theta"], steps), steps), x[..., -1, :].copy()
 
 
 def _direct(x: np.ndarray, p: dict, steps: int, state: Any) -> tuple[np.ndarray, Any]:
@@ -185,7 +195,7 @@ def _population(x: np.ndarray, p: dict, steps: int, rngs: list | None) -> tuple[
     r = population_rates(x, p)  # [..., N, c]
     if not int(p["stochastic"]):
         n = np.minimum(round_half_up(r * steps), steps).astype(np.int64)
-        return _to_rows(evenly_spread(n, steps)), None
+        return spread_rows(n, steps), None
     lead, streams = _streams(x)
     if rngs is None:
         rngs = [np.random.default_rng(int(p["seed"])) for _ in range(streams)]

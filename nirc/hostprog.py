@@ -59,6 +59,8 @@ class HostSide:
                 f"the model expects {len(self.x_mean)} state values per sample (q, q̇, q̈ for "
                 f"{self.dof} joints), got {x.shape[1]}"
             )
+        if not np.isfinite(x).all():
+            raise NircError("the state to encode has non-finite values (q, q̇ or q̈)")
         raster = self.encoder.encode((x - self.x_mean) / self.x_std)
         self.last_input_counts = input_counts(raster, self.steps)
         return raster
@@ -170,6 +172,13 @@ class ControlSampleMixin:
         raster = h.encode(x_raw)
         if not self.reset_per_sample:
             return self.window_counts(raster)
+        return self.windows_from_rest(raster)
+
+    def windows_from_rest(self, raster: np.ndarray) -> np.ndarray:
+        """Features [N, n] of the window for the encoded raster of N samples, the neuron state
+        zeroed before each sample (``reset_per_sample``). An executor with a faster way to run
+        the windows (the fixed-point kernel) overrides this; this is the rule it must keep."""
+        h = self._need_host()
         rows = []
         for k in range(len(raster) // h.steps):
             self.reset_state()

@@ -274,3 +274,13 @@ def test_episode_slices_restart_the_encoder():
     fresh = Encoder("delta", 2, 5, theta=0.1)
     np.testing.assert_array_equal(rasters[2], fresh.encode(x[2:]))  # sent as it is after the restart
     assert list(episode_slices(np.array([4, 4, 1, 1, 1, 4]))) == [(0, 2), (2, 5), (5, 6)]
+
+
+@given(st.integers(1, 12), st.integers(0, 3))
+def test_spread_rows_is_evenly_spread_sample_major(steps, seed):
+    """The table lookup of the encoders equals evenly_spread laid out as the chip's rows."""
+    from nirc.encoding import spread_rows
+
+    n = np.random.default_rng(seed).integers(0, steps + 1, (2, 3, 5))
+    want = np.moveaxis(evenly_spread(n, steps), 0, -2).reshape(2, 3 * steps, 5)
+    np.testing.assert_array_equal(spread_rows(n, steps), want)

@@ -346,3 +346,88 @@ def test_a_new_process_loads_the_cached_kernel_without_numba_start_up():
     assert res.returncode == 0, res.stderr
     # one signature loaded from the cache, and numba's compiler registries never imported
     assert res.stdout.split() == ["1", "False", "1"]
+
+
+# ------------------------------------------------------------------------------------------------
+# per-sample-reset windows in one call; the dense runs of the synapse tables
+# ------------------------------------------------------------------------------------------------
+
+
+def test_run_windows_equals_reset_and_run_on_the_numpy_core():
+    """KernelCore.run_windows = N × (reset, run one window) on the numpy core: the window-end v
+    of a non-spiking population or the spike counts of a spiking one, and every counter."""
+    rng = np.random.default_rng(3)
+    checked = {"membrane": 0, "counts": 0}
+    for seed in range(60):
+        net, rasters, steps = wild_network(seed)
+        if len(net.inputs) != 1:
+            continue
+        name = next(iter(net.inputs))
+        raster = rasters[name]
+        T = int(rng.integers(1, 8))
+        n_win = steps // T
+        raster = raster[: n_win * T]
+        window = str(rng.choice(list(net.populations)))
+        # a non-spiking population has no refractory period
+        membrane = bool(rng.random() < 0.5) and net.populations[window].refractory == 0
+        ker = KernelCore(net, non_spiking=[window] if membrane else [])
+        ref_net = net
+        if membrane:  # the reference: the same population without threshold
+            pops = [
+                IntPopulation(p.name, p.size, p.du, p.dv, p.vth, p.bias_mant, p.bias_exp, p.refractory, False)
+                if p.name == window
+                else p
+                for p in net.populations.values()
+            ]
+            ref_net = IntNetwork(dict(net.inputs), pops, list(net.connections.values()))
+        ref = FixedPointCore(ref_net)
+        want = []
+        for k in range(n_win):
+            ref.reset()
+            out = ref.run({name: raster[k * T : (k + 1) * T]}, steps=T)
+            want.append(out[f"v/{window}"][-1] if membrane else out[f"spikes/{window}"].sum(0))
+        want = np.array(want, np.int64).reshape(n_win, net.populations[window].size)
+        got = ker.run_windows(raster, T, window)
+        np.testing.assert_array_equal(got, want, err_msg=f"seed {seed}")
+        assert ker.counters == ref.counters, f"seed {seed}: {ker.counters} != {ref.counters}"
+        for p in net.populations:  # the state after the last window
+            np.testing.assert_array_equal(ker.state[p].v, ref.state[p].v, err_msg=f"seed {seed}: v")
+        checked["membrane" if membrane else "counts"] += 1
+    assert min(checked.values()) >= 5, checked
+    with pytest.raises(NircError, match="whole windows"):
+        ker.run_windows(np.zeros((7, net.inputs[name]), np.uint8), 3, window)
+
+
+def test_synapse_tables_split_dense_runs_from_scattered_synapses():
+    """Runs take the contiguous (gap ≤ RUN_GAP) stretches of ≥ RUN_MIN synapses of one source;
+    together with the scattered rest they hold every synapse exactly once."""
+    from backends.fixedpoint.kernel import RUN_MIN, synapse_tables
+
+    # source 0: slots 0..9 (a run), source 1: 3 synapses (scattered), source 2: slots 0,2,..,18
+    # (a run with holes), then slot 40 (scattered: a jump)
+    src = np.array([0] * 10 + [1] * 3 + [2] * 11)
+    slot = np.array([*range(10), 1, 5, 9, *range(0, 20, 2), 40])
+    packed = np.arange(1, len(src) + 1) * 7
+    syn_ptr, syn_slot, syn_w, run_ptr, runs, run_w = synapse_tables(src, slot, packed, 3)
+    assert run_ptr.tolist() == [0, 1, 1, 2] and syn_ptr.tolist() == [0, 0, 3, 4]
+    assert runs[:, 0].tolist() == [0, 10, 0] and runs[:, 1].tolist() == [0, 19, 10]
+    assert syn_slot.tolist() == [1, 5, 9, 40]
+    assert sorted([*syn_w.tolist(), *run_w[run_w != 0].tolist()]) == sorted(packed.tolist())
+    assert np.count_nonzero(run_w[10:]) == 10 and RUN_MIN <= 10
+
+
+def test_dense_and_sparse_storage_agree_in_the_kernel():
+    """A dense weight matrix (its columns become dense runs) and the same matrix with every
+    other entry removed (scattered synapses) both equal the numpy core."""
+    rng = np.random.default_rng(4)
+    for holes in (False, True):
+        w = 2 * rng.integers(-60, 60, (40, 12))  # mixed signs: even mantissas
+        rec = 2 * rng.integers(-30, 30, (40, 40))
+        if holes:  # gaps wider than RUN_GAP: scattered synapses
+            w[rng.random(w.shape) < 0.8], rec[rng.random(rec.shape) < 0.8] = 0, 0
+        pop = IntPopulation("p", 40, du=300, dv=200, vth=50)
+        conns = [IntConnection("c", "in", "p", w, 1), IntConnection("r", "p", "p", rec, -2)]
+        net = IntNetwork({"in": 12}, [pop], conns)
+        raster = (rng.random((30, 12)) < 0.4).astype(np.uint8)
+        ker, _ = compare(net, {"in": raster}, 30, cuts=(7,))
+        assert (ker._syn_w.size < 40) if not holes else (ker._runs.shape[1] < 5)

@@ -98,3 +98,19 @@ def test_accuracy_energy_front_quick():
     assert snn[0]["events_per_step"]["synops"] > snn[-1]["events_per_step"]["synops"]  # pruning cuts synops
     assert all(p["j_per_step"] > 0 for p in pts.values() if "j_per_step" in p)
     assert isinstance(front_verdict(pts)["snn_beats_equally_accurate_ann"], bool)
+
+
+def test_fixed_point_kernels_agree_on_the_per_sample_reset(tiny_model):
+    """The kernel's per-sample-reset windows (one compiled call) give the numpy core's torques
+    and counters, teacher-forced and step by step as in the closed loop."""
+    ds = synthetic_dataset(n=300)
+    idx = np.arange(ds.train_end, ds.train_end + 40)
+    art = compile_graph(model_to_graph(tiny_model), "fixedpoint")
+    fast, ref = (load_backend(art, "fixedpoint", kernel=k) for k in ("numba", "numpy"))
+    for ex in (fast, ref):
+        ex.out = ex.run_dataset(ds.x[idx], ds.prev_tau[idx], ds.episode[idx])
+        ex.reset()
+        ex.steps = np.array([ex.step(x, p) for x, p in zip(ds.x[idx], ds.prev_tau[idx], strict=True)])
+    np.testing.assert_array_equal(fast.out, ref.out)
+    np.testing.assert_array_equal(fast.steps, ref.steps)
+    assert fast.counters == ref.counters and fast.counters.synops > 0

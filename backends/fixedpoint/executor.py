@@ -133,7 +133,21 @@ class FixedPointExecutor(ControlSampleMixin):
             n_float = np.asarray(self.host.readout.layers[0][0]).shape[1]
             if n_in != n_float:
                 raise NircError(f"{art.path}: int8 readout takes {n_in} inputs, the float readout {n_float}")
+        if kernel == "numba":
+            self._prepare_kernel()
         self.reset()
+
+    def _prepare_kernel(self) -> None:
+        """Load (or compile) the kernel's machine code for the path the control samples take, by a
+        call of zero steps (no state or counter changes): the first control sample of a closed
+        loop then pays no loading."""
+        width = sum(self.net.inputs.values())
+        empty = np.zeros((0, width), np.uint8)
+        h = self.host
+        if h is not None and self.reset_per_sample:
+            self.core.run_windows(empty, h.steps, h.window)
+        else:
+            self.core.run_joined(empty)
 
     # ----- state and counters -------------------------------------------------------------------
     @property
@@ -180,6 +194,15 @@ class FixedPointExecutor(ControlSampleMixin):
         else:
             spikes = self.run_raster(raster, record_uv=False)[f"spikes/{h.window}"]
         return spikes.reshape(-1, h.steps, spikes.shape[1]).sum(1)
+
+    def windows_from_rest(self, raster: np.ndarray) -> np.ndarray:
+        """The per-sample-reset windows in one compiled call on the kernel (the numpy core: the
+        shared loop of reset and window, ``ControlSampleMixin.windows_from_rest``)."""
+        if self.kernel != "numba":
+            return super().windows_from_rest(raster)
+        h = self._need_host()
+        feats = self.core.run_windows(raster, h.steps, h.window)
+        return feats / h.window_scale if h.membrane else feats
 
     def reset_state(self) -> None:
         """Zero the neuron state only (the encoder keeps its memory): a per-sample reset."""

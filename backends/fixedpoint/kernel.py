@@ -6,7 +6,10 @@ step of the raster inside compiled code: per step one pass over the neurons (cur
 voltage decay, bias, clip, threshold, reset, refractory) and one pass over the sources that fired
 (input channels presented now, neurons that just spiked) along their synapses, stored
 source-major (CSR fan-out by source). The work per step is O(neurons + delivered synapses), and
-no Python runs per step.
+no Python runs per step. A source's synapses onto a contiguous stretch of destinations (a dense
+weight matrix's column) are stored as a dense run, whose add loop vectorises; the others stay
+scattered (slot and mantissa per synapse). :func:`run_windows` runs many per-sample-reset
+windows (a trained SNN's control samples) in one call, each from rest.
 
 Per-connection exponents (DESIGN §3 step 1): a connection with e ≥ 0 is linear, so its mantissas
 are stored pre-shifted (``w << e``) and summed straight into the destination's input in flight;
@@ -62,9 +65,18 @@ S_U, S_V, S_REFR, S_FIRED = range(4)  # state [4, N] (S_FIRED: scratch list of t
 C_SPIKES, C_ACTIVE = range(2)  # per-neuron counts [2, N]
 SRC_FAN_OUT, SRC_HOPS_EW, SRC_HOPS_NS, SRC_COUNT = range(4)  # per source [4, S]
 F_DST, F_ACC, F_SIZE, F_SHIFT = range(4)  # floored connections [4, K]
+R_SLOT, R_LEN, R_OFF = range(3)  # dense runs [3, R]: first slot, length, offset into run_w
 A_NOW, A_INIT = range(2)  # accumulators [2, N + F]: in flight, and what the always-on channels send
 # totals [8], in this order
 TOTALS = ("wraps", "clips", "spikes", "synops", "updates_active", "input_spikes", "hops_ew", "hops_ns")
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _run_views(a_now, run_w, runs, r):
+    """The accumulators and the packed mantissas of dense run r, as views: indexing a view from 0
+    needs no negative-index wraparound, so the add loop over them vectorises."""
+    s0, n, w0 = runs[R_SLOT, r], runs[R_LEN, r], runs[R_OFF, r]
+    return a_now[s0 : s0 + n], run_w[w0 : w0 + n]
 
 
 @njit(cache=True, nogil=True)
@@ -78,6 +90,9 @@ def run_steps(
     syn_ptr,
     syn_slot,
     syn_w,
+    run_ptr,
+    runs,
+    run_w,
     raster,
     rec_spikes,
     rec_uv,
@@ -89,7 +104,9 @@ def run_steps(
 
     ``acc[A_NOW]`` [N + F]: the first N entries are the input in flight to each neuron (a[t+1]
     after the shifts), the other F the floored connections' per-destination sums. Source j
-    (raster columns first, then neurons) has the synapses ``syn_ptr[j]:syn_ptr[j+1]``: an
+    (raster columns first, then neurons) has the dense runs ``run_ptr[j]:run_ptr[j+1]`` (a run r
+    adds ``run_w[runs[R_OFF, r] + m]`` to slot ``runs[R_SLOT, r] + m`` for m < ``runs[R_LEN,
+    r]``; an entry 0 is no synapse) and the scattered synapses ``syn_ptr[j]:syn_ptr[j+1]``: an
     accumulator slot and a packed (pre-shifted) mantissa. ``rec_uv`` [2, steps or 0, N].
     """
     n = state.shape[1]
@@ -158,9 +175,17 @@ def run_steps(
             h_ew += hops_ew[j]
             h_ns += hops_ns[j]
             if p == 1:
+                for r in range(run_ptr[j], run_ptr[j + 1]):
+                    dst, src = _run_views(a_now, run_w, runs, r)
+                    for m in range(dst.shape[0]):
+                        dst[m] += src[m]
                 for k in range(syn_ptr[j], syn_ptr[j + 1]):
                     a_now[syn_slot[k]] += syn_w[k]
-            else:  # a graded payload scales the sum, not the event count
+            else:  # a graded payload scales the sum, not the event count (0 in a run stays 0)
+                for r in range(run_ptr[j], run_ptr[j + 1]):
+                    dst, src = _run_views(a_now, run_w, runs, r)
+                    for m in range(dst.shape[0]):
+                        dst[m] += (((src[m] >> COUNT_BITS) * p) << COUNT_BITS) + (src[m] & COUNT_MASK)
                 for k in range(syn_ptr[j], syn_ptr[j + 1]):
                     a_now[syn_slot[k]] += (((syn_w[k] >> COUNT_BITS) * p) << COUNT_BITS) + 1
         # ---- spikes of t
@@ -170,6 +195,10 @@ def run_steps(
             synops += fan_out[j]
             h_ew += hops_ew[j]
             h_ns += hops_ns[j]
+            for r in range(run_ptr[j], run_ptr[j + 1]):
+                dst, src = _run_views(a_now, run_w, runs, r)
+                for m in range(dst.shape[0]):
+                    dst[m] += src[m]
             for k in range(syn_ptr[j], syn_ptr[j + 1]):
                 a_now[syn_slot[k]] += syn_w[k]
         # ---- floored connections: each destination's sum shifted once (floor), its events kept
@@ -191,13 +220,125 @@ def run_steps(
     totals[7] += h_ns
 
 
-# raster dtypes whose kernel signature has been looked up in this process
-_READY: set[np.dtype] = set()
+@njit(cache=True, nogil=True)
+def run_windows(
+    params,
+    state,
+    counts,
+    sources,
+    floored,
+    acc,
+    syn_ptr,
+    syn_slot,
+    syn_w,
+    run_ptr,
+    runs,
+    run_w,
+    raster,
+    rec_spikes,
+    bias_synops,
+    totals,
+    window,
+    out,
+):
+    """Windows of ``rec_spikes.shape[0]`` steps, each from rest (a per-sample reset, as
+    :meth:`KernelCore.reset`): ``out[k]`` gets window k's features of the neurons
+    ``window[0]:window[1]``: v after its last step (``window[2]`` = 1: a non-spiking population's
+    membrane) or its spike counts. The steps are :func:`run_steps`' own."""
+    n = state.shape[1]
+    steps = rec_spikes.shape[0]
+    no_uv = np.zeros((2, 0, n), np.int32)
+    w0, w1 = window[0], window[1]
+    for k in range(out.shape[0]):
+        state[:] = 0
+        acc[A_NOW, :n] = 0  # nothing in flight; the floored sums hold what the bias channels send
+        acc[A_NOW, n:] = acc[A_INIT, n:]
+        run_steps(
+            params,
+            state,
+            counts,
+            sources,
+            floored,
+            acc,
+            syn_ptr,
+            syn_slot,
+            syn_w,
+            run_ptr,
+            runs,
+            run_w,
+            raster[k * steps : (k + 1) * steps],
+            rec_spikes,
+            no_uv,
+            bias_synops,
+            totals,
+        )
+        if window[2]:
+            out[k, :] = state[S_V, w0:w1]
+        else:
+            for t in range(steps):
+                for i in range(w0, w1):
+                    out[k, i - w0] += rec_spikes[t, i]
+
+
+# a dense run: consecutive synapses of one source whose slots rise by at most RUN_GAP (at least
+# half of the entries are synapses) and at least RUN_MIN of them; its loop is contiguous, so it
+# vectorises, where a scattered synapse costs an indexed load and store
+RUN_GAP = 2
+RUN_MIN = 8
+
+
+def synapse_tables(
+    src: np.ndarray, slot: np.ndarray, packed: np.ndarray, n_src: int
+) -> tuple[np.ndarray, ...]:
+    """Source-major synapses (``src`` sorted; ``slot`` rising within a run of one destination
+    population) → the kernel's tables: the scattered synapses ``syn_ptr`` [S + 1], ``syn_slot``
+    (uint32: no negative-index wraparound), ``syn_w``, and the dense runs ``run_ptr`` [S + 1],
+    ``runs`` [3, R] (first slot, length, offset into ``run_w``) and ``run_w`` (the packed
+    mantissas with 0 where a slot of the run has no synapse). Integer sums do not depend on the
+    order of their terms, so splitting a source's synapses between the two changes no result."""
+    src = np.asarray(src, np.int64)
+    slot = np.asarray(slot, np.int64)
+    step = np.diff(slot)
+    linked = (src[1:] == src[:-1]) & (step > 0) & (step <= RUN_GAP)
+    start = np.concatenate([[True], ~linked]) if len(src) else np.zeros(0, bool)
+    group = np.cumsum(start) - 1
+    size = np.bincount(group, minlength=int(group[-1]) + 1 if len(group) else 0)
+    dense_group = size >= RUN_MIN
+    in_run = dense_group[group] if len(src) else np.zeros(0, bool)
+    # the dense runs, in source order
+    first = np.flatnonzero(start)[dense_group]
+    last = first + size[dense_group] - 1
+    lengths = slot[last] - slot[first] + 1
+    offsets = np.cumsum(lengths) - lengths
+    runs = np.stack([slot[first], lengths, offsets]).astype(np.int64).reshape(3, -1)
+    run_w = np.zeros(int(lengths.sum()), np.int64)
+    k = np.flatnonzero(in_run)
+    run_of = np.searchsorted(first, k, side="right") - 1
+    run_w[offsets[run_of] + slot[k] - slot[first][run_of]] = packed[k]
+
+    def ptr(sources: np.ndarray) -> np.ndarray:
+        out = np.zeros(n_src + 1, np.int64)
+        np.cumsum(np.bincount(sources, minlength=n_src), out=out[1:])
+        return out
+
+    rest = ~in_run
+    return (
+        ptr(src[rest]),
+        slot[rest].astype(np.uint32),
+        np.asarray(packed, np.int64)[rest],
+        ptr(src[first]),
+        runs,
+        run_w,
+    )
+
+
+# (function, raster dtype) pairs whose kernel signature has been looked up in this process
+_READY: set[tuple[str, np.dtype]] = set()
 # how many signatures load_cached found in numba's cache (for the tests)
 cache_loads = 0
 
 
-def load_cached(args: tuple) -> bool:
+def load_cached(args: tuple, fn=run_steps) -> bool:
     """Load the kernel compiled for ``args``' types from numba's cache, without numba's start-up.
 
     A plain first call to a cached numba function refreshes every typing and lowering registry
@@ -214,14 +355,14 @@ def load_cached(args: tuple) -> bool:
         from numba.core.runtime import rtsys
 
         sig = tuple(typeof(a) for a in args)
-        if sig in run_steps.overloads:
+        if sig in fn.overloads:
             return True
         with global_compiler_lock:
-            rtsys.initialize(run_steps.targetctx)
-            cres = run_steps._cache._load_overload(sig, run_steps.targetctx)
+            rtsys.initialize(fn.targetctx)
+            cres = fn._cache._load_overload(sig, fn.targetctx)
             if cres is None:
                 return False
-            run_steps.add_overload(cres)
+            fn.add_overload(cres)
         cache_loads += 1
         return True
     except Exception:  # numba internals differ: the ordinary path still works
@@ -332,10 +473,8 @@ class KernelCore(FixedPointCore):
             )
         self._sum_bound = float(bound.max(initial=0))
         order = np.argsort(src, kind="stable")  # source-major; within a source by destination
-        self._syn_ptr = np.zeros(n_src + 1, np.int64)
-        np.cumsum(np.bincount(src, minlength=n_src), out=self._syn_ptr[1:])
-        self._syn_slot = slot[order].astype(np.uint32)  # unsigned: no negative-index wraparound
-        self._syn_w = (w[order] << COUNT_BITS) + 1
+        tables = synapse_tables(src[order], slot[order], (w[order] << COUNT_BITS) + 1, n_src)
+        self._syn_ptr, self._syn_slot, self._syn_w, self._run_ptr, self._runs, self._run_w = tables
         self._floored = np.array(floored, np.int64).reshape(-1, 4).T.copy()
         self._acc_init = np.concatenate([(const_sum << COUNT_BITS) + const_events, cat(f_init)])
         self._bias_events = const_events
@@ -439,20 +578,7 @@ class KernelCore(FixedPointCore):
         """The fast path (the closed loop calls it once per control sample): ``raster`` [steps,
         channels of all inputs side by side] of integers, already validated → spikes bool
         [steps, N] and u, v int32 [2, steps or 0, N] of all neurons."""
-        if raster.dtype != np.uint8:
-            r = np.asarray(raster)
-            lo, hi = (int(r.min()), int(r.max())) if r.size else (0, 0)
-            if lo >= 0 and hi <= 255:
-                raster = r.astype(np.uint8)
-            else:
-                if self._sum_bound * max(-lo, hi) >= SUM_LIMIT:
-                    raise NircError(
-                        f"fixed-point kernel: input payloads up to {max(-lo, hi)} overflow the "
-                        "kernel's accumulator; use kernel='numpy'"
-                    )
-                raster = r.astype(np.int64)
-        if not (raster.flags.c_contiguous and raster.flags.writeable):  # one signature: C, writable
-            raster = np.array(raster, order="C")
+        raster = self._kernel_raster(raster)
         steps, n = raster.shape[0], self.net.n_neurons
         spikes = np.empty((steps, n), np.bool_)
         uv = np.empty((2, steps if record_uv else 0, n), np.int32)
@@ -467,21 +593,88 @@ class KernelCore(FixedPointCore):
             self._syn_ptr,
             self._syn_slot,
             self._syn_w,
+            self._run_ptr,
+            self._runs,
+            self._run_w,
             raster,
             spikes,
             uv,
             self._bias_synops,
             totals,
         )
-        if raster.dtype not in _READY:
-            load_cached(args)
-            _READY.add(raster.dtype)
+        self._call(run_steps, args, totals, steps)
+        return spikes, uv
+
+    def run_windows(self, raster: np.ndarray, steps: int, window: str) -> np.ndarray:
+        """Per-sample-reset windows: ``raster`` [N·steps, channels of all inputs side by side] of
+        0/1 (already validated; N whole windows), each window run from rest (:meth:`reset`
+        before it) → features [N, size of ``window``] (int64): the population's v after each
+        window's last step when it is non-spiking, else its spike counts over the window. The
+        same steps and counters as N × (:meth:`reset`, :meth:`run_joined`), in one compiled call.
+        The state afterwards is that after the last window."""
+        raster = self._kernel_raster(raster)
+        if len(raster) % steps:
+            raise NircError(f"run_windows: {len(raster)} raster rows are not whole windows of {steps} steps")
+        s = self.net.slice(window)
+        non_spiking = not bool(self._params[P_SPIKING, s.start]) if s.stop > s.start else True
+        sel = np.array([s.start, s.stop, int(non_spiking)], np.int64)
+        out = np.zeros((len(raster) // steps, s.stop - s.start), np.int64)
+        totals = np.zeros(len(TOTALS), np.int64)
+        args = (
+            self._params,
+            self._state,
+            self._counts,
+            self._sources,
+            self._floored,
+            self._acc,
+            self._syn_ptr,
+            self._syn_slot,
+            self._syn_w,
+            self._run_ptr,
+            self._runs,
+            self._run_w,
+            raster,
+            np.empty((steps, self.net.n_neurons), np.bool_),
+            self._bias_synops,
+            totals,
+            sel,
+            out,
+        )
+        self._call(run_windows, args, totals, len(raster))
+        return out
+
+    def _kernel_raster(self, raster: np.ndarray) -> np.ndarray:
+        """The raster as one of the kernel's two signatures (uint8, or int64 for large payloads),
+        C-contiguous and writable."""
+        if raster.dtype != np.uint8:
+            r = np.asarray(raster)
+            lo, hi = (int(r.min()), int(r.max())) if r.size else (0, 0)
+            if lo >= 0 and hi <= 255:
+                raster = r.astype(np.uint8)
+            else:
+                if self._sum_bound * max(-lo, hi) >= SUM_LIMIT:
+                    raise NircError(
+                        f"fixed-point kernel: input payloads up to {max(-lo, hi)} overflow the "
+                        "kernel's accumulator; use kernel='numpy'"
+                    )
+                raster = r.astype(np.int64)
+        if not (raster.flags.c_contiguous and raster.flags.writeable):  # one signature: C, writable
+            raster = np.array(raster, order="C")
+        return raster
+
+    def _call(self, fn, args: tuple, totals: np.ndarray, steps: int) -> None:
+        """Run compiled ``fn`` on ``args`` and add its ``totals`` (``steps`` chip steps) to the counters."""
+        key = (fn.__name__, args[12].dtype)
+        if key not in _READY:
+            load_cached(args, fn)
+            _READY.add(key)
         before = None if self._chip_hops is None else self._sources[SRC_COUNT].copy()
-        run_steps(*args)
+        fn(*args)
         if before is not None:
             self.counters.hops_chip += int((self._sources[SRC_COUNT] - before) @ self._chip_hops)
         wraps, clips, n_spikes, synops, active, in_spikes, hops_ew, hops_ns = totals.tolist()
         c = self.counters
+        n = self.net.n_neurons
         c.steps += steps
         c.wraps += wraps
         c.clips += clips
@@ -492,4 +685,3 @@ class KernelCore(FixedPointCore):
         c.input_spikes += in_spikes
         c.hops_ew += hops_ew
         c.hops_ns += hops_ns
-        return spikes, uv
