@@ -51,7 +51,10 @@ class SNNConfig:
     width: float = 1.0  # field σ in centre spacings
     gain: float = 1.0  # the encoder's peak rate (input rate scale)
     range_quantile: float = 0.005  # field centres span these quantiles of the training values
-    steps: int = 10  # T: chip steps per control sample
+    # T: chip steps per control sample. Measured (default data, seed 7, 1x256): T = 5 against 10
+    # gives test nMSE iCub 0.0766 / 0.0744, Baxter 0.1664 / 0.1671, at half the synaptic events
+    # (1.6 against 3.4 µJ per step) and half the chip time per sample
+    steps: int = 5
     hidden: int = 256
     layers: int = 1
     recurrent: bool = False  # recurrent connections in every hidden layer
