@@ -51,6 +51,32 @@ def evenly_spread(n: np.ndarray, steps: int) -> np.ndarray:
     return (first_j_after > first_j_at_or_after).astype(np.uint8)
 
 
+_SPREAD_TABLES: dict[int, np.ndarray] = {}
+
+
+def _spread_table(steps: int) -> np.ndarray:
+    """[steps + 1, steps] uint8: row n is :func:`evenly_spread` of n spikes (built once per T)."""
+    table = _SPREAD_TABLES.get(steps)
+    if table is None:
+        table = np.ascontiguousarray(evenly_spread(np.arange(steps + 1), steps).T)
+        _SPREAD_TABLES[steps] = table
+    return table
+
+
+def spread_rows(n: np.ndarray, steps: int) -> np.ndarray:
+    """``_to_rows(evenly_spread(n, steps))`` for counts ``n`` [..., N, c]: the raster [..., N·T, c].
+
+    Counts in [0, T] (what the encoders produce) are looked up in :func:`_spread_table` (one
+    gather instead of the formula's int64 temporaries: the closed loop encodes every control
+    step); any others take the formula."""
+    steps = int(steps)
+    if n.size == 0 or n.min() < 0 or n.max() > steps:
+        return _to_rows(evenly_spread(n, steps))
+    rows = _spread_table(steps)[n]  # [..., N, c, T]
+    rows = np.swapaxes(rows, -1, -2)  # [..., N, T, c]
+    return rows.reshape(rows.shape[:-3] + (rows.shape[-3] * steps, rows.shape[-1]))
+
+
 def delta_counts(dx: np.ndarray, theta: np.ndarray, steps: int) -> np.ndarray:
     """Spikes per channel for changes ``dx`` [..., d]: ``n = min(floor(|Δx|/θ), T)`` on the sign's channel."""
     n = np.minimum(np.floor(np.abs(dx) / theta), steps).astype(np.int64)
@@ -132,8 +158,7 @@ def _delta(x: np.ndarray, p: dict, steps: int, prev: np.ndarray | None) -> tuple
     dx = x - np.concatenate([first, x[..., :-1, :]], axis=-2)
     if prev is None:
         dx[..., 0, :] = x[..., 0, :]
-    raster = evenly_spread(delta_counts(dx, p["theta"], steps), steps)  # [T, ..., N, 2d]
-    return _to_rows(raster), x[..., -1, :].copy()
+    return spread_rows(delta_counts(dx, p["theta"], steps), steps), x[..., -1, :].copy()
 
 
 def _direct(x: np.ndarray, p: dict, steps: int, state: Any) -> tuple[np.ndarray, Any]:
@@ -170,13 +195,29 @@ def _streams(x: np.ndarray) -> tuple[tuple[int, ...], int]:
 
 def population_rates(x: np.ndarray, p: Mapping[str, Any]) -> np.ndarray:
     """Receptive-field rates r ∈ [0, gain] of values x [..., d] → [..., d·fields] (module docstring)."""
+    centres, sigma = _receptive_fields(p)
+    r = float(p["gain"]) * np.exp(-0.5 * ((x[..., None] - centres) / sigma) ** 2)
+    return r.reshape(x.shape[:-1] + (x.shape[-1] * centres.shape[1],))
+
+
+_FIELDS: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _receptive_fields(p: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """Centres [d, k] and widths σ [d, 1] of the population code (module docstring), computed once
+    per parameter set (the closed loop encodes every control step)."""
     k = int(p["fields"])
     lo, hi = np.asarray(p["lo"], np.float64), np.asarray(p["hi"], np.float64)
-    spacing = (hi - lo) / (k - 1)
-    centres = lo[:, None] + spacing[:, None] * np.arange(k)[None, :]  # [d, k]
-    sigma = (float(p["width"]) * spacing)[:, None]
-    r = float(p["gain"]) * np.exp(-0.5 * ((x[..., None] - centres) / sigma) ** 2)
-    return r.reshape(x.shape[:-1] + (x.shape[-1] * k,))
+    key = (k, float(p["width"]), lo.shape, lo.tobytes(), hi.tobytes())
+    got = _FIELDS.get(key)
+    if got is None:
+        spacing = (hi - lo) / (k - 1)
+        centres = lo[:, None] + spacing[:, None] * np.arange(k)[None, :]  # [d, k]
+        sigma = (float(p["width"]) * spacing)[:, None]
+        if len(_FIELDS) > 64:  # many parameter sets (a search): keep the memo small
+            _FIELDS.clear()
+        got = _FIELDS[key] = (centres, sigma)
+    return got
 
 
 def _population(x: np.ndarray, p: dict, steps: int, rngs: list | None) -> tuple[np.ndarray, Any]:
@@ -185,7 +226,7 @@ def _population(x: np.ndarray, p: dict, steps: int, rngs: list | None) -> tuple[
     r = population_rates(x, p)  # [..., N, c]
     if not int(p["stochastic"]):
         n = np.minimum(round_half_up(r * steps), steps).astype(np.int64)
-        return _to_rows(evenly_spread(n, steps)), None
+        return spread_rows(n, steps), None
     lead, streams = _streams(x)
     if rngs is None:
         rngs = [np.random.default_rng(int(p["seed"])) for _ in range(streams)]

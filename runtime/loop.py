@@ -214,6 +214,11 @@ class ExecutorController(Controller):
         # neuron state and encoder history from a previous run must not leak into this one
         self.executor.reset()
         self.executor.reset_counters()
+        # compiled code is loaded before the clock starts, as a controller is readied before the
+        # arm moves (executors without compiled code have no warm_up)
+        warm_up = getattr(self.executor, "warm_up", None)
+        if warm_up is not None:
+            warm_up()
 
     def __call__(self, k: int, x: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
         out = np.asarray(self.executor.step(x, prev_tau), dtype=np.float64)

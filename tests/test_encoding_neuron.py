@@ -12,11 +12,14 @@ from nirc.encoding import (
     ENCODERS,
     ENCODINGS,
     Encoder,
+    _to_rows,
     delta_counts,
     encode_episodes,
     encoder_from_config,
     episode_slices,
     evenly_spread,
+    population_rates,
+    spread_rows,
 )
 from nirc.errors import NircError
 from nirc.neuron import LIFParams, cuba_lif_step
@@ -98,6 +101,36 @@ def test_evenly_spread_places_exactly_n_spikes(n, steps):
     r = evenly_spread(np.array([n]), steps)[:, 0]
     assert r.sum() == n
     assert list(np.flatnonzero(r)) == [int(np.floor(j * steps / n)) for j in range(n)]
+
+
+@given(st.integers(1, 12), st.integers(0, 2**32 - 1))
+def test_spread_rows_is_the_formula_laid_out_in_rows(steps, seed):
+    rng = np.random.default_rng(seed)
+    n = rng.integers(0, steps + 1, (2, 3, 5))  # [streams, N, channels]
+    expect = _to_rows(evenly_spread(n, steps))
+    got = spread_rows(n, steps)
+    assert got.dtype == expect.dtype and got.shape == expect.shape == (2, 3 * steps, 5)
+    np.testing.assert_array_equal(got, expect)
+    over = n.copy()
+    over[0, 0, 0] = steps + 3  # outside [0, T]: the formula itself
+    np.testing.assert_array_equal(spread_rows(over, steps), _to_rows(evenly_spread(over, steps)))
+
+
+def test_population_fields_follow_their_parameters():
+    # the receptive fields are memoised per parameter set: a change of lo, hi or width is seen
+    enc = Encoder("population", 2, 4, fields=5, lo=[-1.0, 0.0], hi=[1.0, 2.0])
+    x = np.array([[0.3, 1.1], [-0.9, 0.2]])
+    for lo, hi, width in [
+        ([-1.0, 0.0], [1.0, 2.0], 1.0),
+        ([-2.0, 0.0], [1.0, 2.0], 1.0),
+        ([-1.0, 0.0], [1.0, 2.0], 0.5),
+    ]:
+        p = {**enc.params, "lo": np.array(lo), "hi": np.array(hi), "width": width}
+        k = np.arange(5)
+        centres = np.array(lo)[:, None] + ((np.array(hi) - np.array(lo)) / 4)[:, None] * k
+        sigma = width * (np.array(hi) - np.array(lo))[:, None] / 4
+        expect = np.exp(-0.5 * ((x[..., None] - centres) / sigma) ** 2).reshape(2, 10)
+        np.testing.assert_allclose(population_rates(x, p), expect, rtol=1e-12)
 
 
 def test_delta_counts_follow_paper_equations():

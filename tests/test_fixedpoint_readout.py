@@ -121,3 +121,44 @@ def test_one_transient_does_not_set_the_activation_scales():
     assert rel_rms(run_readout(largest, x), y_float) > 0.3
     with pytest.raises(NircError, match="percentile"):
         quantize_readout(layers, calib, percentile=0.0)
+
+
+@pytest.mark.parametrize("sizes", [(1234, 256, 256, 7), (40, 32, 32, 7), (20, 7), (3, 5, 2)])
+@pytest.mark.parametrize("seed", range(2))
+def test_compiled_readout_is_the_reference_bit_for_bit(sizes, seed):
+    from backends.fixedpoint.readout_kernel import COMPILED_MAX_ROWS, CompiledReadout
+
+    rng = np.random.default_rng(seed)
+    layers = random_mlp(rng, sizes)
+    qr = quantize_readout(layers, rng.normal(0, 1, (300, sizes[0])))
+    compiled = CompiledReadout(qr)
+    assert compiled.usable
+    # ordinary inputs, saturating ones (|z| far beyond the scale: ±127), exact halves of the
+    # input scale (rint's ties to even), zeros
+    x = rng.normal(0, 1, (COMPILED_MAX_ROWS, sizes[0]))
+    x[1] *= 1e4
+    x[2] = (rng.integers(-300, 300, sizes[0]) + 0.5) * qr.act_scale[0]
+    x[3] = 0.0
+    np.testing.assert_array_equal(compiled(x), run_readout(qr, x))
+    for row in x[:4]:
+        y = compiled(row)
+        assert y.shape == (sizes[-1],)
+        np.testing.assert_array_equal(y, run_readout(qr, row))
+    # the hidden activations leave the whole int8 range used: the requantization path is exercised
+    assert np.ptp(run_readout_int(qr, quantize_input(qr, x))) > 0
+
+
+def test_compiled_readout_hands_non_finite_and_large_batches_to_the_reference():
+    from backends.fixedpoint.readout_kernel import COMPILED_MAX_ROWS, CompiledReadout
+
+    rng = np.random.default_rng(3)
+    layers = random_mlp(rng, (30, 16, 4))
+    qr = quantize_readout(layers, rng.normal(0, 1, (200, 30)))
+    compiled = CompiledReadout(qr)
+    x = rng.normal(0, 1, (COMPILED_MAX_ROWS + 5, 30))
+    x[4, 3] = np.inf
+    np.testing.assert_array_equal(compiled(x), run_readout(qr, x))
+    np.testing.assert_array_equal(compiled(x[:6]), run_readout(qr, x[:6]))
+    with np.errstate(invalid="ignore"):
+        x[5, 0] = np.nan
+        np.testing.assert_array_equal(compiled(x[5]), run_readout(qr, x[5]))

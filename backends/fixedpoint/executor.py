@@ -7,6 +7,8 @@ steps are the sample's features. Inputs presented at step t reach the current at
 
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
 
 from backends.fixedpoint.core import FixedPointCore, IntConnection, IntNetwork, IntPopulation
@@ -128,6 +130,16 @@ class FixedPointExecutor(ControlSampleMixin):
                 f"{art.path}: artifact has no int8 readout (host/readout_int8); use readout='float'"
             )
         self.readout_kind = "int8" if self.quant_readout is not None else "float"
+        # the int8 program compiled with the kernel (bit-identical to run_readout, faster for the
+        # closed loop's single samples); the numpy kernel keeps the reference
+        self._int8_call = None
+        if self.quant_readout is not None:
+            if kernel == "numba":
+                from backends.fixedpoint.readout_kernel import CompiledReadout
+
+                self._int8_call = CompiledReadout(self.quant_readout)
+            else:
+                self._int8_call = partial(run_readout, self.quant_readout)
         if self.host is not None and self.quant_readout is not None:
             n_in = self.quant_readout.weight[0].shape[1]
             n_float = np.asarray(self.host.readout.layers[0][0]).shape[1]
@@ -148,6 +160,15 @@ class FixedPointExecutor(ControlSampleMixin):
 
     def reset_counters(self) -> None:
         self.core.reset_counters()
+
+    def warm_up(self) -> None:
+        """Load the compiled code before a timed run (a closed loop's first control step would
+        otherwise carry numba's cache load, ~0.3-1.7 s): a raster of zero steps and a readout of
+        zeros, which change no state and no counter."""
+        if self.kernel == "numba":
+            self.core.run_joined(np.zeros((0, sum(self.inputs.values())), np.uint8))
+            if self._int8_call is not None:
+                self._int8_call.warm_up()
 
     def per_core_counters(self) -> dict[str, np.ndarray]:
         return self.core.per_core_counters()
@@ -192,8 +213,8 @@ class FixedPointExecutor(ControlSampleMixin):
         torque [N, dof] (int8 or float MLP)."""
         spec = self._need_host().readout
         z0 = spec.inputs(counts, prev_tau, input_counts)
-        if self.quant_readout is not None:
-            out = run_readout(self.quant_readout, z0)
+        if self._int8_call is not None:
+            out = self._int8_call(z0)
         else:
             out = mlp_forward(spec.layers, z0)
         return spec.finish(out, prev_tau)
