@@ -525,8 +525,14 @@ class Simulator:
         self.model = plant.mj_model
         self.data = mujoco.MjData(self.model)
         self._step = mujoco.mj_step
-        self._lim = plant.effort_limit.copy()
+        self._lim = np.ascontiguousarray(plant.effort_limit, dtype=np.float64).copy()
         self.saturations = 0
+        # the servo's compiled PD step (numba imported when a simulator is made), loaded here
+        # rather than in a timed loop
+        from runtime.servo_kernel import pd_command, warm_up
+
+        warm_up()
+        self._pd = pd_command
 
     def reset(self, q: np.ndarray, qd: np.ndarray | None = None) -> None:
         """Set the joint state (qd defaults to rest), time 0, and recompute derived quantities."""
@@ -581,17 +587,21 @@ class Simulator:
         step) as a joint servo does: holding PD for the whole 10 ms makes Baxter chatter.
         Returns the mean applied torque over the period (what a 100 Hz log records).
         """
-        d, m, lim, step = self.data, self.model, self._lim, self._step
-        acc = np.zeros_like(tau_ff)
+        d, m, step, pd_command = self.data, self.model, self._step, self._pd
+        # views of MjData's buffers (fixed for its life); the PD arithmetic is one compiled call
+        # per step (runtime/servo_kernel.py: the same floats as the numpy expression)
+        qpos, qvel, ctrl, lim = d.qpos, d.qvel, d.ctrl, self._lim
+        dof = ctrl.shape  # every operand as a contiguous float64 [dof] (the kernel reads dof of each)
+        tau_ff, kp, kd = (np.ascontiguousarray(np.broadcast_to(a, dof), np.float64) for a in (tau_ff, kp, kd))
         n = len(q_ref)
+        q_ref, qd_ref = (
+            np.ascontiguousarray(np.broadcast_to(a, (n, *dof)), np.float64) for a in (q_ref, qd_ref)
+        )
+        acc = np.zeros(dof)
         for i in range(n):
-            t = tau_ff + kp * (q_ref[i] - d.qpos) + kd * (qd_ref[i] - d.qvel)
-            c = np.clip(t, -lim, lim)
-            if (c != t).any():
+            if pd_command(tau_ff, kp, kd, q_ref[i], qd_ref[i], qpos, qvel, lim, ctrl, acc):
                 self.saturations += 1
-            d.ctrl[:] = c
             step(m, d)
-            acc += c
         return acc / n
 
 

@@ -207,6 +207,51 @@ def test_servo_holds_the_arm_against_gravity(name):
     assert np.abs(sim.qd).max() < 0.05
 
 
+def numpy_servo(sim, tau_ff, q_ref, qd_ref, kp, kd):
+    """The servo as numpy expressions (what runtime/servo_kernel.py compiles)."""
+    import mujoco
+
+    d, lim, acc = sim.data, sim.plant.effort_limit, np.zeros_like(tau_ff)
+    for i in range(len(q_ref)):
+        t = tau_ff + kp * (q_ref[i] - d.qpos) + kd * (qd_ref[i] - d.qvel)
+        c = np.clip(t, -lim, lim)
+        sim.saturations += bool((c != t).any())
+        d.ctrl[:] = c
+        mujoco.mj_step(sim.model, d)
+        acc += c
+    return acc / len(q_ref)
+
+
+@pytest.mark.parametrize("name", PLANTS)
+def test_servo_is_the_numpy_expression_bit_for_bit(name):
+    """The compiled PD step gives the very floats of the numpy expression: clipped and unclipped
+    joints, saturation counts, and the state after many periods."""
+    p = plant.make_plant(name, "default")
+    kp, kd = p.pd_gains()
+    rng = np.random.default_rng(5)
+    a, b = p.simulator(), p.simulator()
+    for sim in (a, b):
+        sim.reset(p.mid_pose)
+    for k in range(40):
+        tau_ff = p.gravity(a.q) + rng.normal(0, 0.3 if k % 4 else 3.0, p.dof) * p.effort_limit
+        q_ref = p.mid_pose + rng.normal(0, 0.05, (plant.SUBSTEPS, p.dof))
+        qd_ref = rng.normal(0, 0.2, (plant.SUBSTEPS, p.dof))
+        got = a.servo(tau_ff, q_ref, qd_ref, kp, kd)
+        expect = numpy_servo(b, tau_ff, q_ref, qd_ref, kp, kd)
+        assert np.array_equal(got, expect)
+        assert np.array_equal(a.data.qpos, b.data.qpos) and np.array_equal(a.data.qvel, b.data.qvel)
+        assert a.saturations == b.saturations
+    assert 0 < a.saturations < 40 * plant.SUBSTEPS  # both branches were taken
+    # a non-finite feedforward is passed on and counted as clipped, as np.clip and c != t do
+    bad = np.full(p.dof, np.nan)
+    with np.errstate(invalid="ignore"):
+        got, expect = (
+            a.servo(bad, q_ref[:1], qd_ref[:1], kp, kd),
+            numpy_servo(b, bad, q_ref[:1], qd_ref[:1], kp, kd),
+        )
+    assert np.isnan(got).all() and np.isnan(expect).all() and a.saturations == b.saturations
+
+
 # --- trajectories -----------------------------------------------------------------------------
 
 
