@@ -32,6 +32,7 @@ dataset.
 from __future__ import annotations
 
 import copy
+import functools
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -51,30 +52,21 @@ def evenly_spread(n: np.ndarray, steps: int) -> np.ndarray:
     return (first_j_after > first_j_at_or_after).astype(np.uint8)
 
 
-_SPREAD_TABLES: dict[int, np.ndarray] = {}
-
-
+@functools.lru_cache(maxsize=16)
 def _spread_table(steps: int) -> np.ndarray:
-    """[steps + 1, steps] uint8: row n is :func:`evenly_spread` of n spikes (built once per T)."""
-    table = _SPREAD_TABLES.get(steps)
-    if table is None:
-        table = np.ascontiguousarray(evenly_spread(np.arange(steps + 1), steps).T)
-        _SPREAD_TABLES[steps] = table
+    """[steps + 1, steps]: row n is :func:`evenly_spread` of n spikes (read-only)."""
+    table = np.ascontiguousarray(evenly_spread(np.arange(steps + 1), steps).T)
+    table.flags.writeable = False
     return table
 
 
 def spread_rows(n: np.ndarray, steps: int) -> np.ndarray:
-    """``_to_rows(evenly_spread(n, steps))`` for counts ``n`` [..., N, c]: the raster [..., N·T, c].
-
-    Counts in [0, T] (what the encoders produce) are looked up in :func:`_spread_table` (one
-    gather instead of the formula's int64 temporaries: the closed loop encodes every control
-    step); any others take the formula."""
-    steps = int(steps)
-    if n.size == 0 or n.min() < 0 or n.max() > steps:
-        return _to_rows(evenly_spread(n, steps))
-    rows = _spread_table(steps)[n]  # [..., N, c, T]
-    rows = np.swapaxes(rows, -1, -2)  # [..., N, T, c]
-    return rows.reshape(rows.shape[:-3] + (rows.shape[-3] * steps, rows.shape[-1]))
+    """Counts ``n`` [..., N, c] (0 ≤ n ≤ steps) → the raster rows uint8 [..., N·T, c]
+    (sample-major, as the chip sees the steps) of :func:`evenly_spread`, by table lookup: the
+    closed loop encodes one sample per call, where numpy's per-operation cost dominates."""
+    r = _spread_table(int(steps))[n]  # [..., N, c, T]
+    r = np.swapaxes(r, -1, -2)  # [..., N, T, c]
+    return r.reshape(r.shape[:-3] + (r.shape[-3] * steps, r.shape[-1]))
 
 
 def delta_counts(dx: np.ndarray, theta: np.ndarray, steps: int) -> np.ndarray:
@@ -89,13 +81,6 @@ def delta_counts(dx: np.ndarray, theta: np.ndarray, steps: int) -> np.ndarray:
 def round_half_up(a: np.ndarray) -> np.ndarray:
     """round(a) with halves rounded up (numpy's ``round`` rounds halves to even)."""
     return np.floor(np.asarray(a, dtype=np.float64) + 0.5)
-
-
-def _to_rows(raster: np.ndarray) -> np.ndarray:
-    """[T, ..., N, c] → [..., N·T, c] (sample-major, as the chip sees the steps)."""
-    T = raster.shape[0]
-    r = np.moveaxis(raster, 0, -2)  # [..., N, T, c]
-    return r.reshape(r.shape[:-3] + (r.shape[-3] * T, r.shape[-1]))
 
 
 # ---------------------------------------------------------------- parameters
@@ -205,7 +190,7 @@ _FIELDS: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 
 def _receptive_fields(p: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     """Centres [d, k] and widths σ [d, 1] of the population code (module docstring), computed once
-    per parameter set (the closed loop encodes every control step)."""
+    per parameter set (the closed loop encodes every control step; read-only arrays)."""
     k = int(p["fields"])
     lo, hi = np.asarray(p["lo"], np.float64), np.asarray(p["hi"], np.float64)
     key = (k, float(p["width"]), lo.shape, lo.tobytes(), hi.tobytes())
@@ -214,7 +199,9 @@ def _receptive_fields(p: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
         spacing = (hi - lo) / (k - 1)
         centres = lo[:, None] + spacing[:, None] * np.arange(k)[None, :]  # [d, k]
         sigma = (float(p["width"]) * spacing)[:, None]
-        if len(_FIELDS) > 64:  # many parameter sets (a search): keep the memo small
+        for a in (centres, sigma):
+            a.flags.writeable = False
+        if len(_FIELDS) >= 64:  # many parameter sets (a search): keep the memo small
             _FIELDS.clear()
         got = _FIELDS[key] = (centres, sigma)
     return got
