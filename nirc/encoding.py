@@ -180,7 +180,7 @@ def _streams(x: np.ndarray) -> tuple[tuple[int, ...], int]:
 
 def population_rates(x: np.ndarray, p: Mapping[str, Any]) -> np.ndarray:
     """Receptive-field rates r ∈ [0, gain] of values x [..., d] → [..., d·fields] (module docstring)."""
-    centres, sigma = _receptive_fields(p)
+    centres, sigma = receptive_fields(p)
     r = float(p["gain"]) * np.exp(-0.5 * ((x[..., None] - centres) / sigma) ** 2)
     return r.reshape(x.shape[:-1] + (x.shape[-1] * centres.shape[1],))
 
@@ -188,7 +188,7 @@ def population_rates(x: np.ndarray, p: Mapping[str, Any]) -> np.ndarray:
 _FIELDS: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 
 
-def _receptive_fields(p: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+def receptive_fields(p: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     """Centres [d, k] and widths σ [d, 1] of the population code (module docstring), computed once
     per parameter set (the closed loop encodes every control step; read-only arrays)."""
     k = int(p["fields"])

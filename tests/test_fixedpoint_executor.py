@@ -189,3 +189,36 @@ def test_rasters_carry_state_and_reset(rich):
     for k in whole:
         assert np.array_equal(whole[k], np.concatenate([a[k], b[k]])), k
     assert isinstance(ex.core, FixedPointCore)
+
+
+def test_compiled_control_step_is_the_reference_step():
+    """One control sample at a time on the compiled kernel (compiled population encoder and int8
+    readout) gives the numpy reference's torque and counters, bit for bit."""
+    from backends.fixedpoint.encoder_kernel import PopulationEncoderKernel
+
+    art, _ = compile_fixedpoint(population_skip_graph())
+    fast, ref = load(art, kernel="numba"), load(art, kernel="numpy")
+    assert fast._encoder_kernel is not None and ref._encoder_kernel is None
+    fast.warm_up()
+    assert fast.counters.steps == 0  # loading the compiled code runs nothing
+    x, prev, _ = dataset_inputs()
+    x = x[:40].copy()
+    x[7] *= 50.0  # far outside the receptive fields' range
+    x[8] = fast.host.x_mean  # the centre of the normalisation
+    for k in range(len(x)):
+        np.testing.assert_array_equal(fast.step(x[k], prev[k]), ref.step(x[k], prev[k]))
+        np.testing.assert_array_equal(fast.host.last_input_counts, ref.host.last_input_counts)
+    assert fast.counters.as_dict() == ref.counters.as_dict()
+    # the encoder alone: the host's raster and input counts for any state; a non-finite one is
+    # left to the host (None)
+    enc = PopulationEncoderKernel(fast.host)
+    rng = np.random.default_rng(2)
+    for xr in rng.normal(0, 1, (30, x.shape[1])) * fast.host.x_std * rng.uniform(0.1, 5, (30, 1)):
+        got = enc.encode_one(xr)
+        counts = fast.host.last_input_counts
+        want = ref.host.encode(xr[None])
+        np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(counts, ref.host.last_input_counts)
+    bad = x[0].copy()
+    bad[3] = np.nan
+    assert enc.encode_one(bad) is None

@@ -130,6 +130,14 @@ class FixedPointExecutor(ControlSampleMixin):
                 f"{art.path}: artifact has no int8 readout (host/readout_int8); use readout='float'"
             )
         self.readout_kind = "int8" if self.quant_readout is not None else "float"
+        # the host encoder of one control sample compiled with the kernel where it is the
+        # deterministic population code (bit-identical to HostSide.encode)
+        self._encoder_kernel = None
+        if kernel == "numba" and self.host is not None and not self.host.membrane:
+            from backends.fixedpoint.encoder_kernel import PopulationEncoderKernel
+
+            if PopulationEncoderKernel.usable(self.host):
+                self._encoder_kernel = PopulationEncoderKernel(self.host)
         # the int8 program compiled with the kernel (bit-identical to run_readout, faster for the
         # closed loop's single samples); the numpy kernel keeps the reference
         self._int8_call = None
@@ -169,6 +177,8 @@ class FixedPointExecutor(ControlSampleMixin):
             self.core.run_joined(np.zeros((0, sum(self.inputs.values())), np.uint8))
             if self._int8_call is not None:
                 self._int8_call.warm_up()
+            if self._encoder_kernel is not None:
+                self._encoder_kernel.warm_up()
 
     def per_core_counters(self) -> dict[str, np.ndarray]:
         return self.core.per_core_counters()
@@ -186,6 +196,15 @@ class FixedPointExecutor(ControlSampleMixin):
         return self.core.run({name: r}, record_uv=record_uv)
 
     # ----- the host part ------------------------------------------------------------------------
+    def counts_for(self, x_raw: np.ndarray) -> np.ndarray:
+        """``ControlSampleMixin.counts_for``; one sample of a population code (the closed loop's
+        control step) takes the compiled encoder."""
+        if self._encoder_kernel is not None and len(x_raw) == 1 and not self.reset_per_sample:
+            raster = self._encoder_kernel.encode_one(x_raw[0])
+            if raster is not None:
+                return self.window_counts(raster)
+        return super().counts_for(x_raw)
+
     def window_counts(self, raster: np.ndarray) -> np.ndarray:
         """Features [N, n] of the window population over the encoded raster of N samples: spike
         counts, or the window-end membranes v_int / scale of a non-spiking window."""

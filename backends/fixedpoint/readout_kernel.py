@@ -4,7 +4,7 @@
 values, exact because every partial sum is an integer below 2^53. For one sample that product is
 memory-bound (the first layer of a 1024-neuron liquid's readout, 1234×256 weights, is 2.5 MB as
 float64) and, on OpenBLAS, multi-threaded, so it costs ~0.1–0.3 ms and jitters under load. Here
-the same integer program runs in one compiled call on the int8 values held as int16 (0.6 MB):
+the same integer program runs in one compiled call on the int8 weights (0.3 MB):
 quantization of the input, each layer's product with an int32 accumulator (exact: every partial
 sum is bounded by 127·127·inputs, checked to be below 2^31 when the program is built), the int64
 bias, ReLU and requantization of the reference, and the last layer's int64 accumulators. The
@@ -30,7 +30,7 @@ _INT32_LIMIT = 2**31
 
 @njit(cache=True, nogil=True)
 def _dense(w, x, out):
-    """``out[o] = Σ_j w[o, j]·x[j]`` for int16 ``w`` [outputs, inputs] and ``x``, in int32: exact,
+    """``out[o] = Σ_j w[o, j]·x[j]`` for int8 ``w`` [outputs, inputs] and int16 ``x``, in int32: exact,
     |partial sums| ≤ 127·127·inputs < 2^31 (a loop of its own, so that it vectorises)."""
     for o in range(w.shape[0]):
         s = np.int32(0)
@@ -44,7 +44,7 @@ def _readout_rows(z, scale0, w1, w_hidden, b_all, m_all, k_all, shape, x_a, x_b,
     """Rows of ``z`` [R, in] → int64 last-layer accumulators ``out`` [R, outputs]; False (and
     ``out`` undefined) when a row holds a non-finite value.
 
-    ``w1`` int16 [h_1, in] (the first layer); ``w_hidden`` int16 the later layers' weights
+    ``w1`` int8 [h_1, in] (the first layer); ``w_hidden`` int8 the later layers' weights
     flattened row-major one after another; ``shape`` [L, 2] (outputs, inputs) per layer; ``b_all``,
     ``m_all``, ``k_all`` int64 the biases, multipliers and shifts of all layers, concatenated
     (the last layer's multipliers and shifts are unused). ``x_a``, ``x_b`` int16 and ``dot``
@@ -96,9 +96,11 @@ class CompiledReadout:
             int(np.abs(w).max(initial=0)) <= INT8_MAX and INT8_MAX * INT8_MAX * n < _INT32_LIMIT
             for w, n in zip(qr.weight, widths, strict=True)
         )
-        self._w1 = np.ascontiguousarray(qr.weight[0], dtype=np.int16)
-        later = [np.ascontiguousarray(w, dtype=np.int16).reshape(-1) for w in qr.weight[1:]]
-        self._w_hidden = np.concatenate(later) if later else np.zeros(0, np.int16)
+        # int8 weights: half the bytes of int16 to stream per call (the products are int32)
+        dtype = np.int8 if self.usable else np.int16
+        self._w1 = np.ascontiguousarray(qr.weight[0], dtype=dtype)
+        later = [np.ascontiguousarray(w, dtype=dtype).reshape(-1) for w in qr.weight[1:]]
+        self._w_hidden = np.concatenate(later) if later else np.zeros(0, dtype)
         self._shape = np.array([w.shape for w in qr.weight], np.int64).reshape(-1, 2)
         self._bias = np.concatenate([np.asarray(b, np.int64) for b in qr.bias])
         pad = [np.zeros(len(qr.bias[-1]), np.int64)]
