@@ -391,7 +391,8 @@ def run_loop(
 
     sim = plant.simulator()
     sim.reset(ref.q_ctrl[0])
-    bad_before = _bad_state_warnings(sim)
+    bad_state_warnings = _bad_state_counter(sim)
+    bad_before = bad_state_warnings()
     q[0], qd[0] = sim.q, sim.qd
     ctrl.reset()
     if ctrl.counters() is not None:
@@ -411,7 +412,7 @@ def run_loop(
         if snaps is not None:
             snaps.append(_snapshot(ctrl.counters()))
         tau_ff[k] = ff
-        if not np.all(np.isfinite(ff)):
+        if not np.isfinite(ff).all():
             stopped = _stop("the controller produced a non-finite feedforward torque", k * CONTROL_DT)
             break
         s = slice(k * SUBSTEPS, (k + 1) * SUBSTEPS)
@@ -422,19 +423,18 @@ def run_loop(
         q[k + 1], qd[k + 1] = qk, qdk
         done = k + 1
         t_now = (k + 1) * CONTROL_DT
-        if not (np.all(np.isfinite(qk)) and np.all(np.isfinite(qdk))):
+        if not (np.isfinite(qk).all() and np.isfinite(qdk).all()):
             stopped = _stop("the simulation diverged (non-finite joint state)", t_now)
             break
-        if _bad_state_warnings(sim) != bad_before:
+        if bad_state_warnings() != bad_before:
             stopped = _stop(
                 "the simulation diverged (MuJoCo found a non-finite or huge joint position, "
                 "velocity or acceleration and reset the state)",
                 t_now,
             )
             break
-        out = np.flatnonzero((qk < lo) | (qk > hi))
-        if out.size:
-            j = int(out[0])
+        if (qk < lo).any() or (qk > hi).any():
+            j = int(np.flatnonzero((qk < lo) | (qk > hi))[0])
             stopped = _stop(
                 f"joint {plant.joint_names[j]} reached {float(qk[j]):.3f} rad, more than "
                 f"{LIMIT_MARGIN_RAD} rad outside its range [{plant.q_lower[j]:.3f}, "
@@ -479,11 +479,23 @@ def _bad_state_warnings(sim) -> int:
     """MuJoCo's count of bad-state warnings. A diverging simulation does not go non-finite: on a NaN
     or huge qpos/qvel/qacc MuJoCo warns and silently resets the state to qpos0, so the loop watches
     these counters besides checking the state for finiteness."""
+    return _bad_state_counter(sim)()
+
+
+def _bad_state_counter(sim) -> Callable[[], int]:
+    """:func:`_bad_state_warnings` with the warning slots looked up once (called every control
+    step)."""
     import mujoco
 
-    w, kinds = sim.data.warning, mujoco.mjtWarning
-    bad = (kinds.mjWARN_BADQPOS, kinds.mjWARN_BADQVEL, kinds.mjWARN_BADQACC)
-    return sum(int(w[int(k)].number) for k in bad)
+    kinds = mujoco.mjtWarning
+    slots = [
+        sim.data.warning[int(k)] for k in (kinds.mjWARN_BADQPOS, kinds.mjWARN_BADQVEL, kinds.mjWARN_BADQACC)
+    ]
+
+    def count() -> int:  # the slots are views of the simulator's MjData: always current
+        return sum(int(w.number) for w in slots)
+
+    return count
 
 
 def _copy(ctrl: Controller) -> Counters | None:
