@@ -222,6 +222,29 @@ class ReadoutSpec:
             readout_features(np.asarray(counts, np.float64), inp, self.features), prev
         )
 
+    def raw_inputs(
+        self, counts: np.ndarray, prev_tau: np.ndarray, input_counts: np.ndarray | None = None
+    ) -> np.ndarray:
+        """z0 before its normalisation (float64): the features and, when the readout sees it, the
+        previous torque side by side as :meth:`normalized_input` lays them out, so that
+        ``(raw − offset) / scale`` with :meth:`input_affine` is :meth:`inputs` value for value (the
+        same two operations on each element)."""
+        inp = None if input_counts is None else np.asarray(input_counts, np.float64)
+        f = readout_features(np.asarray(counts, np.float64), inp, self.features)
+        if not self.sees_torque:
+            return f
+        return np.concatenate([f, np.asarray(prev_tau, np.float64)], axis=-1)
+
+    def input_affine(self) -> tuple[np.ndarray, np.ndarray]:
+        """(offset, scale) [inputs] of the normalisation of :meth:`raw_inputs`: (μ_f, μ_τ), (σ_f, σ_τ)."""
+        n_feat = int(np.asarray(self.layers[0][0]).shape[1]) - (len(self.tau_mean) if self.sees_torque else 0)
+        parts = [(self.feat_mean, self.feat_std, n_feat)]
+        if self.sees_torque:
+            parts.append((self.tau_mean, self.tau_std, len(self.tau_mean)))
+        offset = np.concatenate([np.broadcast_to(np.asarray(m, np.float64), (n,)) for m, _, n in parts])
+        scale = np.concatenate([np.broadcast_to(np.asarray(sd, np.float64), (n,)) for _, sd, n in parts])
+        return offset, scale
+
     def finish(self, out_norm: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
         return self.output(np.asarray(out_norm, np.float64), np.asarray(prev_tau, np.float64))
 

@@ -162,3 +162,44 @@ def test_compiled_readout_hands_non_finite_and_large_batches_to_the_reference():
     with np.errstate(invalid="ignore"):
         x[5, 0] = np.nan
         np.testing.assert_array_equal(compiled(x[5]), run_readout(qr, x[5]))
+
+
+@pytest.mark.parametrize("prev_torque", ["none", "applied"])
+@pytest.mark.parametrize("features", ["liquid", "both"])
+def test_compiled_readout_with_the_normalisation_is_the_reference(prev_torque, features):
+    """ReadoutSpec.raw_inputs and input_affine are ReadoutSpec.inputs, value for value, and the
+    compiled readout with that normalisation in front is run_readout of inputs, bit for bit:
+    spike counts (mostly 0, skipped against the reference input) and torques."""
+    from backends.fixedpoint.readout_kernel import CompiledReadout
+    from nirc.readout import ReadoutSpec
+
+    rng = np.random.default_rng(4)
+    n_liq, n_inp, dof = 50, 12, 3
+    n_feat = n_liq + (n_inp if features == "both" else 0)
+    n_in = n_feat + (dof if prev_torque != "none" else 0)
+    layers = random_mlp(rng, (n_in, 24, 16, dof))
+    spec = ReadoutSpec(
+        layers,
+        rng.uniform(0, 2, n_feat),
+        rng.uniform(0.5, 2, n_feat),
+        rng.normal(0, 1, dof),
+        rng.uniform(0.5, 2, dof),
+        prev_torque,
+        False,
+        features=features,
+    )
+    counts = rng.integers(0, 9, (COMPILED_ROWS, n_liq)) * (rng.random((COMPILED_ROWS, n_liq)) < 0.3)
+    inp = rng.integers(0, 9, (COMPILED_ROWS, n_inp)).astype(float)
+    prev = rng.normal(0, 2, (COMPILED_ROWS, dof))
+    z0 = spec.inputs(counts, prev, inp)
+    offset, scale = spec.input_affine()
+    raw = spec.raw_inputs(counts, prev, inp)
+    np.testing.assert_array_equal((raw - offset) / scale, z0)
+    qr = quantize_readout(layers, z0)
+    compiled = CompiledReadout(qr, offset, scale)
+    np.testing.assert_array_equal(compiled(raw), run_readout(qr, z0))
+    np.testing.assert_array_equal(compiled(raw[2]), run_readout(qr, z0[2]))
+    np.testing.assert_array_equal(compiled.reference(raw), run_readout(qr, z0))
+
+
+COMPILED_ROWS = 8

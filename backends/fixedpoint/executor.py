@@ -7,8 +7,6 @@ steps are the sample's features. Inputs presented at step t reach the current at
 
 from __future__ import annotations
 
-from functools import partial
-
 import numpy as np
 
 from backends.fixedpoint.core import FixedPointCore, IntConnection, IntNetwork, IntPopulation
@@ -138,16 +136,19 @@ class FixedPointExecutor(ControlSampleMixin):
 
             if PopulationEncoderKernel.usable(self.host):
                 self._encoder_kernel = PopulationEncoderKernel(self.host)
-        # the int8 program compiled with the kernel (bit-identical to run_readout, faster for the
-        # closed loop's single samples); the numpy kernel keeps the reference
-        self._int8_call = None
-        if self.quant_readout is not None:
-            if kernel == "numba":
-                from backends.fixedpoint.readout_kernel import CompiledReadout
+        # the int8 program compiled with the kernel, the input normalisation in front (bit-identical
+        # to run_readout of ReadoutSpec.inputs, faster for the closed loop's single samples); the
+        # numpy kernel keeps the reference
+        self._int8_compiled = None
+        if self.quant_readout is not None and kernel == "numba":
+            from backends.fixedpoint.readout_kernel import CompiledReadout
 
-                self._int8_call = CompiledReadout(self.quant_readout)
-            else:
-                self._int8_call = partial(run_readout, self.quant_readout)
+            try:
+                affine = self.host.readout.input_affine()
+            except ValueError:  # normalisation vectors of another shape: the reference path
+                affine = None
+            if affine is not None:
+                self._int8_compiled = CompiledReadout(self.quant_readout, *affine)
         if self.host is not None and self.quant_readout is not None:
             n_in = self.quant_readout.weight[0].shape[1]
             n_float = np.asarray(self.host.readout.layers[0][0]).shape[1]
@@ -175,8 +176,8 @@ class FixedPointExecutor(ControlSampleMixin):
         zeros, which change no state and no counter."""
         if self.kernel == "numba":
             self.core.run_joined(np.zeros((0, sum(self.inputs.values())), np.uint8))
-            if self._int8_call is not None:
-                self._int8_call.warm_up()
+            if self._int8_compiled is not None:
+                self._int8_compiled.warm_up()
             if self._encoder_kernel is not None:
                 self._encoder_kernel.warm_up()
 
@@ -231,9 +232,12 @@ class FixedPointExecutor(ControlSampleMixin):
         """Counts [N, n] and previous torque [N, dof] (and the input counts for skip features) →
         torque [N, dof] (int8 or float MLP)."""
         spec = self._need_host().readout
+        if self._int8_compiled is not None:
+            out = self._int8_compiled(spec.raw_inputs(counts, prev_tau, input_counts))
+            return spec.finish(out, prev_tau)
         z0 = spec.inputs(counts, prev_tau, input_counts)
-        if self._int8_call is not None:
-            out = self._int8_call(z0)
+        if self.quant_readout is not None:
+            out = run_readout(self.quant_readout, z0)
         else:
             out = mlp_forward(spec.layers, z0)
         return spec.finish(out, prev_tau)
