@@ -61,3 +61,18 @@ def test_unknown_kernel_is_a_clear_error():
     assert np.isfinite(
         load(art, kernel="numpy").run_raster(np.zeros((3, 42), np.uint8))["spikes/liquid"].sum()
     )
+
+
+@pytest.mark.slow
+def test_closed_loop_bench_reports_wall_and_cpu_figures_with_the_load():
+    from nirc.commands.bench import closed_loop_bench
+
+    out = closed_loop_bench(quick=True, plants=("icub",))
+    rows = [r for r in out["runs"] if "skipped" not in r]
+    assert any(r["target"] == "fixedpoint" for r in rows)
+    for r in rows:
+        assert r["stable"] and r["load_average_1min"] >= 0
+        for k in ("latency_p50_s", "latency_p99_s", "cpu_latency_p50_s", "cpu_latency_p99_s"):
+            assert 0 < r[k] < 1.0
+        assert r["latency_p50_s"] <= r["latency_p99_s"] and r["cpu_latency_p50_s"] <= r["cpu_latency_p99_s"]
+        assert r["realtime_factor"] > 0 and r["cpu_realtime_factor"] > 0

@@ -13,6 +13,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import multiprocessing as mp
+import os
 import resource
 import subprocess
 import sys
@@ -194,7 +195,12 @@ def feature_throughput(samples: int = 2000) -> dict:
 
 def closed_loop_bench(quick: bool = False, plants: tuple[str, ...] = PLANT_NAMES) -> dict:
     """Control-step latency and real-time factor of the shipped default model on every target
-    that loads here, on a short reaching run of each plant."""
+    that loads here, on a short reaching run of each plant.
+
+    Each run is made twice: on the wall clock (what ``nirc run`` reports) and on this thread's CPU
+    clock (``cpu_*``: the time the loop itself used, which on a shared machine leaves out the time
+    other processes held the cores, though not the caches they evicted); the 1-minute load
+    average before each run says how shared the machine was."""
     from backends.registry import backend_missing
     from nirc.commands.run import default_model_path, run_model
     from nirc.compiler import artifact_for
@@ -205,7 +211,7 @@ def closed_loop_bench(quick: bool = False, plants: tuple[str, ...] = PLANT_NAMES
     out: dict = {"seconds": seconds, "runs": []}
     print(
         f"closed loop ({seconds:g} s of reaching, shipped models): "
-        "target, p50 / p99 latency, real-time factor"
+        "target, p50 / p99 latency, real-time factor (issue 12: p99 <= 0.5 ms, x20 on fixed point)"
     )
     for plant_name in plants:
         ref = make_reference(make_plant(plant_name), seconds, seed=0)
@@ -215,14 +221,21 @@ def closed_loop_bench(quick: bool = False, plants: tuple[str, ...] = PLANT_NAMES
             if why:
                 out["runs"].append({"plant": plant_name, "target": t, "skipped": why})
                 continue
-            res = run_model(ref, artifact_for(model, t), None, progress=False)  # the model's own torque input
-            lat = np.asarray(res.latency_s)
+            art = artifact_for(model, t)
+            load = os.getloadavg()[0]
+            res = run_model(ref, art, None, progress=False)  # the model's own torque input
+            cpu = run_model(ref, art, None, progress=False, clock=time.thread_time)
+            lat, cpu_lat = np.asarray(res.latency_s), np.asarray(cpu.latency_s)
             row = {
                 "plant": plant_name,
                 "target": t,
                 "latency_p50_s": float(np.percentile(lat, 50)),
                 "latency_p99_s": float(np.percentile(lat, 99)),
                 "realtime_factor": seconds / res.wall_s if res.wall_s > 0 else float("inf"),
+                "cpu_latency_p50_s": float(np.percentile(cpu_lat, 50)),
+                "cpu_latency_p99_s": float(np.percentile(cpu_lat, 99)),
+                "cpu_realtime_factor": seconds / cpu.wall_s if cpu.wall_s > 0 else float("inf"),
+                "load_average_1min": load,
                 "stable": res.stable,
             }
             out["runs"].append(row)
@@ -237,7 +250,10 @@ def closed_loop_bench(quick: bool = False, plants: tuple[str, ...] = PLANT_NAMES
             print(
                 f"  {plant_name:7s} {t:11s} {row['latency_p50_s'] * 1e3:6.3f} / "
                 f"{row['latency_p99_s'] * 1e3:6.3f} ms"
-                f"   x{row['realtime_factor']:.0f}  {was}"
+                f"   x{row['realtime_factor']:.0f}  {was}\n"
+                f"  {'':7s} {'(cpu time)':11s} {row['cpu_latency_p50_s'] * 1e3:6.3f} / "
+                f"{row['cpu_latency_p99_s'] * 1e3:6.3f} ms   x{row['cpu_realtime_factor']:.0f}"
+                f"  (load average {load:.1f} on {mp.cpu_count()} cores)"
             )
     return out
 

@@ -18,6 +18,8 @@ from __future__ import annotations
 import importlib.util
 import os
 import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 from backends.registry import backend_missing, load_executor
@@ -73,12 +75,19 @@ def check_plant(art: Artifact, plant: Plant, path: str) -> None:
         )
 
 
-def run_model(ref: Reference, art: Artifact, prev_torque: str | None, progress: bool = True) -> LoopResult:
+def run_model(
+    ref: Reference,
+    art: Artifact,
+    prev_torque: str | None,
+    progress: bool = True,
+    clock: Callable[[], float] = time.perf_counter,
+) -> LoopResult:
     """One closed-loop run of ``art`` on ``ref`` (any target, through ``load_executor``); ``prev_torque``
-    None means the model's own torque input (``runtime.loop.resolve_prev_torque``)."""
+    None means the model's own torque input (``runtime.loop.resolve_prev_torque``); ``clock`` times
+    the loop (``nirc bench`` also runs it on the thread's CPU clock)."""
     mode = resolve_prev_torque(art.manifest.get("host") or {}, prev_torque, str(art.path))
     ctrl: ExecutorController = model_controller(ref.plant, art, load_executor(art))
-    return run_loop(ref, ctrl, mode, progress=progress)
+    return run_loop(ref, ctrl, mode, progress=progress, clock=clock)
 
 
 def _validate(a) -> None:
