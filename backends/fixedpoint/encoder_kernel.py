@@ -79,8 +79,11 @@ class PopulationEncoderKernel:
         )
 
     def warm_up(self) -> None:
-        """Load the compiled code (the encoder has no state)."""
+        """Load the compiled code (the encoder has no state; the host's last input counts are
+        left as they were)."""
+        kept = self.host.last_input_counts
         self.encode_one(self.x_mean.copy())
+        self.host.last_input_counts = kept
 
     def encode_one(self, x_raw: np.ndarray) -> np.ndarray | None:
         """The raster uint8 [T, channels] of one raw state, with ``host.last_input_counts`` set as
