@@ -223,9 +223,10 @@ def numpy_servo(sim, tau_ff, q_ref, qd_ref, kp, kd):
 
 
 @pytest.mark.parametrize("name", PLANTS)
-def test_servo_is_the_numpy_expression_bit_for_bit(name):
+def test_servo_is_the_numpy_expression_bit_for_bit(name, tmp_path, monkeypatch):
     """The compiled PD step gives the very floats of the numpy expression: clipped and unclipped
     joints, saturation counts, and the state after many periods."""
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warnings (the NaN command below) to MUJOCO_LOG.TXT here
     p = plant.make_plant(name, "default")
     kp, kd = p.pd_gains()
     rng = np.random.default_rng(5)
