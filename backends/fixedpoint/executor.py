@@ -216,6 +216,13 @@ class FixedPointExecutor(ControlSampleMixin):
                 out = self.run_raster(raster[k : k + MEMBRANE_CHUNK * h.steps], record_uv=True)
                 rows.append(h.window_features(None, out[f"v/{h.window}"]))
             return np.concatenate(rows) if rows else np.zeros((0, self.art.population_size(h.window)))
+        if self.kernel == "numba" and len(raster) == h.steps:
+            # one window (the closed loop's sample): the kernel's own per-neuron spike totals
+            # around the run are its counts
+            sl = self.net.slice(h.window)
+            before = self.core.spike_totals[sl].copy()
+            self.core.run_joined(raster)
+            return (self.core.spike_totals[sl] - before)[None]
         if self.kernel == "numba":  # the encoder's raster is valid by construction: no re-checks
             spikes = self.core.run_joined(raster)[0][:, self.net.slice(h.window)]
         else:

@@ -403,6 +403,14 @@ class KernelCore(FixedPointCore):
             out[p] = PopState(u, v, refr, self._acc[A_NOW, s] >> COUNT_BITS)
         return out
 
+    @property
+    def spike_totals(self) -> np.ndarray:
+        """Spikes per neuron since the counters were reset (int64 [N], a read-only view of what
+        the kernel counts): the difference around a run is that run's spike count per neuron."""
+        view = self._counts[C_SPIKES].view()
+        view.flags.writeable = False
+        return view
+
     def per_core_counters(self) -> dict[str, np.ndarray]:
         # synops at the destination: the fired sources' nonzero synapses, plus the bias channels
         fired = self._sources[SRC_COUNT, self._syn_src].astype(np.float64)
