@@ -180,13 +180,31 @@ def _streams(x: np.ndarray) -> tuple[tuple[int, ...], int]:
 
 def population_rates(x: np.ndarray, p: Mapping[str, Any]) -> np.ndarray:
     """Receptive-field rates r ∈ [0, gain] of values x [..., d] → [..., d·fields] (module docstring)."""
+    centres, sigma = receptive_fields(p)
+    r = float(p["gain"]) * np.exp(-0.5 * ((x[..., None] - centres) / sigma) ** 2)
+    return r.reshape(x.shape[:-1] + (x.shape[-1] * centres.shape[1],))
+
+
+_FIELDS: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def receptive_fields(p: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """Centres [d, k] and widths σ [d, 1] of the population code (module docstring), computed once
+    per parameter set (the closed loop encodes every control step; read-only arrays)."""
     k = int(p["fields"])
     lo, hi = np.asarray(p["lo"], np.float64), np.asarray(p["hi"], np.float64)
-    spacing = (hi - lo) / (k - 1)
-    centres = lo[:, None] + spacing[:, None] * np.arange(k)[None, :]  # [d, k]
-    sigma = (float(p["width"]) * spacing)[:, None]
-    r = float(p["gain"]) * np.exp(-0.5 * ((x[..., None] - centres) / sigma) ** 2)
-    return r.reshape(x.shape[:-1] + (x.shape[-1] * k,))
+    key = (k, float(p["width"]), lo.shape, lo.tobytes(), hi.tobytes())
+    got = _FIELDS.get(key)
+    if got is None:
+        spacing = (hi - lo) / (k - 1)
+        centres = lo[:, None] + spacing[:, None] * np.arange(k)[None, :]  # [d, k]
+        sigma = (float(p["width"]) * spacing)[:, None]
+        for a in (centres, sigma):
+            a.flags.writeable = False
+        if len(_FIELDS) >= 64:  # many parameter sets (a search): keep the memo small
+            _FIELDS.clear()
+        got = _FIELDS[key] = (centres, sigma)
+    return got
 
 
 def _population(x: np.ndarray, p: dict, steps: int, rngs: list | None) -> tuple[np.ndarray, Any]:

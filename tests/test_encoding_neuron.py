@@ -17,6 +17,7 @@ from nirc.encoding import (
     encoder_from_config,
     episode_slices,
     evenly_spread,
+    population_rates,
 )
 from nirc.errors import NircError
 from nirc.neuron import LIFParams, cuba_lif_step
@@ -98,6 +99,23 @@ def test_evenly_spread_places_exactly_n_spikes(n, steps):
     r = evenly_spread(np.array([n]), steps)[:, 0]
     assert r.sum() == n
     assert list(np.flatnonzero(r)) == [int(np.floor(j * steps / n)) for j in range(n)]
+
+
+def test_population_fields_follow_their_parameters():
+    # the receptive fields are memoised per parameter set: a change of lo, hi or width is seen
+    enc = Encoder("population", 2, 4, fields=5, lo=[-1.0, 0.0], hi=[1.0, 2.0])
+    x = np.array([[0.3, 1.1], [-0.9, 0.2]])
+    for lo, hi, width in [
+        ([-1.0, 0.0], [1.0, 2.0], 1.0),
+        ([-2.0, 0.0], [1.0, 2.0], 1.0),
+        ([-1.0, 0.0], [1.0, 2.0], 0.5),
+    ]:
+        p = {**enc.params, "lo": np.array(lo), "hi": np.array(hi), "width": width}
+        k = np.arange(5)
+        centres = np.array(lo)[:, None] + ((np.array(hi) - np.array(lo)) / 4)[:, None] * k
+        sigma = width * (np.array(hi) - np.array(lo))[:, None] / 4
+        expect = np.exp(-0.5 * ((x[..., None] - centres) / sigma) ** 2).reshape(2, 10)
+        np.testing.assert_allclose(population_rates(x, p), expect, rtol=1e-12)
 
 
 def test_delta_counts_follow_paper_equations():

@@ -121,3 +121,85 @@ def test_one_transient_does_not_set_the_activation_scales():
     assert rel_rms(run_readout(largest, x), y_float) > 0.3
     with pytest.raises(NircError, match="percentile"):
         quantize_readout(layers, calib, percentile=0.0)
+
+
+@pytest.mark.parametrize("sizes", [(1234, 256, 256, 7), (40, 32, 32, 7), (20, 7), (3, 5, 2)])
+@pytest.mark.parametrize("seed", range(2))
+def test_compiled_readout_is_the_reference_bit_for_bit(sizes, seed):
+    from backends.fixedpoint.readout_kernel import COMPILED_MAX_ROWS, CompiledReadout
+
+    rng = np.random.default_rng(seed)
+    layers = random_mlp(rng, sizes)
+    qr = quantize_readout(layers, rng.normal(0, 1, (300, sizes[0])))
+    compiled = CompiledReadout(qr)
+    assert compiled.usable
+    # ordinary inputs, saturating ones (|z| far beyond the scale: ±127), exact halves of the
+    # input scale (rint's ties to even), zeros
+    x = rng.normal(0, 1, (COMPILED_MAX_ROWS, sizes[0]))
+    x[1] *= 1e4
+    x[2] = (rng.integers(-300, 300, sizes[0]) + 0.5) * qr.act_scale[0]
+    x[3] = 0.0
+    np.testing.assert_array_equal(compiled(x), run_readout(qr, x))
+    for row in x[:4]:
+        y = compiled(row)
+        assert y.shape == (sizes[-1],)
+        np.testing.assert_array_equal(y, run_readout(qr, row))
+    # the hidden activations leave the whole int8 range used: the requantization path is exercised
+    assert np.ptp(run_readout_int(qr, quantize_input(qr, x))) > 0
+
+
+def test_compiled_readout_hands_non_finite_and_large_batches_to_the_reference():
+    from backends.fixedpoint.readout_kernel import COMPILED_MAX_ROWS, CompiledReadout
+
+    rng = np.random.default_rng(3)
+    layers = random_mlp(rng, (30, 16, 4))
+    qr = quantize_readout(layers, rng.normal(0, 1, (200, 30)))
+    compiled = CompiledReadout(qr)
+    x = rng.normal(0, 1, (COMPILED_MAX_ROWS + 5, 30))
+    x[4, 3] = np.inf
+    np.testing.assert_array_equal(compiled(x), run_readout(qr, x))
+    np.testing.assert_array_equal(compiled(x[:6]), run_readout(qr, x[:6]))
+    with np.errstate(invalid="ignore"):
+        x[5, 0] = np.nan
+        np.testing.assert_array_equal(compiled(x[5]), run_readout(qr, x[5]))
+
+
+@pytest.mark.parametrize("prev_torque", ["none", "applied"])
+@pytest.mark.parametrize("features", ["liquid", "both"])
+def test_compiled_readout_with_the_normalisation_is_the_reference(prev_torque, features):
+    """ReadoutSpec.raw_inputs and input_affine are ReadoutSpec.inputs, value for value, and the
+    compiled readout with that normalisation in front is run_readout of inputs, bit for bit:
+    spike counts (mostly 0, skipped against the reference input) and torques."""
+    from backends.fixedpoint.readout_kernel import CompiledReadout
+    from nirc.readout import ReadoutSpec
+
+    rng = np.random.default_rng(4)
+    n_liq, n_inp, dof = 50, 12, 3
+    n_feat = n_liq + (n_inp if features == "both" else 0)
+    n_in = n_feat + (dof if prev_torque != "none" else 0)
+    layers = random_mlp(rng, (n_in, 24, 16, dof))
+    spec = ReadoutSpec(
+        layers,
+        rng.uniform(0, 2, n_feat),
+        rng.uniform(0.5, 2, n_feat),
+        rng.normal(0, 1, dof),
+        rng.uniform(0.5, 2, dof),
+        prev_torque,
+        False,
+        features=features,
+    )
+    counts = rng.integers(0, 9, (COMPILED_ROWS, n_liq)) * (rng.random((COMPILED_ROWS, n_liq)) < 0.3)
+    inp = rng.integers(0, 9, (COMPILED_ROWS, n_inp)).astype(float)
+    prev = rng.normal(0, 2, (COMPILED_ROWS, dof))
+    z0 = spec.inputs(counts, prev, inp)
+    offset, scale = spec.input_affine()
+    raw = spec.raw_inputs(counts, prev, inp)
+    np.testing.assert_array_equal((raw - offset) / scale, z0)
+    qr = quantize_readout(layers, z0)
+    compiled = CompiledReadout(qr, offset, scale)
+    np.testing.assert_array_equal(compiled(raw), run_readout(qr, z0))
+    np.testing.assert_array_equal(compiled(raw[2]), run_readout(qr, z0[2]))
+    np.testing.assert_array_equal(compiled.reference(raw), run_readout(qr, z0))
+
+
+COMPILED_ROWS = 8

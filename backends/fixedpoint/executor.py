@@ -128,6 +128,27 @@ class FixedPointExecutor(ControlSampleMixin):
                 f"{art.path}: artifact has no int8 readout (host/readout_int8); use readout='float'"
             )
         self.readout_kind = "int8" if self.quant_readout is not None else "float"
+        # the host encoder of one control sample compiled with the kernel where it is the
+        # deterministic population code (bit-identical to HostSide.encode)
+        self._encoder_kernel = None
+        if kernel == "numba" and self.host is not None and not self.host.membrane:
+            from backends.fixedpoint.encoder_kernel import PopulationEncoderKernel
+
+            if PopulationEncoderKernel.usable(self.host):
+                self._encoder_kernel = PopulationEncoderKernel(self.host)
+        # the int8 program compiled with the kernel, the input normalisation in front (bit-identical
+        # to run_readout of ReadoutSpec.inputs, faster for the closed loop's single samples); the
+        # numpy kernel keeps the reference
+        self._int8_compiled = None
+        if self.quant_readout is not None and kernel == "numba":
+            from backends.fixedpoint.readout_kernel import CompiledReadout
+
+            try:
+                affine = self.host.readout.input_affine()
+            except ValueError:  # normalisation vectors of another shape: the reference path
+                affine = None
+            if affine is not None:
+                self._int8_compiled = CompiledReadout(self.quant_readout, *affine)
         if self.host is not None and self.quant_readout is not None:
             n_in = self.quant_readout.weight[0].shape[1]
             n_float = np.asarray(self.host.readout.layers[0][0]).shape[1]
@@ -163,6 +184,17 @@ class FixedPointExecutor(ControlSampleMixin):
     def reset_counters(self) -> None:
         self.core.reset_counters()
 
+    def warm_up(self) -> None:
+        """Load the compiled code before a timed run (a closed loop's first control step would
+        otherwise carry numba's cache load, ~0.3-1.7 s): a raster of zero steps and a readout of
+        zeros, which change no state and no counter."""
+        if self.kernel == "numba":
+            self.core.run_joined(np.zeros((0, sum(self.inputs.values())), np.uint8))
+            if self._int8_compiled is not None:
+                self._int8_compiled.warm_up()
+            if self._encoder_kernel is not None:
+                self._encoder_kernel.warm_up()
+
     def per_core_counters(self) -> dict[str, np.ndarray]:
         return self.core.per_core_counters()
 
@@ -179,6 +211,15 @@ class FixedPointExecutor(ControlSampleMixin):
         return self.core.run({name: r}, record_uv=record_uv)
 
     # ----- the host part ------------------------------------------------------------------------
+    def counts_for(self, x_raw: np.ndarray) -> np.ndarray:
+        """``ControlSampleMixin.counts_for``; one sample of a population code (the closed loop's
+        control step) takes the compiled encoder."""
+        if self._encoder_kernel is not None and len(x_raw) == 1 and not self.reset_per_sample:
+            raster = self._encoder_kernel.encode_one(x_raw[0])
+            if raster is not None:
+                return self.window_counts(raster)
+        return super().counts_for(x_raw)
+
     def window_counts(self, raster: np.ndarray) -> np.ndarray:
         """Features [N, n] of the window population over the encoded raster of N samples: spike
         counts, or the window-end membranes v_int / scale of a non-spiking window."""
@@ -189,6 +230,13 @@ class FixedPointExecutor(ControlSampleMixin):
                 out = self.run_raster(raster[k : k + MEMBRANE_CHUNK * h.steps], record_uv=True)
                 rows.append(h.window_features(None, out[f"v/{h.window}"]))
             return np.concatenate(rows) if rows else np.zeros((0, self.art.population_size(h.window)))
+        if self.kernel == "numba" and len(raster) == h.steps:
+            # one window (the closed loop's sample): the kernel's own per-neuron spike totals
+            # around the run are its counts
+            sl = self.net.slice(h.window)
+            before = self.core.spike_totals[sl].copy()
+            self.core.run_joined(raster)
+            return (self.core.spike_totals[sl] - before)[None]
         if self.kernel == "numba":  # the encoder's raster is valid by construction: no re-checks
             spikes = self.core.run_joined(raster)[0][:, self.net.slice(h.window)]
         else:
@@ -214,6 +262,9 @@ class FixedPointExecutor(ControlSampleMixin):
         """Counts [N, n] and previous torque [N, dof] (and the input counts for skip features) →
         torque [N, dof] (int8 or float MLP)."""
         spec = self._need_host().readout
+        if self._int8_compiled is not None:
+            out = self._int8_compiled(spec.raw_inputs(counts, prev_tau, input_counts))
+            return spec.finish(out, prev_tau)
         z0 = spec.inputs(counts, prev_tau, input_counts)
         if self.quant_readout is not None:
             out = run_readout(self.quant_readout, z0)
