@@ -128,14 +128,21 @@ class LiquidConfig:
         return LIFParams(di, dv, self.v_th, self.bias, self.refractory)
 
 
-def grid_positions(n: int) -> np.ndarray:
-    """First n points of the smallest near-cubic integer grid holding n points, [n, 3]."""
+def grid_dims(n: int) -> tuple[int, int, int]:
+    """The smallest near-cubic integer grid holding n points (the liquid's grid)."""
     a = max(1, round(n ** (1 / 3)))
     dims = [a, a, a]
     k = 0
     while dims[0] * dims[1] * dims[2] < n:
         dims[k % 3] += 1
         k += 1
+    return dims[0], dims[1], dims[2]
+
+
+def grid_positions(n: int) -> np.ndarray:
+    """First n points of the grid of :func:`grid_dims`, [n, 3], in C order (the last axis fastest):
+    the point ``(x, y, z)`` is neuron ``(x·dy + y)·dz + z``."""
+    dims = grid_dims(n)
     g = np.stack(np.meshgrid(*[np.arange(d) for d in dims], indexing="ij"), -1).reshape(-1, 3)
     return g[:n].astype(np.float64)
 
@@ -171,15 +178,27 @@ ROW_CHUNK = 256  # rows of the recurrent matrix drawn at once: a 10,000-neuron l
 # above this many neurons the recurrent matrix is built and kept as scipy CSR (the same values as
 # the dense one: the random stream is unchanged); a 100,000-neuron liquid dense would be 80 GB
 SPARSE_ABOVE_NEURONS = LIQUID_SPARSE_ABOVE_NEURONS
+# above this many neurons the recurrent synapses are drawn by the local builder
+# (:func:`_local_recurrent`, O(n·fan-in)) instead of the exact one (:func:`_exact_recurrent`, n²
+# uniforms: 10^10 for 100,000 neurons). Every liquid up to it, the shipped models, the paper's
+# configurations and the tests, is the one the exact builder has always drawn.
+LOCAL_BUILDER_ABOVE_NEURONS = 10_000
+# the local builder leaves out partners farther than the radius at which the expected synapses
+# beyond it (the continuous bound of the lattice sum) fall below this, per neuron
+LOCAL_TAIL_SYNAPSES = 1e-3
+LOCAL_CANDIDATES_PER_CALL = 1 << 22  # candidate synapses the local builder draws at once (memory)
 
 
 def build_liquid(cfg: LiquidConfig, channels: int, signs: np.ndarray | None = None) -> Liquid:
     """Draw the fixed liquid from ``cfg.seed`` (same seed → same liquid).
 
-    The random stream is: the inhibitory choice, then n² uniforms deciding the connections, then
-    n² weight jitters (both in row-major [post, pre] order), then the input synapses. The rows are
-    drawn in chunks from generators positioned on that stream, so memory stays O(chunk·n)
-    beside the result and the liquid is the same as one drawn all at once.
+    The random stream is: the inhibitory choice, then the recurrent synapses, then the input
+    synapses. Up to ``LOCAL_BUILDER_ABOVE_NEURONS`` neurons the recurrent synapses are n²
+    uniforms deciding the connections, then n² weight jitters (both in row-major [post, pre]
+    order), drawn in row chunks from generators positioned on that stream, so memory stays
+    O(chunk·n) beside the result and the liquid is the same as one drawn all at once. Above it,
+    :func:`_local_recurrent` draws the same distribution (but for a truncated tail of
+    ``LOCAL_TAIL_SYNAPSES`` expected synapses per neuron) from another stream, in O(n·fan-in).
 
     ``signs`` (+1/−1 per input channel, the encoder's :meth:`nirc.encoding.Encoder.signs`) sets
     the input synapse signs when ``signed_input``; by default the paper's '+'/'−' pairs."""
@@ -189,12 +208,43 @@ def build_liquid(cfg: LiquidConfig, channels: int, signs: np.ndarray | None = No
     pos = grid_positions(n)
     inhib = np.zeros(n, dtype=bool)
     inhib[rng.choice(n, size=int(round(cfg.inhibitory_fraction * n)), replace=False)] = True
+    if n > LOCAL_BUILDER_ABOVE_NEURONS:
+        w_rec = _local_recurrent(cfg, inhib, rng)
+    else:
+        w_rec, rng = _exact_recurrent(cfg, pos, inhib, rng)
+    in_mask = (rng.random((n, channels)) < cfg.p_input) & ~inhib[:, None]
+    w_in = in_mask * cfg.w_in * rng.uniform(0.5, 1.5, size=(n, channels))
+    if signs is None or not cfg.signed_input:
+        signs = input_signs(channels, cfg.signed_input)
+    elif np.shape(signs) != (channels,):
+        raise NircError(f"liquid: {np.shape(signs)} input signs for {channels} channels")
+    w_in = w_in * np.asarray(signs, dtype=np.float64)
+    liq = Liquid(w_in=w_in, w_rec=w_rec, positions=pos, inhibitory=inhib)
+    # per-neuron decays last, so that they leave the synapses of the seed unchanged
+    if cfg.delta_i_range is not None:
+        liq.delta_i = _log_uniform(rng, cfg.delta_i_range, n)
+    if cfg.delta_v_range is not None:
+        liq.delta_v = _log_uniform(rng, cfg.delta_v_range, n)
+    return liq
+
+
+def _type_tables(cfg: LiquidConfig) -> tuple[np.ndarray, np.ndarray]:
+    """[pre_inhibitory, post_inhibitory] → connection constant C and weight magnitude (sign: pre type)."""
+    c_tab = np.array([[cfg.c_ee, cfg.c_ei], [cfg.c_ie, cfg.c_ii]])
+    w_tab = np.array([[cfg.w_ee, cfg.w_ei], [cfg.w_ie, cfg.w_ii]])
+    return c_tab, w_tab
+
+
+def _exact_recurrent(
+    cfg: LiquidConfig, pos: np.ndarray, inhib: np.ndarray, rng: np.random.Generator
+) -> tuple[np.ndarray, np.random.Generator]:
+    """The recurrent weights [post, pre] by one uniform per pair (dense up to
+    ``SPARSE_ABOVE_NEURONS``, CSR above), and the generator for the draws that follow."""
+    n = len(pos)
     if not isinstance(rng.bit_generator, np.random.PCG64):  # _skip relies on PCG64's advance
         raise NircError("liquid construction needs numpy's PCG64 generator")
     conn_rng, jitter_rng, rng = rng, _skip(rng, n * n), _skip(rng, 2 * n * n)
-    # [pre_inhibitory, post_inhibitory] → connection constant C and weight magnitude (sign: pre type)
-    c_tab = np.array([[cfg.c_ee, cfg.c_ei], [cfg.c_ie, cfg.c_ii]])
-    w_tab = np.array([[cfg.w_ee, cfg.w_ei], [cfg.w_ie, cfg.w_ii]])
+    c_tab, w_tab = _type_tables(cfg)
     pre_i = inhib.astype(np.int64)
     sparse = n > SPARSE_ABOVE_NEURONS
     w_rec = None if sparse else np.zeros((n, n))
@@ -217,20 +267,108 @@ def build_liquid(cfg: LiquidConfig, channels: int, signs: np.ndarray | None = No
         import scipy.sparse as sp
 
         w_rec = sp.vstack(chunks, format="csr")
-    in_mask = (rng.random((n, channels)) < cfg.p_input) & ~inhib[:, None]
-    w_in = in_mask * cfg.w_in * rng.uniform(0.5, 1.5, size=(n, channels))
-    if signs is None or not cfg.signed_input:
-        signs = input_signs(channels, cfg.signed_input)
-    elif np.shape(signs) != (channels,):
-        raise NircError(f"liquid: {np.shape(signs)} input signs for {channels} channels")
-    w_in = w_in * np.asarray(signs, dtype=np.float64)
-    liq = Liquid(w_in=w_in, w_rec=w_rec, positions=pos, inhibitory=inhib)
-    # per-neuron decays last, so that they leave the synapses of the seed unchanged
-    if cfg.delta_i_range is not None:
-        liq.delta_i = _log_uniform(rng, cfg.delta_i_range, n)
-    if cfg.delta_v_range is not None:
-        liq.delta_v = _log_uniform(rng, cfg.delta_v_range, n)
-    return liq
+    return w_rec, rng
+
+
+def local_radius(cfg: LiquidConfig, dims: tuple[int, int, int]) -> float:
+    """The local builder's partner radius (grid units): where the expected synapses per neuron
+    beyond it, ``C_max·4πλ³·e^{−x}(x² + 2x + 2)`` at ``x = r/λ`` (the integral of
+    ``C_max·e^{−d/λ}`` over the space outside the sphere), fall below ``LOCAL_TAIL_SYNAPSES``;
+    never more than the grid's diagonal (then nothing is left out)."""
+    c_max = float(np.max(_type_tables(cfg)[0]))
+    lam = float(cfg.lam)
+    diagonal = float(np.sqrt(sum((d - 1) ** 2 for d in dims)))
+    x = 0.0
+    while x * lam < diagonal and c_max * 4 * np.pi * lam**3 * np.exp(-x) * (x * x + 2 * x + 2) > LOCAL_TAIL_SYNAPSES:
+        x += 0.25
+    return min(x * lam, diagonal)
+
+
+def _grid_offsets(radius: float) -> np.ndarray:
+    """The integer offsets (pre − post) within ``radius``, [K, 3] int64, nearest first."""
+    r = int(np.floor(radius))
+    ax = np.arange(-r, r + 1)
+    off = np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), -1).reshape(-1, 3)
+    d2 = (off**2).sum(1)
+    off = off[d2 <= radius * radius]
+    return off[np.argsort((off**2).sum(1), kind="stable")]
+
+
+def _local_recurrent(cfg: LiquidConfig, inhib: np.ndarray, rng: np.random.Generator):
+    """The recurrent weights [post, pre] as CSR, drawn in O(n·fan-in) time and memory.
+
+    The grid is regular, so the connection probability ``min(1, C_type·e^{−d/λ})`` of a pair
+    depends on its types and on its offset ``pre − post`` alone. The offsets within
+    :func:`local_radius` are grouped in bands over which ``p_env = min(1, C_max·e^{−d/λ})``
+    (C_max: the largest of the four constants) falls by at most 2×; every (post, offset) pair of a
+    band is a Bernoulli trial of the band's largest ``p_env``, drawn as a Bernoulli process
+    (geometric gaps over the band's pairs), and each hit is kept with probability ``p / p_env``
+    (thinning: exactly Bernoulli(p) per pair). Pairs whose partner lies off the grid are dropped.
+    Weights as in the exact builder: magnitude by the types, jitter uniform in [0.5, 1.5), sign
+    of the presynaptic type."""
+    import scipy.sparse as sp
+
+    n = len(inhib)
+    dims = grid_dims(n)
+    coord = np.stack(np.unravel_index(np.arange(n), dims), 1)  # = grid_positions(n), int
+    c_tab, w_tab = _type_tables(cfg)
+    lam = float(cfg.lam)
+    c_max = float(np.max(c_tab))
+    pre_t = inhib.astype(np.int64)
+    offsets = _grid_offsets(local_radius(cfg, dims))
+    dist = np.sqrt((offsets**2).sum(1).astype(np.float64))
+    if c_max <= 0:
+        return sp.csr_matrix((n, n))
+    # band j holds the offsets whose p_env lies in (p_0·2^−(j+1), p_0·2^−j], p_0 = min(1, C_max)
+    p_env = np.minimum(1.0, c_max * np.exp(-dist / lam))
+    band = np.floor(np.log2(p_env[0] / p_env) + 1e-12).astype(np.int64)
+    posts, pres, weights = [], [], []
+    edges = np.flatnonzero(np.diff(band)) + 1
+    for lo, hi in zip(np.r_[0, edges], np.r_[edges, len(offsets)], strict=True):
+        p_b = float(p_env[lo])  # the band's largest envelope (offsets are nearest first)
+        pairs = (hi - lo) * n  # (offset, post) pairs of the band, offset-major
+        for flat in _bernoulli_process(rng, p_b, pairs):
+            k, post = np.divmod(flat, n)
+            k += lo
+            pre_c = coord[post] + offsets[k]
+            ok = np.all((pre_c >= 0) & (pre_c < np.asarray(dims)), axis=1)
+            post, k, pre_c = post[ok], k[ok], pre_c[ok]
+            pre = np.ravel_multi_index(pre_c.T, dims)
+            ok = pre < n
+            post, k, pre = post[ok], k[ok], pre[ok]
+            tp, tq = pre_t[pre], pre_t[post]
+            p = np.minimum(1.0, c_tab[tp, tq] * np.exp(-dist[k] / lam))
+            keep = rng.random(len(p)) * p_b < p
+            post, pre, tp, tq = post[keep], pre[keep], tp[keep], tq[keep]
+            jitter = rng.uniform(0.5, 1.5, size=len(post))
+            posts.append(post.astype(np.int32))
+            pres.append(pre.astype(np.int32))
+            weights.append(w_tab[tp, tq] * jitter * np.where(tp == 1, -1.0, 1.0))
+    w = sp.coo_matrix(
+        (np.concatenate(weights), (np.concatenate(posts), np.concatenate(pres))), shape=(n, n)
+    ).tocsr()
+    w.sort_indices()
+    return w
+
+
+def _bernoulli_process(rng: np.random.Generator, p: float, trials: int):
+    """The indices of the successes of ``trials`` Bernoulli(p) trials, in increasing order, in
+    pieces of about ``LOCAL_CANDIDATES_PER_CALL`` (geometric gaps between successes)."""
+    if p >= 1.0:
+        for a in range(0, trials, LOCAL_CANDIDATES_PER_CALL):
+            yield np.arange(a, min(trials, a + LOCAL_CANDIDATES_PER_CALL), dtype=np.int64)
+        return
+    last = -1
+    while True:
+        expected = (trials - 1 - last) * p
+        size = int(min(LOCAL_CANDIDATES_PER_CALL, expected + 6 * np.sqrt(expected) + 16))
+        gaps = rng.geometric(p, size=size)
+        hits = last + np.cumsum(gaps)
+        last = int(hits[-1])
+        if last >= trials:
+            yield hits[hits < trials]
+            return
+        yield hits
 
 
 def _log_uniform(rng: np.random.Generator, r: tuple[float, float], n: int) -> np.ndarray:

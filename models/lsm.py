@@ -228,11 +228,25 @@ def _exact_features(
     n = net.populations[0].size
     counts = np.zeros((len(x_norm), n))
     inp = np.zeros((len(x_norm), encoder.channels))
+    # samples per run: a large liquid runs an episode in pieces (the state carries over), so its
+    # [steps, n] input drive and spikes stay within EXACT_CHUNK_BYTES; smaller ones in one go
+    per_sample = steps * n * 8
+    chunk = max(1, EXACT_CHUNK_BYTES // per_sample)
     for s, e, raster in encode_episodes(encoder, x_norm, episode):
-        spikes = net.run({"input": raster}, net.initial_state())["spikes/liquid"]
-        counts[s:e] = spikes.reshape(e - s, steps, n).sum(1)
-        inp[s:e] = np.asarray(raster).reshape(e - s, steps, -1).sum(1)
+        state = net.initial_state()
+        raster = np.asarray(raster)
+        pieces = [(s, e)] if (e - s) * per_sample <= EXACT_CHUNK_BYTES else [
+            (a, min(e, a + chunk)) for a in range(s, e, chunk)
+        ]
+        for a, b in pieces:
+            r = raster[(a - s) * steps : (b - s) * steps]
+            spikes = net.run({"input": r}, state)["spikes/liquid"]
+            counts[a:b] = spikes.reshape(b - a, steps, n).sum(1)
+            inp[a:b] = r.reshape(b - a, steps, -1).sum(1)
     return counts, inp
+
+
+EXACT_CHUNK_BYTES = 1 << 28  # float64 input drive of one run of the reference (256 MB)
 
 
 STREAM_SAMPLES = 1000  # samples per stream of the batched feature extraction

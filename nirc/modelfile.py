@@ -26,8 +26,9 @@ stored as ``{"sparse_shape": [..], "index": int32 [ndim, nnz], "value": [nnz]}``
 come back dense from :func:`load_model`, so a 1024-neuron liquid ships in a few MB; a 2-D array
 large and sparse enough for :func:`nirc.sparse.should_be_sparse` (a 10,000-neuron liquid's
 recurrent weights, 1 % dense) comes back as scipy CSR instead, and a CSR array given to
-:func:`save_model` is stored without being made dense. The digest is of the dense values either
-way (a CSR array is hashed row block by row block, never densified whole).
+:func:`save_model` is stored without being made dense. The digest (version 4) hashes such a
+matrix as its nonzeros in either form, so neither saving nor loading a 100,000-neuron liquid
+ever makes its weights dense (:func:`model_digest`).
 """
 
 from __future__ import annotations
@@ -42,10 +43,12 @@ import numpy as np
 
 from nirc.atomic import atomic_write_bytes
 from nirc.errors import NircError
-from nirc.sparse import issparse, should_be_sparse
+from nirc.sparse import SPARSE_MIN_ENTRIES, issparse, nonzero_count, should_be_sparse
 
 MODEL_FORMAT = "nirc-model"
-MODEL_VERSION = 3  # 2: a digest of every tensor and value; 3: large sparse arrays stored sparse
+MODEL_VERSION = 4  # 2: a digest of every tensor and value; 3: large sparse arrays stored sparse;
+# 4: the digest hashes a sparse-enough matrix as its nonzeros, in either form (never densified)
+SPARSE_DIGEST_VERSION = 4
 SPARSE_MIN_SIZE = 65_536  # arrays this large ...
 SPARSE_MAX_DENSITY = 0.25  # ... and at most this dense are stored as their nonzeros
 FIRST_DIGEST_VERSION = 2
@@ -165,32 +168,41 @@ def _unpack(v: Any, path: str, name: str) -> Any:
 
 def model_digest(model: dict[str, Any]) -> str:
     """sha256 over every tensor (dtype, shape, bytes) and value of ``model`` but its digest, in
-    key order: a flipped bit anywhere in the data changes it."""
+    key order: a flipped bit anywhere in the data changes it.
+
+    From version 4 a 2-D array sparse enough for :func:`nirc.sparse.should_be_sparse` (counting
+    its nonzeros) is hashed as its nonzeros (shape, row pointers, columns, values in row-major
+    order), whether it is dense or CSR, so the digest of a 100,000-neuron liquid reads its 10^7
+    synapses, not 10^10 entries; every other array as its dense bytes. Before version 4 every
+    array was hashed as its dense bytes (a CSR one row block by row block)."""
     h = hashlib.sha256()
-    _feed(h, {k: v for k, v in model.items() if k != "digest"})
+    sparse_rule = isinstance(model.get("version"), int) and model["version"] >= SPARSE_DIGEST_VERSION
+    _feed(h, {k: v for k, v in model.items() if k != "digest"}, sparse_rule)
     return h.hexdigest()
 
 
-def _feed(h, obj: Any) -> None:
+def _feed(h, obj: Any, sparse_rule: bool) -> None:
     if isinstance(obj, dict):
         h.update(b"{")
         for k in sorted(obj, key=str):
             h.update(repr(str(k)).encode())
-            _feed(h, obj[k])
+            _feed(h, obj[k], sparse_rule)
         h.update(b"}")
     elif isinstance(obj, list | tuple):
         h.update(b"[")
         for v in obj:
-            _feed(h, v)
+            _feed(h, v, sparse_rule)
         h.update(b"]")
+    elif hasattr(obj, "detach") and hasattr(obj, "numpy"):
+        _feed(h, obj.detach().cpu().numpy(), sparse_rule)
+    elif sparse_rule and _feed_nonzeros(h, obj):
+        pass
     elif issparse(obj):  # the same bytes as the dense array, fed row block by row block
         csr = obj.tocsr()
         h.update(f"<{csr.dtype.str}{csr.shape}>".encode())
         step = max(1, (1 << 24) // max(1, csr.shape[1]))
         for a in range(0, csr.shape[0], step):
             h.update(np.ascontiguousarray(csr[a : a + step].toarray()).view(np.uint8).reshape(-1).data)
-    elif hasattr(obj, "detach") and hasattr(obj, "numpy"):
-        _feed(h, obj.detach().cpu().numpy())
     elif isinstance(obj, np.ndarray):
         a = np.ascontiguousarray(obj)
         h.update(f"<{a.dtype.str}{a.shape}>".encode())
@@ -199,6 +211,37 @@ def _feed(h, obj: Any) -> None:
         _feed(h, obj.item())
     else:
         h.update(f"{type(obj).__name__}:{obj!r};".encode())
+
+
+def _feed_nonzeros(h, obj: Any) -> bool:
+    """Hash a sparse-enough 2-D array (dense or CSR) as its nonzeros; False (nothing fed) for any
+    other object. The same bytes for both forms of one matrix: explicit zeros and −0.0 dropped,
+    one entry per position, columns sorted within each row."""
+    if issparse(obj):
+        csr = obj.tocsr()
+        if not should_be_sparse(csr.shape, nonzero_count(csr)):
+            return False
+        csr = csr.copy()
+        csr.sum_duplicates()
+        csr.eliminate_zeros()
+        csr.sort_indices()
+        indptr, cols, vals, dtype = csr.indptr, csr.indices, csr.data, csr.dtype
+    elif isinstance(obj, np.ndarray) and obj.ndim == 2 and obj.dtype.kind in "biuf":
+        if obj.size < SPARSE_MIN_ENTRIES:  # cheap test first: small arrays are dense
+            return False
+        nz = np.count_nonzero(obj)
+        if not should_be_sparse(obj.shape, nz):
+            return False
+        rows, cols = np.nonzero(obj)
+        vals, dtype = obj[rows, cols], obj.dtype
+        indptr = np.zeros(obj.shape[0] + 1, dtype=np.int64)
+        np.cumsum(np.bincount(rows, minlength=obj.shape[0]), out=indptr[1:])
+    else:
+        return False
+    h.update(f"<sparse {np.dtype(dtype).str}{tuple(int(s) for s in obj.shape)}>".encode())
+    for a in (np.asarray(indptr, np.int64), np.asarray(cols, np.int64), np.asarray(vals, dtype)):
+        h.update(np.ascontiguousarray(a).view(np.uint8).reshape(-1).data if a.size else b"")
+    return True
 
 
 def _check_digest(model: dict[str, Any], path: str) -> None:
