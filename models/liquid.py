@@ -279,7 +279,10 @@ def local_radius(cfg: LiquidConfig, dims: tuple[int, int, int]) -> float:
     lam = float(cfg.lam)
     diagonal = float(np.sqrt(sum((d - 1) ** 2 for d in dims)))
     x = 0.0
-    while x * lam < diagonal and c_max * 4 * np.pi * lam**3 * np.exp(-x) * (x * x + 2 * x + 2) > LOCAL_TAIL_SYNAPSES:
+    while (
+        x * lam < diagonal
+        and c_max * 4 * np.pi * lam**3 * np.exp(-x) * (x * x + 2 * x + 2) > LOCAL_TAIL_SYNAPSES
+    ):
         x += 0.25
     return min(x * lam, diagonal)
 

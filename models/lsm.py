@@ -235,9 +235,11 @@ def _exact_features(
     for s, e, raster in encode_episodes(encoder, x_norm, episode):
         state = net.initial_state()
         raster = np.asarray(raster)
-        pieces = [(s, e)] if (e - s) * per_sample <= EXACT_CHUNK_BYTES else [
-            (a, min(e, a + chunk)) for a in range(s, e, chunk)
-        ]
+        pieces = (
+            [(s, e)]
+            if (e - s) * per_sample <= EXACT_CHUNK_BYTES
+            else [(a, min(e, a + chunk)) for a in range(s, e, chunk)]
+        )
         for a, b in pieces:
             r = raster[(a - s) * steps : (b - s) * steps]
             spikes = net.run({"input": r}, state)["spikes/liquid"]

@@ -51,7 +51,9 @@ def liquid_graph(
     disc = Discretization(dt=control_dt / int(steps), steps_per_sample=int(steps))
     # per-neuron parameters (heterogeneous liquids) live in the state; scalars in the config
     per = {q: state.get(f"liquid.{q}", liquid.get(q, 0.0)) for q in ("delta_i", "delta_v", "v_th", "bias")}
-    pop = Population(LIQUID, n, **per, refractory=int(liquid.get("refractory", 0)))
+    pos = state.get("liquid.positions")
+    pos = np.asarray(pos, dtype=np.float64) if pos is not None and np.shape(pos) == (n, 3) else None
+    pop = Population(LIQUID, n, **per, refractory=int(liquid.get("refractory", 0)), positions=pos)
     kind = encoder_spec(str(encoding)).kind  # what the chip's input receives
     return Graph(
         inputs={INPUT: InputNode(INPUT, w_in.shape[1], kind)},

@@ -96,10 +96,23 @@ def inspect_dict(art: Artifact) -> dict[str, Any]:
 
 
 def short_summary(art: Artifact) -> str:
+    """One line: target, neurons, cores and chips, and the spike hops of the calibration run."""
     m = art.manifest
     n = sum(int(p["size"]) for p in m["populations"].values())
-    cores = (m.get("cores") or {}).get("count")
-    return f"target {m['target']}, {n} neurons in {len(m['populations'])} population(s), {cores} core(s)"
+    cores = m.get("cores") or {}
+    chips = int(cores.get("chips", 1) or 1)
+    line = (
+        f"target {m['target']}, {n} neurons in {len(m['populations'])} population(s), "
+        f"{cores.get('count')} core(s) on {chips} chip(s)"
+    )
+    place = (m.get("reports") or {}).get("place")
+    if place:
+        line += f", {place.get('hops_per_step', 0.0):,.1f} mesh hops/step"
+        if chips > 1:
+            steps = (m.get("reports") or {}).get("calibrate", {}).get("steps", 0) or 1
+            line += f" and {place.get('calibration_hops_chip', 0) / steps:,.1f} chip hops/step"
+        line += " (calibration run)"
+    return line
 
 
 def inspect_text(art: Artifact) -> str:

@@ -104,6 +104,9 @@ class Population:
     scale: float | None = None
     core: np.ndarray | None = None  # core id per neuron after the partition pass
     kind: str = "lif"  # POPULATION_KINDS
+    # [size, 3] coordinates of the neurons (a liquid's grid), or None: a placement hint only, the
+    # partitioner keeps near neurons on one core; no semantics, not part of the artifact
+    positions: np.ndarray | None = None
 
     def __post_init__(self):
         if self.size < 1:

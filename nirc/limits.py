@@ -50,6 +50,19 @@ def gib(b: float) -> str:
     return f"{b / 2**30:.3g} GiB"
 
 
+def peak_memory() -> int:
+    """Bytes of the largest resident set this process has had so far (``getrusage``; 0 where the
+    platform cannot tell): what the commands report as their peak memory."""
+    try:
+        import resource
+        import sys
+
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    except (ImportError, OSError, ValueError):
+        return 0
+    return int(peak) * (1 if sys.platform == "darwin" else 1024)  # macOS: bytes; Linux: KiB
+
+
 def _budget_text() -> str:
     return (
         f"more than the {gib(memory_budget())} a command may use "

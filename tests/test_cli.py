@@ -42,7 +42,8 @@ def test_compile_inspect_sim_eval_flow(tiny_model, icub_small, tmp_path, capsys)
         ["compile", model, "--target", "numpy", "-o", art, "--max-neurons-per-core", "16"], capsys
     )
     assert code == 0, err
-    assert art.exists() and "3 core(s)" in out
+    assert art.exists() and "3 core(s) on 1 chip(s)" in out
+    assert "mesh hops/step" in out and "peak memory" in out and " GiB" in out
     code, out, _ = run(["inspect", art], capsys)
     assert code == 0 and "core   2" in out and "estimated energy" in out
     code, out, _ = run(["inspect", art, "--json"], capsys)
@@ -53,6 +54,7 @@ def test_compile_inspect_sim_eval_flow(tiny_model, icub_small, tmp_path, capsys)
     np.save(x, (np.random.default_rng(0).random((120, width)) < 0.2).astype(np.uint8))
     code, out, err = run(["sim", art, "--input", x, "-o", tmp_path / "t.npz"], capsys)
     assert code == 0, err
+    assert "3 core(s) on 1 chip(s)" in out and "mesh hops" in out and "peak memory" in out
     tr = np.load(tmp_path / "t.npz")
     assert tr["spikes"].shape == (120, 48) and tr["spikes"].dtype == bool
     code, out, err = run(["eval", art, data, "--json", tmp_path / "e.json"], capsys)

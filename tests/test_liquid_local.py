@@ -138,3 +138,41 @@ def test_bernoulli_process_is_bernoulli():
     assert abs(len(hits) - 60_000) < 5 * np.sqrt(200_000 * 0.3 * 0.7)
     every = np.concatenate(list(liquid_mod._bernoulli_process(rng, 1.0, 1000)))
     np.testing.assert_array_equal(every, np.arange(1000))
+
+
+def test_large_liquids_partition_into_compact_blocks_along_their_grid():
+    """Z-order keeps near neurons together: cut into cores, a local liquid's neurons reach fewer
+    cores per spike than cut in index order (slabs), and the frontend hands the grid over."""
+    from nirc.frontend import liquid_graph
+    from nirc.passes.chip import chip_profile
+    from nirc.passes.partition import max_output_axons, morton_order, split_until_fits
+
+    cfg = LiquidConfig(neurons=3000, seed=1)
+    inhib = _inhibitory(cfg, 1)
+    w = liquid_mod._local_recurrent(cfg, inhib, np.random.default_rng(1))
+    pos = grid_positions(cfg.neurons)
+    order = morton_order(pos)
+    assert sorted(order.tolist()) == list(range(cfg.neurons))
+    chip = chip_profile(max_neurons_per_core=128)
+    worst = {}
+    for name, idx in (("index", np.arange(cfg.neurons)), ("z", order)):
+        parts = split_until_fits(idx, abs(w), np.ones(cfg.neurons), [w], chip, use_kl=False)
+        core = np.empty(cfg.neurons, np.int64)
+        for k, part in enumerate(parts):
+            core[part] = k
+        worst[name] = max_output_axons(core, [w])
+        post, pre, _ = nonzero_entries(w)
+        worst[name + " local"] = float(np.mean(core[post] == core[pre]))  # synapses within a core
+        worst[name + " spread"] = float(
+            np.mean([np.linalg.norm(pos[p] - pos[p].mean(0), axis=1).mean() for p in parts])
+        )
+    assert worst["z"] < 0.95 * worst["index"], worst
+    assert worst["z local"] > 1.2 * worst["index local"], worst
+    assert worst["z spread"] < worst["index spread"], worst
+    state = {
+        "liquid.w_in": np.ones((50, 4)),
+        "liquid.w_rec": np.zeros((50, 50)),
+        "liquid.positions": grid_positions(50),
+    }
+    g = liquid_graph({"neurons": 50}, state, "delta", 5, 0.01)
+    np.testing.assert_array_equal(g.populations["liquid"].positions, grid_positions(50))

@@ -184,3 +184,67 @@ def test_the_digest_covers_the_stored_triplets(tmp_path):
     torch.save(raw, path)
     with pytest.raises(NircError, match="digest"):
         load_model(path)
+
+
+def test_model_digest_never_densifies_a_sparse_weight_and_matches_either_form(tmp_path, monkeypatch):
+    """Version 4: a sparse-enough matrix is hashed as its nonzeros, the same bytes dense or CSR,
+    and neither saving nor loading makes it dense (a 100,000-neuron liquid would be 80 GB)."""
+    from nirc.modelfile import model_digest
+
+    n = 1100
+    w = sp.random(n, n, density=0.01, random_state=5, format="csr")
+    w.data[:3] = -w.data[:3]
+    body = {"format": "nirc-model", "version": MODEL_VERSION, **_model(n, w)}
+    dense_body = {**body, "state": {**body["state"], "liquid.w_rec": w.toarray()}}
+    assert model_digest(body) == model_digest(dense_body)
+    changed = w.copy()
+    changed.data[7] += 1e-9
+    assert model_digest({**body, "state": {**body["state"], "liquid.w_rec": changed}}) != model_digest(body)
+    moved = w.tolil()
+    r, c = w.nonzero()
+    moved[r[0], c[0]], moved[r[0], (c[0] + 1) % n] = 0.0, w[r[0], c[0]]
+    assert model_digest({**body, "state": {**body["state"], "liquid.w_rec": moved.tocsr()}}) != model_digest(
+        body
+    )
+
+    def no_densify(self, *a, **k):
+        raise AssertionError("a sparse weight was made dense")
+
+    monkeypatch.setattr(sp.csr_matrix, "toarray", no_densify)
+    path = tmp_path / "m.pt"
+    save_model(path, _model(n, w))
+    back = load_model(path)["state"]["liquid.w_rec"]
+    assert sparse.issparse(back) and (back != w).nnz == 0
+
+
+def test_an_older_model_file_keeps_its_dense_digest_rule():
+    """Files before version 4 were digested over dense bytes; they still verify (the shipped ones)."""
+    from pathlib import Path
+
+    import models
+
+    m = load_model(Path(models.__file__).parent / "pretrained" / "icub.pt")
+    assert m["version"] < MODEL_VERSION
+
+
+def test_reference_features_of_a_liquid_run_in_pieces_equal_one_run(monkeypatch):
+    """Training's reference features run a long episode of a large liquid in pieces, the state
+    carried over: the counts are those of one run."""
+    from models import lsm
+    from models.liquid import LiquidConfig, build_liquid
+    from nirc.encoding import Encoder
+
+    rng = np.random.default_rng(0)
+    x = np.cumsum(rng.normal(size=(60, 3)), 0) * 0.3
+    episode = np.zeros(60, np.int64)
+    episode[40:] = 1
+    enc = Encoder("delta", 3, 4, theta=np.full(3, 0.05))
+    liq = build_liquid(LiquidConfig(neurons=120, seed=3, w_in=2.0), enc.channels, enc.signs)
+    net = lsm.liquid_network(liq, LiquidConfig(neurons=120, seed=3, w_in=2.0), enc.channels)
+    whole = lsm._exact_features(net, enc, x, episode, 4)
+    monkeypatch.setattr(lsm, "EXACT_CHUNK_BYTES", 7 * 4 * 120 * 8)  # 7 samples a piece
+    net = lsm.liquid_network(liq, LiquidConfig(neurons=120, seed=3, w_in=2.0), enc.channels)
+    parts = lsm._exact_features(net, enc, x, episode, 4)
+    assert whole[0].sum() > 0
+    np.testing.assert_array_equal(parts[0], whole[0])
+    np.testing.assert_array_equal(parts[1], whole[1])

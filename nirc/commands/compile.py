@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 
 from nirc.artifact import save_artifact
 from nirc.compiler import compile_file
 from nirc.errors import NircError
 from nirc.inspect import short_summary
+from nirc.limits import gib, peak_memory
 from nirc.outputs import check_outputs
 from nirc.passes.chip import ChipProfile, chip_profile
 
@@ -46,9 +48,11 @@ def run_compile_command(a) -> str:
         raise NircError(f"--convention applies to .nir files only; {a.model} is not one")
     out = a.output or os.path.splitext(a.model)[0] + f".{a.target}.nirc"
     check_outputs([(out, "-o" if a.output else "the default output")], [a.model])
+    t0 = time.perf_counter()
     art = compile_file(a.model, a.target, chip=chip_from_args(a), dt=a.dt, convention=a.convention)
     save_artifact(art, out)
+    elapsed = time.perf_counter() - t0
     for w in art.manifest.get("warnings", []):
         print(f"warning: {w}", file=sys.stderr)
-    print(f"wrote {out}: {short_summary(art)}")
+    print(f"wrote {out}: {short_summary(art)}; {elapsed:.1f} s, peak memory {gib(peak_memory())}")
     return out

@@ -17,6 +17,7 @@ from backends.registry import load_executor
 from nirc.artifact import load_artifact
 from nirc.atomic import atomic_write
 from nirc.errors import NircError
+from nirc.limits import gib, peak_memory
 from nirc.outputs import check_outputs
 from nirc.targets import target_spec
 
@@ -110,7 +111,14 @@ def run_sim_command(
     steps = len(raster)
     rate = f"{steps / elapsed:,.0f} steps/s" if elapsed > 0 else "—"
     what = ", ".join(record)
-    print(f"wrote {output}: {steps} steps, {total} spikes ({art.target}, {what}); simulated at {rate}")
+    cores = art.manifest.get("cores") or {}
+    c = getattr(ex, "counters", None)  # every executor counts events (nirc.energy.Counters)
+    hops = f", {c.hops_ew + c.hops_ns:,} mesh hops and {c.hops_chip:,} chip hops" if c is not None else ""
+    print(
+        f"wrote {output}: {steps} steps, {total} spikes ({art.target}, {what}); simulated at {rate}; "
+        f"{cores.get('count')} core(s) on {cores.get('chips', 1)} chip(s){hops}, "
+        f"peak memory {gib(peak_memory())}"
+    )
 
 
 def _targets_with(option: str) -> list[str]:

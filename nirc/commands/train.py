@@ -10,7 +10,7 @@ import numpy as np
 from models.lsm import TrainConfig, calibration_raster, config_for, train_lsm
 from nirc.dataset import Dataset, check_learnable, load_dataset
 from nirc.errors import NircError
-from nirc.limits import check_neurons, check_steps
+from nirc.limits import check_neurons, check_steps, gib, peak_memory
 from nirc.modelfile import save_model
 from nirc.outputs import check_outputs
 
@@ -225,5 +225,5 @@ def run_train_command(a) -> None:
         f"{cfg.readout} readout on {cfg.features} features, previous torque {cfg.prev_torque}"
         f"{', base ' + cfg.base if cfg.base != 'none' else ''}; validation nMSE {h['val_nmse_mean']:.5f}; "
         f"{h['mean_spikes_per_sample']:.0f} spikes/sample; {h['feature_seconds']:.1f} s features, "
-        f"{h['train_seconds']:.1f} s in all"
+        f"{h['train_seconds']:.1f} s in all, peak memory {gib(peak_memory())}"
     )

@@ -21,9 +21,23 @@ from nirc.passes.base import CompileContext
 from nirc.sparse import issparse, nonzero_coords
 
 # Kernighan–Lin bisection for populations up to this size; larger ones are split by grid order
-# at every level (see split_until_fits): networkx's KL is pure Python, and on a 10,000-neuron
-# liquid its ~340 calls on 1,000–2,000-neuron pieces took 40 of the 50 s of partitioning
+# (Z-order of their coordinates when they have them) at every level (see split_until_fits):
+# networkx's KL is pure Python, and on a 10,000-neuron liquid its ~340 calls on 1,000–2,000-neuron
+# pieces took 40 of the 50 s of partitioning
 KL_MAX_NODES = 2048
+
+
+def morton_order(positions: np.ndarray) -> np.ndarray:
+    """The neurons in Z-order (Morton order) of their coordinates: every contiguous range of it
+    is a spatially compact piece (for a liquid on a grid, near-cubic blocks rather than the slabs
+    of index order). Coordinates are ranked per axis first, so any float positions work."""
+    pos = np.asarray(positions, dtype=np.float64)
+    code = np.zeros(len(pos), dtype=np.uint64)
+    for axis in range(pos.shape[1]):
+        rank = np.unique(pos[:, axis], return_inverse=True)[1].astype(np.uint64).reshape(-1)
+        for bit in range(int(rank.max(initial=0)).bit_length()):
+            code |= ((rank >> np.uint64(bit)) & np.uint64(1)) << np.uint64(bit * pos.shape[1] + axis)
+    return np.argsort(code, kind="stable").astype(np.int64)
 
 
 def _submatrix(w, idx: np.ndarray):
@@ -121,9 +135,14 @@ class Partition:
                 w_rec = abs(w) if w_rec is None else w_rec + abs(w)
             rate = ctx.calibration.get(p.name, {}).get("spike_counts", np.zeros(p.size)).astype(np.float64)
             want = None
+            # a large population with coordinates is cut along its Z-order: compact blocks reach
+            # fewer cores per spike (fewer output axons, fewer hops) than slabs of index order
+            order = np.arange(p.size)
+            if p.positions is not None and p.size > KL_MAX_NODES:
+                order = morton_order(p.positions)
             for _ in range(6):  # more, smaller cores until every core's output axons fit
                 parts = split_until_fits(
-                    np.arange(p.size),
+                    order,
                     w_rec,
                     rate,
                     incoming,
