@@ -14,6 +14,17 @@ inhibitory (w < 0): a liquid neuron that receives both channels of a dimension i
 signed change instead of its magnitude. (With all-positive input weights both channels excite,
 and the spike counts keep little more than how much moved; ``models/lsm.py`` gives the figures.)
 
+Large liquids (above ``LOCAL_BUILDER_ABOVE_NEURONS`` = 10,000 neurons) are drawn by a local
+builder (:func:`_local_recurrent`) instead of one uniform per pair: the n² draws of a
+100,000-neuron liquid (10^10) would take hours, where its ~10^7 synapses take seconds. It draws
+the same distribution, pair by pair independent with the same probability, with two departures:
+partners beyond a radius (:func:`local_radius`, ~17λ for the defaults) are left out, which drops
+at most ``LOCAL_TAIL_SYNAPSES`` (10^-3) expected synapses per neuron, and the random stream
+differs (a seed gives another liquid than the exact builder would, with the same statistics; the
+tests compare mean fan-in, E/I kinds and the distance profile at sizes where both run). Every
+liquid up to the threshold, the shipped models, the paper's configurations and the tests, keeps
+the exact builder and its synapses bit for bit.
+
 Optional heterogeneity: ``delta_i_range`` / ``delta_v_range`` draw per-neuron decays
 log-uniformly from the range (seeded, after the connectivity, so a homogeneous and a
 heterogeneous liquid of one seed share their synapses). The per-neuron arrays travel in the

@@ -202,6 +202,23 @@ class MemberDigest:
         return h.hexdigest()
 
 
+STORE_ABOVE_BYTES = 1 << 20
+STORE_RATIO = 0.9
+
+
+def _compression(data: bytes) -> int:
+    """Deflate, but a large member that deflate hardly shrinks (float64 weights: a 10^5-neuron
+    liquid's readout is 100 MB that deflates to 96 % in ~15 s) is stored as it is; judged on its
+    first megabyte."""
+    import zlib
+
+    if len(data) >= STORE_ABOVE_BYTES:
+        head = data[:STORE_ABOVE_BYTES]
+        if len(zlib.compress(head, 1)) > STORE_RATIO * len(head):
+            return zipfile.ZIP_STORED
+    return zipfile.ZIP_DEFLATED
+
+
 def save_artifact(art: Artifact, path: str | os.PathLike) -> Path:
     validate_artifact(art)
     members = {f"{k}.npy": _npy_bytes(a) for k, a in art.arrays.items()}  # insertion order: input first
@@ -215,7 +232,7 @@ def save_artifact(art: Artifact, path: str | os.PathLike) -> Path:
         with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_DEFLATED) as z:
             z.writestr("manifest.json", json.dumps(plain(manifest), indent=1, allow_nan=False))
             for name, data in members.items():
-                z.writestr(name, data)
+                z.writestr(name, data, compress_type=_compression(data))
 
     out = atomic_write(path, write)
     art.manifest = manifest

@@ -224,7 +224,11 @@ def _dense_projection(wt: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
 
 
 def _csr_projection(m) -> Callable[[np.ndarray], np.ndarray]:
-    return lambda x: (m @ x.T).T
+    """The product with a CSR weight: event-driven (only the synapses of nonzero sources, the same
+    values as scipy's product: :mod:`nirc.sparse_events`) for one row at a time."""
+    from nirc.sparse_events import event_product
+
+    return event_product(m)
 
 
 def _matrix(w):

@@ -248,3 +248,21 @@ def test_reference_features_of_a_liquid_run_in_pieces_equal_one_run(monkeypatch)
     assert whole[0].sum() > 0
     np.testing.assert_array_equal(parts[0], whole[0])
     np.testing.assert_array_equal(parts[1], whole[1])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_event_driven_product_is_scipys_product_bit_for_bit(seed):
+    from nirc.sparse_events import EVENT_MAX_ACTIVE, event_product
+
+    rng = np.random.default_rng(seed)
+    m = sp.random(300, 400, density=0.05, random_state=seed, format="csr")
+    m.data = rng.normal(size=m.nnz) * 10.0 ** rng.integers(-3, 3, size=m.nnz)
+    project = event_product(m)
+    for rate in (0.0, 0.05, 0.2, EVENT_MAX_ACTIVE + 0.2):
+        spikes = (rng.random(400) < rate).astype(np.float64)
+        values = rng.normal(size=400) * spikes
+        for x in (spikes, values, -values):
+            got, want = project(x), m @ x
+            np.testing.assert_array_equal(got.view(np.int64), (want + 0.0).view(np.int64))
+    batch = (rng.random((5, 400)) < 0.1).astype(np.float64)
+    np.testing.assert_array_equal(project(batch), (m @ batch.T).T)
