@@ -178,16 +178,23 @@ class FloatNetwork:
         rasters: dict[str, np.ndarray],
         state: FloatState,
         record_state: bool = False,
+        state_ranges: bool = False,
     ) -> dict[str, np.ndarray]:
         """Advance ``state`` over ``steps`` rows of every input raster with :func:`network_step`;
         returns spikes per population (bool [steps, n]) and, with ``record_state``, ``i/<P>`` and
-        ``v/<P>`` traces."""
+        ``v/<P>`` traces; with ``state_ranges``, ``max_abs_i/<P>`` and ``max_abs_v/<P>`` [n], the
+        largest |i| and |v| of each neuron over the run (what the calibration needs, without
+        [steps, n] traces: 3.2 GB for 2000 steps of a 100,000-neuron liquid)."""
         steps = len(next(iter(rasters.values()))) if rasters else 0
         out = {f"spikes/{p.name}": np.zeros((steps, p.size), dtype=bool) for p in self.populations}
         if record_state:
             for p in self.populations:
                 out[f"i/{p.name}"] = np.zeros((steps, p.size))
                 out[f"v/{p.name}"] = np.zeros((steps, p.size))
+        if state_ranges:
+            for p in self.populations:
+                out[f"max_abs_i/{p.name}"] = np.zeros(p.size)
+                out[f"max_abs_v/{p.name}"] = np.zeros(p.size)
         if steps == 0:
             return out
         if not self._projections:
@@ -206,6 +213,10 @@ class FloatNetwork:
                 out[f"spikes/{p.name}"][t] = s[p.name]
                 if record_state:
                     out[f"i/{p.name}"][t], out[f"v/{p.name}"][t] = i[p.name], v[p.name]
+                if state_ranges:
+                    for q, val in (("i", i[p.name]), ("v", v[p.name])):
+                        m = out[f"max_abs_{q}/{p.name}"]
+                        np.maximum(m, np.abs(val), out=m)
             prev = {k: as_float(b, i[k]) for k, b in s.items()}
         state.i, state.v, state.refr = dict(i), dict(v), dict(refr)
         for n in self.inputs:

@@ -118,3 +118,19 @@ def nonzero_coords(w: Any) -> tuple[np.ndarray, np.ndarray]:
     """(rows, cols) of the nonzero entries of a dense or sparse matrix (int64, row-major)."""
     r, c, _ = nonzero_entries(w)
     return r, c
+
+
+UNIQUE_BITMAP_BYTES = 1 << 28  # largest key range :func:`unique_keys` marks in a bitmap (256 MB)
+
+
+def unique_keys(keys: np.ndarray, bound: int) -> np.ndarray:
+    """``np.unique(keys)`` (sorted, int64) of non-negative integers below ``bound``: by marking a
+    bool map of ``bound`` entries when that is at most ``UNIQUE_BITMAP_BYTES`` (O(keys + bound):
+    the (source, destination core) pairs of a 100,000-neuron liquid's 10^7 synapses in a fraction
+    of the sort's time), by sorting otherwise."""
+    keys = np.asarray(keys, dtype=np.int64).reshape(-1)
+    if bound > UNIQUE_BITMAP_BYTES or keys.size * 8 < bound // 8:  # few keys: sorting them is cheaper
+        return np.unique(keys)
+    seen = np.zeros(int(bound), dtype=bool)
+    seen[keys] = True
+    return np.flatnonzero(seen).astype(np.int64)

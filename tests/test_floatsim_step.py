@@ -62,3 +62,23 @@ def test_onnx_step_equals_floatsim_step_from_random_states(seed):
             np.testing.assert_array_equal(got[f"next/{e.key}"], state.last_spikes[e.key[5:]])
     if "next/t" in got:
         assert int(got["next/t"]) == state.t
+
+
+def test_state_ranges_are_the_maxima_of_the_traces():
+    """``state_ranges`` (the calibration's |i|, |v| ranges without [steps, n] traces) reduces
+    exactly the traces ``record_state`` gives, and leaves the spikes and the state unchanged."""
+    art = _art("numpy")
+    rng = np.random.default_rng(7)
+    ((name, width),) = float_network(art).inputs.items()
+    x = (rng.random((40, width)) < 0.3).astype(np.float64)
+    a, b = float_network(art), float_network(art)
+    sa, sb = a.initial_state(), b.initial_state()
+    traces = a.run({name: x}, sa, record_state=True)
+    ranges = b.run({name: x}, sb, state_ranges=True)
+    for p in a.populations:
+        np.testing.assert_array_equal(ranges[f"spikes/{p.name}"], traces[f"spikes/{p.name}"])
+        for q in ("i", "v"):
+            want = np.abs(traces[f"{q}/{p.name}"]).max(0)
+            np.testing.assert_array_equal(ranges[f"max_abs_{q}/{p.name}"], want)
+        assert np.abs(traces[f"v/{p.name}"]).max() > 0
+        np.testing.assert_array_equal(sa.v[p.name], sb.v[p.name])

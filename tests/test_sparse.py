@@ -266,3 +266,13 @@ def test_event_driven_product_is_scipys_product_bit_for_bit(seed):
             np.testing.assert_array_equal(got.view(np.int64), (want + 0.0).view(np.int64))
     batch = (rng.random((5, 400)) < 0.1).astype(np.float64)
     np.testing.assert_array_equal(project(batch), (m @ batch.T).T)
+
+
+def test_unique_keys_is_numpys_unique():
+    rng = np.random.default_rng(4)
+    for bound, size in ((1000, 5000), (1000, 3), (1 << 20, 10_000), (sparse.UNIQUE_BITMAP_BYTES + 1, 100)):
+        keys = rng.integers(0, bound, size=size)
+        got = sparse.unique_keys(keys, bound)
+        np.testing.assert_array_equal(got, np.unique(keys))
+        assert got.dtype == np.int64
+    assert sparse.unique_keys(np.zeros(0, np.int64), 10).size == 0

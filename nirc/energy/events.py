@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from nirc.energy import Counters
-from nirc.sparse import issparse, nonzero_coords, scipy_sparse
+from nirc.sparse import issparse, nonzero_coords, scipy_sparse, unique_keys
 
 Array = Any  # numpy.ndarray or torch.Tensor
 
@@ -122,7 +122,8 @@ def hops_per_spike(
                 continue
             dst_core = np.asarray(cores[s.dst]).astype(np.int64).reshape(-1)
             rows, cols = nonzero_coords(s.nonzero)
-            keys.append(np.unique(dst_core[rows] * own.size + cols))
+            bound = max(int(dst_core.max(initial=0)) + 1, n_cores) * own.size
+            keys.append(unique_keys(dst_core[rows] * own.size + cols, bound))
         if not keys:
             continue
         reach = np.unique(np.concatenate(keys)) if len(keys) > 1 else keys[0]

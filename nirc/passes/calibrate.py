@@ -43,8 +43,9 @@ def calibration_rasters(g: Graph, ctx: CompileContext, steps: int = 2000, rate: 
     return {n: (rng.random((steps, i.size)) < rate).astype(np.float64) for n, i in g.inputs.items()}
 
 
-# state traces are reduced to their ranges chunk by chunk: float64 i and v of every step would
-# be 3.2 GB for 2000 steps of a 100,000-neuron liquid
+# the run goes chunk by chunk (its input drive and spikes per chunk), the state reduced to its
+# ranges as it runs (float64 i and v of every step would be 3.2 GB for 2000 steps of a
+# 100,000-neuron liquid)
 TRACE_BYTES = 1 << 28
 
 
@@ -63,11 +64,11 @@ def run_for_ranges(
         b = min(steps, a + chunk)
         if reset_every:
             state = net.initial_state()
-        out = net.run({k: r[a:b] for k, r in rasters.items()}, state, record_state=True)
+        out = net.run({k: r[a:b] for k, r in rasters.items()}, state, state_ranges=True)
         for p in net.populations:
             spikes[p.name][a:b] = out[f"spikes/{p.name}"]
-            max_i[p.name] = max(max_i[p.name], float(np.abs(out[f"i/{p.name}"]).max(initial=0)))
-            max_v[p.name] = max(max_v[p.name], float(np.abs(out[f"v/{p.name}"]).max(initial=0)))
+            max_i[p.name] = max(max_i[p.name], float(out[f"max_abs_i/{p.name}"].max(initial=0)))
+            max_v[p.name] = max(max_v[p.name], float(out[f"max_abs_v/{p.name}"].max(initial=0)))
     return spikes, max_i, max_v
 
 

@@ -18,7 +18,7 @@ import numpy as np
 from nirc.energy.events import Synapses, hops_per_spike, mesh_positions
 from nirc.ir import Graph
 from nirc.passes.base import CompileContext
-from nirc.sparse import issparse, nonzero_coords
+from nirc.sparse import issparse, nonzero_coords, unique_keys
 
 # Kernighan–Lin bisection for populations up to this size; larger ones are split by grid order
 # (Z-order of their coordinates when they have them) at every level (see split_until_fits):
@@ -172,7 +172,8 @@ def output_axons_per_core(src_core: np.ndarray, dst_core: np.ndarray, weight: np
     number of distinct destination cores (own core included) holding one of its targets."""
     cores = int(max(src_core.max(initial=0), dst_core.max(initial=0))) + 1
     post, pre = nonzero_coords(weight)
-    pairs = np.unique(pre * cores + np.asarray(dst_core, dtype=np.int64)[post])  # (pre, destination core)
+    # (pre, destination core) pairs
+    pairs = unique_keys(pre * cores + np.asarray(dst_core, dtype=np.int64)[post], weight.shape[1] * cores)
     per_pre = np.bincount(pairs // cores, minlength=weight.shape[1])
     return np.bincount(src_core, weights=per_pre, minlength=cores).astype(np.int64)
 

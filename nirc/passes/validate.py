@@ -324,8 +324,11 @@ def _core_members(g: Graph):
     for p in g.populations.values():
         if p.core is None:
             continue
-        for c in np.unique(p.core):
-            yield int(c), p, np.flatnonzero(p.core == c)
+        core = np.asarray(p.core).reshape(-1)
+        order = np.argsort(core, kind="stable")  # by core; within a core ascending, as flatnonzero
+        ids, starts = np.unique(core[order], return_index=True)
+        for c, a, b in zip(ids, starts, np.r_[starts[1:], core.size], strict=True):
+            yield int(c), p, order[a:b]
 
 
 def check_core_limits(g: Graph, ctx: CompileContext) -> list[str]:
@@ -340,15 +343,19 @@ def check_core_limits(g: Graph, ctx: CompileContext) -> list[str]:
     out = []
     cores: dict[int, dict] = {}
     for c, p, idx in _core_members(g):
-        info = cores.setdefault(c, {"neurons": 0, "sources": set(), "synapses": 0, "names": set()})
+        # sources: distinct (source node, index) pairs, one per bias channel
+        info = cores.setdefault(c, {"neurons": 0, "sources": {}, "synapses": 0, "names": set()})
         info["neurons"] += len(idx)
         info["names"].add(p.name)
         for conn in g.incoming(p.name):
             _, cols = nonzero_coords(conn.weight[idx])
-            info["sources"] |= {(conn.src, int(j)) for j in np.unique(cols)}
+            seen = info["sources"].get(conn.src)
+            info["sources"][conn.src] = np.unique(cols if seen is None else np.concatenate([seen, cols]))
             info["synapses"] += int(cols.size)
             if conn.bias is not None:
-                info["sources"].add((f"{conn.name}.bias", 0))
+                info["sources"][f"{conn.name}.bias"] = np.zeros(1, np.int64)
+    for info in cores.values():
+        info["sources"] = sum(int(v.size) for v in info["sources"].values())
     # output axons: distinct destination cores per neuron and connection, summed per source core
     from nirc.passes.partition import output_axons_per_core
 
@@ -368,9 +375,9 @@ def check_core_limits(g: Graph, ctx: CompileContext) -> list[str]:
                 f"{tag}: neurons ({info['neurons']}) exceed the per-core limit "
                 f"({chip.max_neurons_per_core}); raise --max-neurons-per-core or let the partitioner split"
             )
-        if len(info["sources"]) > chip.max_input_axons:
+        if info["sources"] > chip.max_input_axons:
             out.append(
-                f"{tag}: input axons ({len(info['sources'])}) exceed the per-core limit "
+                f"{tag}: input axons ({info['sources']}) exceed the per-core limit "
                 f"({chip.max_input_axons}); split the population or raise --max-input-axons"
             )
         if info["synapses"] > chip.max_synapses_per_core:
