@@ -76,7 +76,7 @@ def _fits(idx: np.ndarray, incoming: list, chip) -> bool:
     for w in incoming:
         _, cols = nonzero_coords(w[idx])
         syn += cols.size
-        axons += np.unique(cols).size
+        axons += unique_keys(cols, w.shape[1]).size
     return syn <= chip.max_synapses_per_core and axons <= chip.max_input_axons
 
 
