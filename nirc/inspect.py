@@ -10,7 +10,7 @@ import numpy as np
 from nirc.artifact import Artifact
 from nirc.energy import load_profile
 from nirc.energy.events import fan_out
-from nirc.sparse import nonzero_count
+from nirc.sparse import nonzero_coords, nonzero_count
 
 
 def estimated_energy_per_step(art: Artifact) -> dict[str, float] | None:
@@ -51,16 +51,21 @@ def inspect_dict(art: Artifact) -> dict[str, Any]:
     cores = m.get("cores") or {}
     chip = m.get("chip") or {}
     core_rows = []
+    conns = art.connections()  # once: a 10^5-neuron liquid's weight is rebuilt from 10^7 triplets
     for name in art.population_names():
         core = art.population_array_or_none(name, "core")
         if core is not None:
+            core = np.asarray(core, dtype=np.int64).reshape(-1)
             ids, counts = np.unique(core, return_counts=True)
+            # synapses onto each core: the nonzero entries of the rows (destinations) it holds
+            per_core = np.zeros(int(core.max(initial=0)) + 1, np.int64)
+            for conn in conns:
+                if conn.dst == name:
+                    rows, _ = nonzero_coords(conn.weight)
+                    per_core += np.bincount(core[rows], minlength=per_core.size)
             for c, k in zip(ids.tolist(), counts.tolist(), strict=True):
                 pos = cores.get("positions", [[0, 0]])[c] if cores.get("positions") else [0, 0]
-                syn = 0
-                for conn in art.connections():
-                    if conn.dst == name:
-                        syn += nonzero_count(conn.weight[core == c])
+                syn = int(per_core[c])
                 row = {"core": c, "population": name, "neurons": k, "mesh_xy": pos, "synapses": syn}
                 if chip:
                     row["neuron_utilization"] = k / chip["max_neurons_per_core"]
@@ -79,7 +84,7 @@ def inspect_dict(art: Artifact) -> dict[str, Any]:
         "inputs": m["inputs"],
         "populations": m["populations"],
         "connections": {
-            c: {**v, "nonzero": nonzero_count(art.weight(c))} for c, v in m["connections"].items()
+            c.name: {**m["connections"][c.name], "nonzero": nonzero_count(c.weight)} for c in conns
         },
         "cores": {
             "count": cores.get("count"),

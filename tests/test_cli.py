@@ -49,6 +49,10 @@ def test_compile_inspect_sim_eval_flow(tiny_model, icub_small, tmp_path, capsys)
     code, out, _ = run(["inspect", art, "--json"], capsys)
     d = json.loads(out)
     assert d["cores"]["count"] == 3 and len(d["cores"]["map"]) == 3
+    # every synapse onto the liquid is on exactly one core
+    assert sum(r["synapses"] for r in d["cores"]["map"]) == sum(
+        c["nonzero"] for c in d["connections"].values()
+    )
     width = d["inputs"]["input"]["size"]
     x = tmp_path / "x.npy"
     np.save(x, (np.random.default_rng(0).random((120, width)) < 0.2).astype(np.uint8))
