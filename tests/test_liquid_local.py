@@ -176,3 +176,29 @@ def test_large_liquids_partition_into_compact_blocks_along_their_grid():
     }
     g = liquid_graph({"neurons": 50}, state, "delta", 5, 0.01)
     np.testing.assert_array_equal(g.populations["liquid"].positions, grid_positions(50))
+
+
+def test_partition_bisects_to_fewer_cores_that_still_fit(monkeypatch):
+    """When the output axons force smaller cores, the partitioner's first estimate overshoots; the
+    bisection after it finds fewer cores, and every core still keeps the chip's limits."""
+    from nirc.frontend import liquid_graph
+    from nirc.passes import partition
+    from nirc.passes.base import CompileContext
+    from nirc.passes.chip import chip_profile
+    from nirc.passes.validate import check_core_limits
+
+    cfg = LiquidConfig(neurons=3000, seed=2)
+    w = liquid_mod._local_recurrent(cfg, _inhibitory(cfg, 2), np.random.default_rng(2))
+    state = {"liquid.w_in": np.ones((3000, 4)), "liquid.w_rec": w, "liquid.positions": grid_positions(3000)}
+    chip = chip_profile(max_output_axons=2100)
+    cores = {}
+    for steps in (0, partition.REFINE_STEPS):
+        monkeypatch.setattr(partition, "REFINE_STEPS", steps)
+        g = liquid_graph({"neurons": 3000}, state, "delta", 5, 0.01)
+        ctx = CompileContext(target="fixedpoint", chip=chip)
+        g = partition.Partition().run(g, ctx)
+        cores[steps] = g.reports["partition"]["cores"]
+        assert partition.max_output_axons(g.populations["liquid"].core, [w]) <= 2100
+        g = partition.Place().run(g, ctx)
+        assert check_core_limits(g, ctx) == []
+    assert cores[partition.REFINE_STEPS] < cores[0], cores

@@ -25,6 +25,7 @@ from nirc.sparse import issparse, nonzero_coords, unique_keys
 # networkx's KL is pure Python, and on a 10,000-neuron liquid its ~340 calls on 1,000–2,000-neuron
 # pieces took 40 of the 50 s of partitioning
 KL_MAX_NODES = 2048
+REFINE_STEPS = 6  # bisection steps towards the fewest cores whose output axons fit (large populations)
 
 
 def morton_order(positions: np.ndarray) -> np.ndarray:
@@ -134,31 +135,47 @@ class Partition:
             for w in rec:  # (abs: two recurrent connections never cancel into "no synapse")
                 w_rec = abs(w) if w_rec is None else w_rec + abs(w)
             rate = ctx.calibration.get(p.name, {}).get("spike_counts", np.zeros(p.size)).astype(np.float64)
-            want = None
             # a large population with coordinates is cut along its Z-order: compact blocks reach
             # fewer cores per spike (fewer output axons, fewer hops) than slabs of index order
             order = np.arange(p.size)
             if p.positions is not None and p.size > KL_MAX_NODES:
                 order = morton_order(p.positions)
-            for _ in range(6):  # more, smaller cores until every core's output axons fit
+            own = [c.weight for c in g.connections.values() if c.src == p.name and c.dst == p.name]
+
+            def attempt(
+                want: int | None, p=p, order=order, w_rec=w_rec, rate=rate, incoming=incoming, own=own
+            ):
                 parts = split_until_fits(
-                    order,
-                    w_rec,
-                    rate,
-                    incoming,
-                    ctx.chip,
-                    parts=want,
-                    use_kl=p.size <= KL_MAX_NODES,
+                    order, w_rec, rate, incoming, ctx.chip, parts=want, use_kl=p.size <= KL_MAX_NODES
                 )
                 core = np.empty(p.size, dtype=np.int64)
                 for k, part in enumerate(parts):
                     core[part] = k
-                worst = max_output_axons(
-                    core, [c.weight for c in g.connections.values() if c.src == p.name and c.dst == p.name]
-                )
-                if worst <= ctx.chip.max_output_axons or len(parts) >= p.size:
+                return parts, core, max_output_axons(core, own)
+
+            limit = ctx.chip.max_output_axons
+            want, failed = None, 0  # failed: the most cores of an attempt that broke the limit
+            for _ in range(6):  # more, smaller cores until every core's output axons fit
+                parts, core, worst = attempt(want)
+                if worst <= limit or len(parts) >= p.size:
                     break
-                want = min(p.size, int(np.ceil(len(parts) * worst / ctx.chip.max_output_axons)) + 1)
+                failed = max(failed, len(parts))
+                want = int(np.ceil(len(parts) * worst / limit)) + 1
+                if p.size > KL_MAX_NODES:  # smaller cores reach more cores per spike: the estimate
+                    want = max(want, 2 * len(parts))  # falls short; at least double, bisect back below
+                want = min(p.size, want)
+            if failed and worst <= limit and p.size > KL_MAX_NODES:
+                # bisect between the most cores that broke the limit and the fewest that fit
+                lo, hi = failed, len(parts)
+                for _ in range(REFINE_STEPS):
+                    if hi - lo <= max(1, hi // 50):
+                        break
+                    mid = (lo + hi) // 2
+                    cand = attempt(mid)
+                    if cand[2] <= limit and len(cand[0]) < hi:
+                        (parts, core, worst), hi = cand, len(cand[0])
+                    else:
+                        lo = mid
             p.core = core + next_core
             rep["populations"][p.name] = {"cores": len(parts), "neurons_per_core": [len(x) for x in parts]}
             next_core += len(parts)
