@@ -206,17 +206,19 @@ STORE_ABOVE_BYTES = 1 << 20
 STORE_RATIO = 0.9
 
 
-def _compression(data: bytes) -> int:
-    """Deflate, but a large member that deflate hardly shrinks (float64 weights: a 10^5-neuron
-    liquid's readout is 100 MB that deflates to 96 % in ~15 s) is stored as it is; judged on its
-    first megabyte."""
+def _compression(data: bytes) -> tuple[int, int | None]:
+    """(zip compression, level) of a member: deflate at its default level; a large member at
+    deflate's fastest level (synapse indices: 4–6× faster than level 6 for ~6 % more bytes), or
+    stored as it is when deflate hardly shrinks it (float64 weights: a 10^5-neuron liquid's
+    readout is 100 MB that deflates to 96 % in ~15 s), judged on its first megabyte."""
     import zlib
 
     if len(data) >= STORE_ABOVE_BYTES:
         head = data[:STORE_ABOVE_BYTES]
         if len(zlib.compress(head, 1)) > STORE_RATIO * len(head):
-            return zipfile.ZIP_STORED
-    return zipfile.ZIP_DEFLATED
+            return zipfile.ZIP_STORED, None
+        return zipfile.ZIP_DEFLATED, 1
+    return zipfile.ZIP_DEFLATED, None
 
 
 def save_artifact(art: Artifact, path: str | os.PathLike) -> Path:
@@ -232,7 +234,8 @@ def save_artifact(art: Artifact, path: str | os.PathLike) -> Path:
         with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_DEFLATED) as z:
             z.writestr("manifest.json", json.dumps(plain(manifest), indent=1, allow_nan=False))
             for name, data in members.items():
-                z.writestr(name, data, compress_type=_compression(data))
+                kind, level = _compression(data)
+                z.writestr(name, data, compress_type=kind, compresslevel=level)
 
     out = atomic_write(path, write)
     art.manifest = manifest
