@@ -127,7 +127,12 @@ def test_liquids_up_to_the_threshold_keep_their_synapses():
     channels = m["state"]["liquid.w_in"].shape[1]
     enc = encoder_from_config(m["config"], len(m["encoder"]["theta"]), m["encoder"])
     liq = build_liquid(cfg, channels, enc.signs)
-    np.testing.assert_array_equal(np.asarray(liq.w_rec), np.asarray(m["state"]["liquid.w_rec"]))
+    from nirc.sparse import issparse
+
+    def dense(w):  # the model file keeps a sparse liquid sparse
+        return w.toarray() if issparse(w) else np.asarray(w)
+
+    np.testing.assert_array_equal(dense(liq.w_rec), dense(m["state"]["liquid.w_rec"]))
     np.testing.assert_array_equal(liq.w_in, m["state"]["liquid.w_in"])
 
 

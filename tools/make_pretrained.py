@@ -165,7 +165,9 @@ def write_readme(out_dir: Path, records: dict[str, dict]) -> None:
             f"{t.get('readout', 'mlp')} {t['hidden']} on {t.get('features', 'liquid')} counts, prev torque "
             f"{t['prev_torque']}{', residual' if t['residual'] else ''} | "
             f"{r['data']['seed']}, {r['data']['samples']}, {r['data']['train_end']} | "
-            f"{r['validation_nmse_mean']:.5f} | {r['test_nmse_mean']:.5f} | "
+            f"{r['validation_nmse_mean']:.5f} | {r['test_nmse_mean']:.5f}"
+            + (f" ({r['test_target']})" if r.get("test_target", "numpy") != "numpy" else "")
+            + " | "
             f"{b.get('persistence', float('nan')):.5f} | {b.get('extrapolation', float('nan')):.5f} | "
             f"{b.get('nominal_rnea', float('nan')):.4f} | {r['bytes'] / 1024:.0f} KiB |"
         )
@@ -174,7 +176,8 @@ def write_readme(out_dir: Path, records: dict[str, dict]) -> None:
         lines += [f"* {r['file']}: `" + " && ".join(r["commands"]) + "`"]
     lines += [
         "",
-        "Test nMSE is `nirc eval` on the numpy target over the dataset's test split (the part of the",
+        "Test nMSE is `nirc eval` on the numpy target (or the target named beside the figure) over",
+        "the dataset's test split (the part of the",
         "trajectory after `train_end`, never trained on). `nirc run` drives a different trajectory from",
         "the training one for any seed (see runtime/loop.py). The files differ from what the two commands",
         "write only in leaving out the wall-clock figures `nirc train` stores in `history`.",
