@@ -322,30 +322,38 @@ def test_executor_kernels_agree(icub_art):
         load(icub_art, kernel="cuda")
 
 
-def test_a_new_process_loads_the_cached_kernel_without_numba_start_up():
+def test_new_processes_compile_then_load_the_kernels_bit_exact(tmp_path):
+    """A fresh numba cache (as in CI) and then a warm one: each process runs the chip steps and
+    then per-sample windows (run_windows calls run_steps: the pair once failed to lower when
+    run_steps had been loaded from the cache behind numba's back), bit-exact with Lava's trace."""
     import subprocess
     import sys
 
     from conftest import REPO
 
-    KernelCore(vector_network(np.load(VECTORS / "small_mixed.npz"))).run(
-        np.zeros((2, 8), np.uint8)
-    )  # cached now
     code = (
-        "import sys, numpy as np\n"
+        "import numpy as np\n"
         "from test_fixedpoint_core import VECTORS, vector_network\n"
         "from backends.fixedpoint import kernel\n"
         "d = np.load(VECTORS / 'small_mixed.npz')\n"
-        "out = kernel.KernelCore(vector_network(d)).run(d['input'])\n"
+        "core = kernel.KernelCore(vector_network(d))\n"
+        "out = core.run(d['input'])\n"
         "assert np.array_equal(out['v/liquid'], d['v'])\n"
         "assert np.array_equal(out['spikes/liquid'], d['spikes'])\n"
-        "print(kernel.cache_loads, 'numba.np.arraymath' in sys.modules, len(kernel.run_steps.overloads))\n"
+        "counts = core.run_windows(d['input'][:8].astype(np.uint8), 4, 'liquid')\n"
+        "print(counts.shape[0])\n"
     )
-    env = {"PYTHONPATH": f"{REPO}:{REPO / 'tests'}", "PATH": "/usr/bin:/bin"}
-    res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, cwd=REPO)
-    assert res.returncode == 0, res.stderr
-    # one signature loaded from the cache, and numba's compiler registries never imported
-    assert res.stdout.split() == ["1", "False", "1"]
+    env = {
+        "PYTHONPATH": f"{REPO}:{REPO / 'tests'}",
+        "PATH": "/usr/bin:/bin",
+        "NUMBA_CACHE_DIR": str(tmp_path / "numba"),
+    }
+    chip_steps_only = code.split("counts = ")[0] + "print(2)\n"
+    # the first process caches run_steps alone; the second loads it and compiles run_windows
+    for c in (chip_steps_only, code, code):
+        res = subprocess.run([sys.executable, "-c", c], env=env, capture_output=True, text=True, cwd=REPO)
+        assert res.returncode == 0, res.stderr
+        assert res.stdout.split() == ["2"]
 
 
 # ------------------------------------------------------------------------------------------------

@@ -338,6 +338,13 @@ _READY: set[tuple[str, np.dtype]] = set()
 cache_loads = 0
 
 
+# Off: an overload added this way is unknown to numba's lowering registry, so a kernel compiled
+# later in the same process that calls it (run_windows calls run_steps) fails to lower
+# ("No definition for lowering ... run_steps"), as in a fresh environment with no cache. The
+# ordinary first call costs 0.3-0.7 s of registry start-up, outside every timed loop (warm_up).
+DIRECT_CACHE_LOADS = False
+
+
 def load_cached(args: tuple, fn=run_steps) -> bool:
     """Load the kernel compiled for ``args``' types from numba's cache, without numba's start-up.
 
@@ -349,6 +356,8 @@ def load_cached(args: tuple, fn=run_steps) -> bool:
     call takes numba's ordinary path, which compiles and caches.
     """
     global cache_loads
+    if not DIRECT_CACHE_LOADS:
+        return False
     try:
         from numba import typeof
         from numba.core.compiler_lock import global_compiler_lock
