@@ -601,6 +601,20 @@ class KernelCore(FixedPointCore):
         uv = np.empty((2, steps if record_uv else 0, n), np.int32)
         totals = np.zeros(len(TOTALS), np.int64)
         args = (
+            *self._network_args(),
+            raster,
+            spikes,
+            uv,
+            self._bias_synops,
+            totals,
+        )
+        self._call(run_steps, args, totals, steps)
+        return spikes, uv
+
+    def _network_args(self) -> tuple:
+        """The leading arguments of every compiled entry point: parameters, state, counters and
+        synapse tables, in the order ``run_steps`` and ``run_windows`` take them."""
+        return (
             self._params,
             self._state,
             self._counts,
@@ -613,14 +627,7 @@ class KernelCore(FixedPointCore):
             self._run_ptr,
             self._runs,
             self._run_w,
-            raster,
-            spikes,
-            uv,
-            self._bias_synops,
-            totals,
         )
-        self._call(run_steps, args, totals, steps)
-        return spikes, uv
 
     def run_windows(self, raster: np.ndarray, steps: int, window: str) -> np.ndarray:
         """Per-sample-reset windows: ``raster`` [N·steps, channels of all inputs side by side] of
@@ -638,18 +645,7 @@ class KernelCore(FixedPointCore):
         out = np.zeros((len(raster) // steps, s.stop - s.start), np.int64)
         totals = np.zeros(len(TOTALS), np.int64)
         args = (
-            self._params,
-            self._state,
-            self._counts,
-            self._sources,
-            self._floored,
-            self._acc,
-            self._syn_ptr,
-            self._syn_slot,
-            self._syn_w,
-            self._run_ptr,
-            self._runs,
-            self._run_w,
+            *self._network_args(),
             raster,
             np.empty((steps, self.net.n_neurons), np.bool_),
             self._bias_synops,
