@@ -60,7 +60,7 @@ def cmd_data(a) -> int:
         a.seed,
         a.profile,
         a.output,
-        episodes=a.episodes,
+        episodes=a.episodes,  # None: default_episodes(samples)
         workers=a.workers,
         cluster=a.cluster,
     )
@@ -167,7 +167,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="plant profile: default (unmodeled damping, friction, "
         "armature, torque-sensor noise) or nominal (the rigid-body model exactly)",
     )
-    s.add_argument("--episodes", type=_positive_int, default=1, help="independent reaching runs")
+    s.add_argument(
+        "--episodes",
+        type=_positive_int,
+        default=None,
+        help="independent reaching runs, each from a fresh random start (default: one per 40 s, "
+        "i.e. samples // 4000, at least 1: a run stays near the region it starts in, so one long run "
+        "covers few of the starts `nirc run` can have); the test split is the later runs",
+    )
     s.add_argument("--workers", type=_positive_int, default=None, help="parallel episodes (default: cores)")
     s.add_argument(
         "--cluster", default=None, metavar="ADDRESS", help="simulate the episodes on this Ray cluster"

@@ -56,6 +56,29 @@ def train_end_for(plant: Plant, samples: int) -> int:
 
 
 MIN_EPISODE_SAMPLES = 100  # 1 s: an episode shorter than that is mostly its start transient
+# `nirc data`'s default episode length (40 s). A reaching run rarely leaves the region of joint space
+# it starts in: on Baxter the gravity check on each segment keeps a run on one side of the shoulder
+# (s1 below or above about -0.6 rad) for minutes, while a 10 s `nirc run` starts on the raised side
+# in 8 of 20 seeds. One long run (seed 0, 2,000 s) spent 8 % of its time there, and a model trained
+# on it predicted the elbow torque with the wrong sign in such runs; fresh starts every 40 s cover
+# the starts a run can have.
+EPISODE_SAMPLES = 4000
+
+
+def default_episodes(samples: int) -> int:
+    """``nirc data``'s episode count for ``samples``: one per :data:`EPISODE_SAMPLES`, at least one
+    (the paper's sizes, 7,958 and 19,992 samples, stay one and four runs)."""
+    return max(1, int(samples) // EPISODE_SAMPLES)
+
+
+def split_at_episode(train_end: int, sizes: list[int]) -> int:
+    """The episode boundary nearest ``train_end`` (several episodes): the test split is then whole,
+    later runs. One episode, or a boundary that would leave either split empty: ``train_end``."""
+    bounds = np.cumsum(sizes)[:-1]
+    if len(bounds) == 0:
+        return train_end
+    b = int(bounds[np.argmin(np.abs(bounds - train_end))])
+    return b if 0 < b < sum(sizes) else train_end
 
 
 def episode_sizes(samples: int, episodes: int) -> list[int]:
@@ -208,7 +231,7 @@ def _assemble(plant: Plant, parts: list[dict], seed: int, omega: float | None) -
         "plant": spec.name,
         "joints": plant.joint_names,
         "units": dict(DEFAULT_UNITS),
-        "train_end": train_end_for(plant, n),
+        "train_end": split_at_episode(train_end_for(plant, n), [len(p["q"]) for p in parts]),
         "source": "mujoco",
         "profile": plant.profile.name,
         "seed": seed,
@@ -262,6 +285,7 @@ def summarize(ds: Dataset, plant: Plant | None = None) -> dict:
 __all__ = [
     "collect_dataset",
     "collect_from_plant",
+    "default_episodes",
     "default_samples",
     "episode_seed",
     "summarize",

@@ -4,13 +4,13 @@ Two per plant (:data:`RECIPES`): ``P.pt``, the default of ``nirc run`` (no torqu
 the dynamics), and ``P-paper.pt``, the paper's configuration (previous applied torque). For each
 this does what these commands do, through the Python APIs::
 
-    nirc data  --plant P --seed 0 -o P.npz            # the default size, 200,000 samples
+    nirc data  --plant P --seed 0 -o P.npz            # the default: 200,000 samples in 50 runs of 40 s
     nirc train P.npz --prev-torque none --seed 0 -o models/pretrained/P.pt
-    nirc data  --plant P --seed 0 -o P-paper.npz     # the paper's size (iCub 7,958)
+    nirc data  --plant P --seed 0 --samples N --episodes 1 -o P-paper.npz   # the paper's size, one run
     nirc train P-paper.npz --prev-torque applied --seed 0 -o models/pretrained/P-paper.pt
 
 (the training recipe is the profile `nirc train` applies for the torque input, ``nirc.profiles``), then
-scores the model on the dataset's test split with the numpy backend (``nirc eval``) and writes a
+scores the model on the dataset's test split (``nirc eval``; the target is the recipe's) and writes a
 JSON sidecar ``P.json`` plus ``README.md`` recording how each file was made: seeds, sizes, the
 equivalent commands, validation and test nMSE beside the trivial baselines, versions and the
 file's SHA-256. Run from the repository root::
@@ -44,10 +44,12 @@ PROFILE = "default"
 MAX_BYTES = 8 * 2**20  # shipped files stay small (package data): a 1024-neuron model is ~6 MB
 
 # name suffix -> (samples of the dataset: "default" is `nirc data`'s default size, None the plant's
-# paper size; extra `nirc train` flags)
-RECIPES: dict[str, tuple[int | str | None, list[str]]] = {
-    "": ("default", ["--prev-torque", "none"]),
-    "-paper": (None, ["--prev-torque", "applied"]),
+# paper size; episodes: "default" is `nirc data`'s default for that size; extra `nirc train` flags;
+# the target the test figure is measured on: the numpy float reference needs > 35 min for 200,000
+# samples of a 1024-neuron liquid, the fixed-point kernel a minute)
+RECIPES: dict[str, tuple[int | str | None, int | str, list[str], str]] = {
+    "": ("default", "default", ["--prev-torque", "none"], "fixedpoint"),
+    "-paper": (None, 1, ["--prev-torque", "applied"], "numpy"),
 }
 
 
@@ -71,15 +73,19 @@ def build(plant: str, out_dir: Path, progress: bool = True, recipe: str = "") ->
     from nirc.commands.train import calibration_raster, config_from_args
     from nirc.compiler import compile_file
     from nirc.modelfile import save_model
-    from runtime.collect import collect_dataset
+    from runtime.collect import collect_dataset, default_episodes, default_samples
 
-    samples, extra = RECIPES[recipe]
+    samples, episodes, extra, test_target = RECIPES[recipe]
     if samples == "default":
         from nirc.cli import build_parser
 
         samples = build_parser().parse_args(["data", "--plant", plant, "-o", "D.npz"]).samples
+    if episodes == "default":
+        episodes = default_episodes(default_samples(plant)[0] if samples is None else samples)
     t0 = time.perf_counter()
-    ds = collect_dataset(plant, samples=samples, seed=DATA_SEED, profile=PROFILE, progress=progress)
+    ds = collect_dataset(
+        plant, samples=samples, seed=DATA_SEED, profile=PROFILE, progress=progress, episodes=episodes
+    )
     cfg = config_from_args(train_args(TRAIN_SEED, extra))
     model = train_lsm(ds, cfg, progress=progress)
     model["calibration"] = {"raster": calibration_raster(model, ds)}
@@ -91,7 +97,7 @@ def build(plant: str, out_dir: Path, progress: bool = True, recipe: str = "") ->
     size = path.stat().st_size
     if size > MAX_BYTES:
         raise SystemExit(f"{path}: {size} bytes exceeds the {MAX_BYTES}-byte budget for shipped models")
-    ev = evaluate(compile_file(str(path), "numpy"), ds)  # the figures nirc eval reports
+    ev = evaluate(compile_file(str(path), test_target), ds)  # the figures nirc eval reports
     h = model["history"]
     c = model["config"]
     return {
@@ -102,13 +108,14 @@ def build(plant: str, out_dir: Path, progress: bool = True, recipe: str = "") ->
         "commands": [
             f"nirc data --plant {plant} --seed {DATA_SEED} --profile {PROFILE}"
             + (f" --samples {samples}" if samples else f" --samples {ds.n}")
-            + f" -o {plant}{recipe}.npz",
+            + f" --episodes {episodes} -o {plant}{recipe}.npz",
             f"nirc train {plant}{recipe}.npz --seed {TRAIN_SEED} {' '.join(extra)} -o {plant}{recipe}.pt",
         ],
         "data": {
             "profile": PROFILE,
             "seed": DATA_SEED,
             "samples": ds.n,
+            "episodes": episodes,
             "train_end": ds.train_end,
             "dt": float(ds.dt),
         },
@@ -133,6 +140,7 @@ def build(plant: str, out_dir: Path, progress: bool = True, recipe: str = "") ->
         "test_baselines_nmse_mean": {
             k: v["nmse_mean"] for k, v in ev["baselines"].items() if isinstance(v, dict) and "nmse_mean" in v
         },
+        "test_target": test_target,
         "beats_best_trivial": bool(ev["beats_best_trivial"]),
         "mean_spikes_per_sample": h.get("mean_spikes_per_sample"),
         "versions": {

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from nirc.dataset import Dataset, save_dataset
 from nirc.outputs import check_outputs
-from runtime.collect import collect_dataset, summarize
+from runtime.collect import collect_dataset, default_episodes, default_samples, summarize
 from runtime.plant import SUBSTEPS, make_plant
 
 
@@ -23,8 +23,11 @@ def run_data_command(
     **parallel,
 ) -> Dataset:
     """``nirc data``: collect, write ``out_path`` atomically, print a one-line summary to stdout.
-    ``parallel``: ``episodes``, ``workers``, ``cluster`` of :func:`collect_dataset`."""
+    ``parallel``: ``episodes``, ``workers``, ``cluster`` of :func:`collect_dataset`; ``episodes``
+    None (the command line's default) is :func:`default_episodes` of the sample count."""
     check_outputs([(out_path, "-o")])
+    if parallel.get("episodes") is None:
+        parallel["episodes"] = default_episodes(default_samples(plant)[0] if samples is None else samples)
     t0 = time.perf_counter()
     ds = collect_dataset(plant, samples=samples, seed=seed, profile=profile, progress=progress, **parallel)
     path = save_dataset(ds, Path(out_path))
@@ -39,7 +42,8 @@ def run_data_command(
         )
     print(
         f"wrote {path}: {plant}/{profile} seed {seed}, {ds.n} samples ({ds.n * ds.dt:.1f} s at 100 Hz, "
-        f"train {ds.train_end}), min joint span {s['span_min_rad']:.2f} rad; test nMSE: nominal RNEA "
+        f"{parallel['episodes']} episode(s), train {ds.train_end}), min joint span "
+        f"{s['span_min_rad']:.2f} rad; test nMSE: nominal RNEA "
         f"{s['nominal_rnea']:.4f}, persistence {s['persistence']:.5f}, "
         f"extrapolation {s['extrapolation']:.5f} "
         f"[{time.perf_counter() - t0:.1f} s]"
