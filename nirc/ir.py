@@ -10,13 +10,15 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import networkx as nx
 import numpy as np
 
 from nirc.errors import NircError
 from nirc.sparse import issparse, nonzero_count
+
+if TYPE_CHECKING:  # networkx costs 0.25 s of every process's start; only graph passes need it
+    import networkx as nx
 
 # quantities allowed per float population parameter
 LIF_FLOAT_PARAMS = ("delta_i", "delta_v", "v_th", "bias")
@@ -232,6 +234,8 @@ class Graph:
 
     def to_networkx(self) -> nx.DiGraph:
         """Nodes: inputs, populations, outputs; one edge per connection (named by ``conn``)."""
+        import networkx as nx
+
         g = nx.DiGraph()
         for n, node in self.inputs.items():
             g.add_node(n, kind="input", size=node.size)

@@ -341,19 +341,24 @@ def test_new_processes_compile_then_load_the_kernels_bit_exact(tmp_path):
         "assert np.array_equal(out['v/liquid'], d['v'])\n"
         "assert np.array_equal(out['spikes/liquid'], d['spikes'])\n"
         "counts = core.run_windows(d['input'][:8].astype(np.uint8), 4, 'liquid')\n"
-        "print(counts.shape[0])\n"
+        "print(counts.shape[0], kernel.cache_loads)\n"
     )
     env = {
         "PYTHONPATH": f"{REPO}:{REPO / 'tests'}",
         "PATH": "/usr/bin:/bin",
         "NUMBA_CACHE_DIR": str(tmp_path / "numba"),
     }
-    chip_steps_only = code.split("counts = ")[0] + "print(2)\n"
-    # the first process caches run_steps alone; the second loads it and compiles run_windows
+    chip_steps_only = code.split("counts = ")[0] + "print(2, kernel.cache_loads)\n"
+    # the first process caches run_steps alone; the second loads it straight from the cache and
+    # compiles run_windows; the third loads both (no numba start-up: the entry points' code only)
+    loads = []
     for c in (chip_steps_only, code, code):
         res = subprocess.run([sys.executable, "-c", c], env=env, capture_output=True, text=True, cwd=REPO)
         assert res.returncode == 0, res.stderr
-        assert res.stdout.split() == ["2"]
+        windows, n_loaded = res.stdout.split()
+        assert windows == "2"
+        loads.append(int(n_loaded))
+    assert loads == [0, 1, 2]
 
 
 # ------------------------------------------------------------------------------------------------

@@ -80,7 +80,7 @@ def _run_views(a_now, run_w, runs, r):
 
 
 @njit(cache=True, nogil=True)
-def run_steps(
+def _steps(
     params,
     state,
     counts,
@@ -221,6 +221,50 @@ def run_steps(
 
 
 @njit(cache=True, nogil=True)
+def run_steps(
+    params,
+    state,
+    counts,
+    sources,
+    floored,
+    acc,
+    syn_ptr,
+    syn_slot,
+    syn_w,
+    run_ptr,
+    runs,
+    run_w,
+    raster,
+    rec_spikes,
+    rec_uv,
+    bias_synops,
+    totals,
+):
+    """:func:`_steps`, the entry point called from Python. No compiled kernel calls an entry point
+    (``run_windows`` calls :func:`_steps` too), so an entry point's code can be loaded straight from
+    the cache (:func:`load_cached`) without breaking a later compile of another."""
+    _steps(
+        params,
+        state,
+        counts,
+        sources,
+        floored,
+        acc,
+        syn_ptr,
+        syn_slot,
+        syn_w,
+        run_ptr,
+        runs,
+        run_w,
+        raster,
+        rec_spikes,
+        rec_uv,
+        bias_synops,
+        totals,
+    )
+
+
+@njit(cache=True, nogil=True)
 def run_windows(
     params,
     state,
@@ -244,7 +288,7 @@ def run_windows(
     """Windows of ``rec_spikes.shape[0]`` steps, each from rest (a per-sample reset, as
     :meth:`KernelCore.reset`): ``out[k]`` gets window k's features of the neurons
     ``window[0]:window[1]``: v after its last step (``window[2]`` = 1: a non-spiking population's
-    membrane) or its spike counts. The steps are :func:`run_steps`' own."""
+    membrane) or its spike counts. The steps are :func:`_steps`, as in :func:`run_steps`."""
     n = state.shape[1]
     steps = rec_spikes.shape[0]
     no_uv = np.zeros((2, 0, n), np.int32)
@@ -253,7 +297,7 @@ def run_windows(
         state[:] = 0
         acc[A_NOW, :n] = 0  # nothing in flight; the floored sums hold what the bias channels send
         acc[A_NOW, n:] = acc[A_INIT, n:]
-        run_steps(
+        _steps(
             params,
             state,
             counts,
@@ -338,11 +382,11 @@ _READY: set[tuple[str, np.dtype]] = set()
 cache_loads = 0
 
 
-# Off: an overload added this way is unknown to numba's lowering registry, so a kernel compiled
-# later in the same process that calls it (run_windows calls run_steps) fails to lower
-# ("No definition for lowering ... run_steps"), as in a fresh environment with no cache. The
-# ordinary first call costs 0.3-0.7 s of registry start-up, outside every timed loop (warm_up).
-DIRECT_CACHE_LOADS = False
+# An overload added this way is unknown to numba's lowering registry, so a kernel compiled later in
+# the same process that *called* the loaded function would fail to lower ("No definition for
+# lowering ... run_steps"; it did, when run_windows called run_steps). Hence entry points are only
+# called from Python: the compiled kernels share :func:`_steps`, which is never loaded this way.
+DIRECT_CACHE_LOADS = True
 
 
 def load_cached(args: tuple, fn=run_steps) -> bool:

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-import networkx as nx
 import numpy as np
 
 from nirc.errors import DesignRuleError
@@ -108,6 +107,9 @@ def check_fixedpoint_inputs(g: Graph, ctx: CompileContext) -> list[str]:
 
 
 def check_reachable(g: Graph, ctx: CompileContext) -> list[str]:
+    import networkx as nx  # here, not at the top: loading an artifact validates it, and networkx
+    # would cost every `nirc sim` 0.25 s of start-up
+
     nxg = g.to_networkx()
     reach: set[str] = set()
     for i in g.inputs:
