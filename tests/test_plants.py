@@ -394,6 +394,22 @@ def test_train_end_defaults():
     assert collect.train_end_for(p, 2000) == round(2000 * 5271 / 7958)
 
 
+def test_default_episodes_are_fresh_starts_and_the_test_split_is_whole_runs(tmp_path, capsys, monkeypatch):
+    # one run per 40 s; the paper's sizes stay one (iCub) and four (Baxter) runs
+    assert [collect.default_episodes(n) for n in (120, 7958, 19992, 200_000)] == [1, 1, 4, 50]
+    assert collect.split_at_episode(150_060, [4000] * 50) == 152_000  # the nearest boundary
+    assert collect.split_at_episode(90, [100]) == 90  # one run: the fraction
+    assert collect.split_at_episode(5, [200, 200]) == 200  # never an empty split
+    ds = collect.collect_dataset("icub", 600, progress=False, episodes=3, workers=1)
+    assert ds.train_end == 400 and ds.episode_starts().tolist() == [0, 200, 400]
+    assert ds.test_indices().min() >= 400
+    # the command line's default: episodes from the sample count (runs of 150 samples here)
+    monkeypatch.setattr(collect, "EPISODE_SAMPLES", 150)
+    run_data_command("icub", 300, 5, "default", tmp_path / "d.npz", progress=False, workers=1)
+    assert "2 episode(s)" in capsys.readouterr().out
+    assert load_dataset(tmp_path / "d.npz").episode_starts().tolist() == [0, 150]
+
+
 def test_run_data_command_writes_a_loadable_file(tmp_path, capsys):
     out = tmp_path / "sub" / "d.npz"
     run_data_command("icub", 120, 5, "default", out, progress=False)
