@@ -389,6 +389,21 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("bench", help="throughput and latency benchmarks of every backend")
     s.add_argument("--json", default=None)
     s.add_argument("--quick", action="store_true", help="fewer steps (a smoke run)")
+    s.add_argument(
+        "--lava-python",
+        default=None,
+        metavar="PYTHON",
+        help="an interpreter that imports Lava (lava-nc 0.10 needs Python < 3.11), to run the shipped "
+        "models on Lava's bit-accurate Loihi-1 models beside nirc's (default: $NIRC_LAVA_PYTHON, else "
+        "this interpreter if it has Lava, else no Lava figures)",
+    )
+    s.add_argument(
+        "--lava-steps",
+        type=_positive_int,
+        default=1000,
+        help="chip steps Lava runs per model (default %(default)s; its rate leaves out the first)",
+    )
+    s.add_argument("--lava-only", action="store_true", help="only the comparison with Lava")
     s.set_defaults(func=cmd_bench)
 
     s = sub.add_parser(

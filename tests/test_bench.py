@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from nirc.commands.bench import _was, lava_status, previous_release, run_case
+from nirc.commands.bench import _was, previous_release, run_case
 from nirc.targets import FIXEDPOINT_KERNELS, target_spec
 
 
@@ -28,14 +28,95 @@ def test_previous_release_is_dated_data_for_every_figure_of_issue_12():
     assert _was(prev, "no such figure") == ""
 
 
-def test_lava_status_says_why_when_absent():
+def test_without_lava_the_bench_says_why_and_a_bad_interpreter_is_named(monkeypatch, tmp_path):
     import importlib.util
 
-    status = lava_status()
+    from nirc.commands.bench_lava import LAVA_ENV, lava_python
+    from nirc.errors import NircError
+
+    monkeypatch.delenv(LAVA_ENV, raising=False)
+    python, how = lava_python(None)
     if importlib.util.find_spec("lava") is None:
-        assert "not installed" in status
-    else:
-        assert status is None
+        assert python is None and "not importable" in how and "--lava-python" in how
+    bad = tmp_path / "python"
+    bad.write_text("#!/bin/sh\nexit 1\n")
+    bad.chmod(0o755)
+    with pytest.raises(NircError, match=f"--lava-python {bad}: cannot import Lava"):
+        lava_python(str(bad))
+    monkeypatch.setenv(LAVA_ENV, str(bad))
+    with pytest.raises(NircError, match=LAVA_ENV):
+        lava_python(None)
+
+
+def _runner():
+    import importlib.util
+
+    from nirc.commands.bench_lava import RUNNER
+
+    spec = importlib.util.spec_from_file_location("lava_runner", RUNNER)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_lava_export_holds_the_integer_network_and_groups_share_decays(tmp_path):
+    """What the Lava runner reads: every population's parameters and every connection's mantissas
+    and exponent, field by field; Lava's LIF has one (du, dv, vth) per process, so the runner
+    splits a population into groups that share them, in order of first appearance."""
+    import json
+
+    from test_fixedpoint_core import VECTORS, vector_network
+
+    from nirc.commands.bench_lava import export_network
+
+    d = np.load(VECTORS / "two_groups_bias.npz")
+    net = vector_network(d)
+    path = tmp_path / "net.npz"
+    export_network(net, d["input"], path)
+    f = np.load(path)
+    st = json.loads(str(f["structure"]))
+    assert st["inputs"] == net.inputs and st["populations"] == list(net.populations)
+    assert [c["name"] for c in st["connections"]] == list(net.connections)
+    assert np.array_equal(f["raster"], d["input"])
+    for p in net.populations.values():
+        for k in ("du", "dv", "vth", "bias_mant", "bias_exp"):
+            assert np.array_equal(f[f"pop/{p.name}/{k}"], getattr(p, k)), k
+    for c in net.connections.values():
+        assert (
+            np.array_equal(f[f"conn/{c.name}/w"], np.asarray(c.weight))
+            and int(f[f"conn/{c.name}/e"]) == c.exp
+        )
+    groups = _runner().groups_of({k: f[f"pop/{st['populations'][0]}/{k}"] for k in ("du", "dv", "vth")})
+    assert len(groups) == 2 and sorted(np.concatenate(groups).tolist()) == list(range(net.n_neurons))
+    pop = net.populations[st["populations"][0]]
+    for idx in groups:
+        assert len({(int(pop.du[i]), int(pop.dv[i]), int(pop.vth[i])) for i in idx}) == 1
+
+
+def test_lava_runs_the_exported_vectors_bit_exact_when_an_interpreter_has_it(tmp_path):
+    """With Lava reachable (``$NIRC_LAVA_PYTHON`` or this interpreter) the runner reproduces the
+    Lava traces in vectors/ and nirc's kernel on a shipped-size liquid; skipped elsewhere (CI)."""
+    from test_fixedpoint_core import VECTORS, vector_network
+
+    from nirc.commands.bench_lava import compare, export_network, lava_python
+
+    python, how = lava_python(None)
+    if python is None:
+        pytest.skip(how)
+    import subprocess
+
+    from nirc.commands.bench_lava import RUNNER
+
+    for case in ("small_mixed", "u_wraps"):
+        d = np.load(VECTORS / f"{case}.npz")
+        export_network(vector_network(d), d["input"], tmp_path / "net.npz")
+        subprocess.run([python, str(RUNNER), str(tmp_path / "net.npz"), str(tmp_path / "s.npz")], check=True)
+        assert np.array_equal(np.load(tmp_path / "s.npz")["spikes/liquid"], d["spikes"]), case
+    from nirc.commands.bench import synthetic_liquid_graph
+    from nirc.compiler import compile_graph
+
+    row = compare(compile_graph(synthetic_liquid_graph(256), "fixedpoint"), python, "liquid", 400, 60)
+    assert row["bit_exact"] and row["lava_steps"] == 60 and row["speedup"] > 0
 
 
 def test_kernel_is_a_fixedpoint_target_option_and_both_kernels_agree():

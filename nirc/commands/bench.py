@@ -10,7 +10,6 @@ three.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import multiprocessing as mp
 import os
@@ -44,13 +43,6 @@ def _was(prev: dict, key: str, unit: str = "") -> str:
         return ""
     v = f"{f['low']:g}–{f['high']:g}" if "low" in f else f"{f['value']:g}"
     return f"(previous release: {v}{unit})"
-
-
-def lava_status() -> str | None:
-    """None when Lava (``lava-nc``) is importable, else why its figures are not measured here."""
-    if importlib.util.find_spec("lava") is None:
-        return "Lava (lava-nc) is not installed here: its figures are not measured in this run"
-    return None
 
 
 def synthetic_liquid_graph(neurons: int, channels: int = 42, seed: int = 0):
@@ -143,9 +135,9 @@ def run_case(
     }
 
 
-def sim_whole_process(steps: int = SIM_STEPS, plant: str = "icub") -> dict:
-    """``nirc sim`` of the shipped default model on fixed point as a whole process: wall and CPU
-    seconds (the machine may be shared: CPU time is the steadier figure)."""
+def sim_whole_process(steps: int = SIM_STEPS, plant: str = "icub", model: str | None = None) -> dict:
+    """``nirc sim`` of ``model`` (default: the plant's shipped default) on fixed point as a whole
+    process: wall and CPU seconds (the machine may be shared: CPU time is the steadier figure)."""
     from nirc.artifact import save_artifact
     from nirc.commands.run import default_model_path
     from nirc.compiler import compile_file
@@ -153,7 +145,7 @@ def sim_whole_process(steps: int = SIM_STEPS, plant: str = "icub") -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         art_path, raster_path = Path(tmp, "m.nirc"), Path(tmp, "x.npy")
         integer = next(t.name for t in TARGETS.values() if t.integer)
-        art = compile_file(str(default_model_path(plant)), integer)
+        art = compile_file(str(model or default_model_path(plant)), integer)
         save_artifact(art, art_path)
         width = sum(int(i["size"]) for i in art.manifest["inputs"].values())
         rng = np.random.default_rng(5)
@@ -272,10 +264,19 @@ def run_bench_command(a) -> None:
     prev = previous_release()
     results["previous_release"] = prev
     print(f"previous release: {prev['release']}, measured {prev['measured']} on {prev['machine']}")
-    lava = lava_status()
-    results["lava"] = {"measured": False, "why": lava} if lava else {"measured": False, "why": "no runner"}
-    if lava:
-        print(lava)
+    from nirc.commands.bench_lava import lava_bench, lava_python
+
+    python, how = lava_python(getattr(a, "lava_python", None))
+    if python is None:
+        results["lava"] = {"measured": False, "why": how}
+        print(how)
+    else:
+        results["lava"] = lava_bench(
+            python, how, shipped_models(), int(getattr(a, "lava_steps", 1000)), quick
+        )
+    if getattr(a, "lava_only", False):
+        _write(a.json, results)
+        return
     # the fixed-point step implementations are a Target option: each is measured
     kernels = [{"kernel": k} for k in FIXEDPOINT_KERNELS]
     cases = []
@@ -314,17 +315,31 @@ def run_bench_command(a) -> None:
                 f"{r['peak_rss_mb']:8.0f} {r['compile_s']:9.1f}  {was}"
             )
         sys.stdout.flush()
-    try:
-        sw = sim_whole_process(SIM_STEPS // 10 if quick else SIM_STEPS)
-        results["sim_whole_process"] = sw
-        print(
-            f"nirc sim, {sw['steps']} steps of the shipped model on fixed point, whole process: "
-            f"{sw['wall_s']:.2f} s wall, {sw['cpu_s']:.2f} s CPU "
-            + _was(prev, "sim_30k_whole_process_s", " s wall at 30,000 steps")
+    lava_rows = {r["model"]: r for r in results["lava"].get("runs", [])}
+    steps = SIM_STEPS // 10 if quick else SIM_STEPS
+    results["sim_whole_process"] = sims = {}
+    for label, path in [m for m in shipped_models() if m[0].startswith("icub")]:
+        try:
+            sw = sim_whole_process(steps, model=path)
+        except Exception as e:  # reported, not fatal to the table
+            sims[label] = {"error": f"{type(e).__name__}: {e}"}
+            print(f"nirc sim whole process ({label}): {type(e).__name__}: {e}")
+            continue
+        line = (
+            f"nirc sim, {sw['steps']} steps of {label} on fixed point, whole process: "
+            f"{sw['wall_s']:.2f} s wall, {sw['cpu_s']:.2f} s CPU ({sw['steps_per_s_wall']:,.0f} steps/s)"
         )
-    except Exception as e:  # reported, not fatal to the table
-        results["sim_whole_process"] = {"error": f"{type(e).__name__}: {e}"}
-        print(f"nirc sim whole process: {type(e).__name__}: {e}")
+        if label in lava_rows:
+            from nirc.commands.bench_lava import lava_whole_process_estimate
+
+            lava_s = lava_whole_process_estimate(lava_rows[label], steps)
+            sw["lava_whole_process_estimate_s"] = lava_s
+            sw["speedup_vs_lava"] = lava_s / sw["wall_s"]
+            line += f"; Lava >= {lava_s:.0f} s (its steady rate), {sw['speedup_vs_lava']:,.0f}x"
+        elif label.endswith("(default)"):
+            line += " " + _was(prev, "sim_30k_whole_process_s", " s wall at 30,000 steps")
+        sims[label] = sw
+        print(line)
     ft = feature_throughput(500 if quick else 2000)
     results["feature_extraction"] = ft
     print(
@@ -332,8 +347,23 @@ def run_bench_command(a) -> None:
         f"T={ft['steps_per_sample']})"
     )
     results["closed_loop"] = closed_loop_bench(quick=quick)
-    if a.json:
+    _write(a.json, results)
+
+
+def _write(path: str | None, results: dict) -> None:
+    if path:
         from nirc.jsonutil import write_json
 
-        write_json(a.json, results)
-        print(f"wrote {a.json}")
+        write_json(path, results)
+        print(f"wrote {path}")
+
+
+def shipped_models() -> list[tuple[str, str]]:
+    """(label, path) of every shipped model: each plant's default and its paper configuration."""
+    from nirc.commands.run import default_model_path
+
+    out = []
+    for plant in PLANT_NAMES:
+        d = default_model_path(plant)
+        out += [(f"{plant} (default)", str(d)), (f"{plant}-paper", str(d.with_name(f"{plant}-paper.pt")))]
+    return [(k, v) for k, v in out if Path(v).is_file()]
