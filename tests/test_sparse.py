@@ -223,7 +223,7 @@ def test_an_older_model_file_keeps_its_dense_digest_rule():
 
     import models
 
-    m = load_model(Path(models.__file__).parent / "pretrained" / "icub.pt")
+    m = load_model(Path(models.__file__).parent / "pretrained" / "icub-paper.pt")
     assert m["version"] < MODEL_VERSION
 
 
