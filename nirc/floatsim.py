@@ -226,7 +226,10 @@ class FloatNetwork:
         return out
 
 
-SPARSE_MIN_NEURONS = 2048  # below this a dense product is faster (and the default liquid stays dense)
+# below this a dense product is faster (the paper's 256-neuron liquid stays dense); at 1024 neurons and
+# 10 % density the event product is twice the dense one (teacher-forced Baxter default: 553 vs 269
+# samples/s, the same torques to the last bit)
+SPARSE_MIN_NEURONS = 1024
 SPARSE_MAX_DENSITY = 0.1
 
 
