@@ -41,6 +41,9 @@ the timed call).
 
 At k = 0 there is no previous period: the previous torque is the nominal static gravity torque
 at the start pose, which holds the arm at rest there (the trajectory starts at rest).
+Before k = 0 a compiled model runs :data:`START_PERIODS` periods on the arm at rest there
+(input (q_d(0), 0, 0), that previous torque), as a controller is started before the arm moves; none
+of it is applied, timed or counted.
 
 Instability stops the run (the result records why and when): a non-finite feedforward or state,
 a joint outside its range by more than :data:`LIMIT_MARGIN_RAD`, or torques clipped at the effort
@@ -77,6 +80,7 @@ BASELINE_PREV_TORQUE = {
     "rnea_residual": "applied",
 }
 RUN_STREAM = 0x6E697263  # spawn key of the run's random streams ("nirc"); data collection uses 0 and 1
+START_PERIODS = 50  # 0.5 s on the arm at rest before a run (ExecutorController.start)
 LIMIT_MARGIN_RAD = 0.1  # a joint this far outside its URDF range counts as a runaway (soft limits give a bit)
 SATURATION_STOP_S = 0.5  # fully saturated servo for this long in a row: the controller has lost the arm
 MAX_SECONDS = 24 * 3600.0
@@ -165,12 +169,21 @@ def make_reference(plant: Plant, seconds: float, seed: int = 0, omega: float | N
     )
 
 
+def rest_input(ref: Reference) -> np.ndarray:
+    """The desired state of the arm at rest at the start pose: (q_d(0), 0, 0)."""
+    dof = ref.plant.dof
+    return np.concatenate([ref.q_ctrl[0], np.zeros(2 * dof)])
+
+
 # ------------------------------------------------------------------------------------ controllers
 class Controller:
     """A feedforward source: ``__call__(k, x_desired, prev_tau) -> τ_ff`` once per control period."""
 
     name = "controller"
     timed = False  # whether the call is a model evaluation whose latency the report gives
+
+    def start(self, x_rest: np.ndarray, prev_tau: np.ndarray) -> None:  # noqa: B027 - optional hook
+        """Called once before the first period, the arm at rest at the start pose (``x_rest``)."""
 
     def reset(self) -> None:  # noqa: B027 - optional hook
         """Called once before a run."""
@@ -219,6 +232,15 @@ class ExecutorController(Controller):
         warm_up = getattr(self.executor, "warm_up", None)
         if warm_up is not None:
             warm_up()
+
+    def start(self, x_rest: np.ndarray, prev_tau: np.ndarray) -> None:
+        """The network runs :data:`START_PERIODS` periods on the arm at rest before the run, as a
+        controller is started before the arm moves: a liquid from rest otherwise answers its first
+        periods with its start-up transient (tens of N·m on Baxter's shoulder). Nothing of it is
+        applied (the start torque holds the arm), timed or counted."""
+        for _ in range(START_PERIODS):
+            self.executor.step(x_rest, prev_tau)
+        self.executor.reset_counters()
 
     def __call__(self, k: int, x: np.ndarray, prev_tau: np.ndarray) -> np.ndarray:
         out = np.asarray(self.executor.step(x, prev_tau), dtype=np.float64)
@@ -395,9 +417,10 @@ def run_loop(
     bad_before = bad_state_warnings()
     q[0], qd[0] = sim.q, sim.qd
     ctrl.reset()
+    prev = no_torque if prev_torque == "none" else ref.tau_start.copy()
+    ctrl.start(rest_input(ref), prev)
     if ctrl.counters() is not None:
         snaps = [_snapshot(ctrl.counters())]
-    prev = no_torque if prev_torque == "none" else ref.tau_start.copy()
     stopped = None
     sat_run = 0
     done = calls = 0

@@ -177,7 +177,7 @@ def test_deterministic_per_seed(numpy_artifact, icub):
 
 def test_prev_torque_feedforward_mode(numpy_artifact, ref):
     from backends.registry import load_executor
-    from runtime.loop import ExecutorController, run_loop
+    from runtime.loop import START_PERIODS, ExecutorController, run_loop
 
     class Spy:
         """Records the previous torque the executor is given."""
@@ -201,11 +201,13 @@ def test_prev_torque_feedforward_mode(numpy_artifact, ref):
         spy = Spy(load_executor(numpy_artifact[1]))
         r = run_loop(ref, ExecutorController(spy), prev_torque=mode)
         assert r.steps == ref.steps
-        np.testing.assert_array_equal(spy.prev[0], ref.tau_start)
+        prev = spy.prev[START_PERIODS:]  # after the periods at rest before the run
+        assert len(prev) == ref.steps
+        np.testing.assert_array_equal(prev[0], ref.tau_start)
         if mode == "feedforward":
-            np.testing.assert_array_equal(spy.prev[1], r.tau_ff[0])
+            np.testing.assert_array_equal(prev[1], r.tau_ff[0])
         else:  # the mean applied torque as the torque sensor reports it
-            np.testing.assert_allclose(spy.prev[1], r.tau_applied[0] + ref.noise[0])
+            np.testing.assert_allclose(prev[1], r.tau_applied[0] + ref.noise[0])
 
 
 def _tampered(art, tmp_path: Path, name: str, value: float) -> Path:

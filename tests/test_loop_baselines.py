@@ -81,6 +81,40 @@ def test_none_mode_feeds_no_torque(ref):
     assert all(np.all(s == 0) for s in spy.seen)
 
 
+def test_a_network_runs_on_the_arm_at_rest_before_the_run_uncounted(ref):
+    """ExecutorController.start: START_PERIODS steps on (q_d(0), 0, 0) with the run's first previous
+    torque, then the counters restart: the run's figures hold only its own periods."""
+    from nirc.energy import Counters
+    from runtime.loop import START_PERIODS, ExecutorController, run_loop
+
+    class FakeExecutor:
+        target = "fake"
+
+        def __init__(self):
+            self.calls, self.counters = [], Counters()
+
+        def reset(self):
+            self.calls.clear()
+
+        def reset_counters(self):
+            self.counters = Counters()
+
+        def step(self, x, prev):
+            self.calls.append((np.array(x), np.array(prev)))
+            self.counters.samples += 1
+            return ref.rnea[0] * 0
+
+    ex = FakeExecutor()
+    r = run_loop(ref, ExecutorController(ex), prev_torque="applied")
+    dof = ref.plant.dof
+    warm, run = ex.calls[:START_PERIODS], ex.calls[START_PERIODS:]
+    assert len(run) == ref.steps and r.counters.samples == ref.steps
+    for x, prev in warm:
+        assert np.array_equal(x[:dof], ref.q_ctrl[0]) and not x[dof:].any()
+        assert np.array_equal(prev, ref.tau_start)
+    assert np.array_equal(run[0][0], ref.x[0])
+
+
 def test_versus_baselines():
     from runtime.report import versus_baselines
 
