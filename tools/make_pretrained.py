@@ -5,6 +5,7 @@ the dynamics), and ``P-paper.pt``, the paper's configuration (previous applied t
 this does what these commands do, through the Python APIs::
 
     nirc data  --plant P --seed 0 -o P.npz            # the default: 200,000 samples in 50 runs of 40 s
+                                                     # (Baxter: --samples 500000, see PLANT_SAMPLES)
     nirc train P.npz --prev-torque none --seed 0 -o models/pretrained/P.pt
     nirc data  --plant P --seed 0 --samples N --episodes 1 -o P-paper.npz   # the paper's size, one run
     nirc train P-paper.npz --prev-torque applied --seed 0 -o models/pretrained/P-paper.pt
@@ -51,6 +52,10 @@ RECIPES: dict[str, tuple[int | str | None, int | str, list[str], str]] = {
     "": ("default", "default", ["--prev-torque", "none"], "fixedpoint"),
     "-paper": (None, 1, ["--prev-torque", "applied"], "numpy"),
 }
+# Baxter's default learns from 500,000 samples (125 runs): on 200,000 it tracked 0.0148 rad over run
+# seeds 0-5 against nominal RNEA's 0.0122 (worse on 3 of 6); on 500,000, 0.0077 (better on all six).
+# Training it takes ~20 CPU-minutes and 18.5 GiB at its peak.
+PLANT_SAMPLES: dict[tuple[str, str], int] = {("baxter", ""): 500_000}
 
 
 def train_args(seed: int, extra: list[str] | None = None) -> Namespace:
@@ -76,6 +81,7 @@ def build(plant: str, out_dir: Path, progress: bool = True, recipe: str = "") ->
     from runtime.collect import collect_dataset, default_episodes, default_samples
 
     samples, episodes, extra, test_target = RECIPES[recipe]
+    samples = PLANT_SAMPLES.get((plant, recipe), samples)
     if samples == "default":
         from nirc.cli import build_parser
 
