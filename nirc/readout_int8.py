@@ -11,7 +11,8 @@ For layer l with input scale ``s_l`` (float value ≈ int8 value · s_l)::
     last:    y = acc_L · (sw_L[o]·s_L)                                float output for the host
 
 The activation scales ``s_l`` come from calibration inputs: a high percentile
-(:data:`ACT_PERCENTILE`) of |value| at each layer's input → 127. Not the largest: one transient
+(one of :data:`ACT_PERCENTILES`, the one whose program is closest to the float MLP on the
+calibration inputs) of |value| at each layer's input → 127. Not the largest: one transient
 (a liquid starting from rest produces features hundreds of σ out) would otherwise set the scale
 and round every ordinary value to 0; the rare larger values saturate at ±127 instead.
 Requantization uses an integer multiplier ``m`` ∈ [2^30, 2^31) and a right shift ``k`` per
@@ -32,12 +33,17 @@ from typing import Any
 import numpy as np
 
 from nirc.errors import NircError
-from nirc.readout import mlp_activations
+from nirc.readout import mlp_activations, mlp_forward
 
 INT8_MAX = 127
 INT32_MAX = 2**31 - 1
-# percentile of |activation| over the calibration inputs that maps to 127 (see the module docstring)
-ACT_PERCENTILE = 99.99
+# percentiles of |activation| over the calibration inputs that may map to 127 (see the module
+# docstring): each is tried and the program with the smallest calibration error is kept. No single
+# one suits every model: on the shipped iCub default (fixed point vs the float readout on the same
+# liquid, fresh data) 99.9 gave 0.0492, 99.99 0.0603, 99 0.0725 (float 0.0504), while on Gaussian
+# inputs through three layers 99.9 costs 3.6-4.1 % against 99.99's < 3 %
+ACT_PERCENTILES = (99.0, 99.9, 99.99, 100.0)
+BULK_PERCENTILE = 99.9  # the candidates are compared on the samples whose largest |input| is below this
 MULT_BITS = 31  # requantization multipliers are m ∈ [2^30, 2^31)
 SCHEME = (
     "int8 weights (symmetric, per output channel), int8 activations (symmetric input, "
@@ -148,11 +154,35 @@ def _requant_multiplier(real: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def quantize_readout(
     layers: list[tuple[np.ndarray, np.ndarray]],
     calib_inputs: np.ndarray,
-    percentile: float = ACT_PERCENTILE,
+    percentile: float | None = None,
 ) -> QuantReadout:
     """Quantize a float ReLU MLP (list of (W [out, in], b [out]); last layer linear) with activation
     ranges from ``calib_inputs`` [N, in] (normalized readout inputs the float model sees): the
-    ``percentile`` of |value| at each layer's input maps to 127 (100: the largest)."""
+    ``percentile`` of |value| at each layer's input maps to 127 (100: the largest); None tries each
+    of :data:`ACT_PERCENTILES` and keeps the program closest to the float MLP on ``calib_inputs``
+    (its report lists every candidate's error)."""
+    if percentile is None:
+        x = np.atleast_2d(np.asarray(calib_inputs, dtype=np.float64))
+        tried = [_quantize_at(layers, x, p) for p in ACT_PERCENTILES]
+        # judged on the ordinary samples: a rare outlier (a transient) would otherwise make the
+        # candidate that fits it (100) win and round every ordinary input to 0
+        peak = np.abs(x).max(axis=1) if x.size else np.zeros(len(x))
+        bulk = x[peak <= np.percentile(peak, BULK_PERCENTILE)] if len(x) else x
+        y_float = mlp_forward(
+            [(np.asarray(w, np.float64), np.asarray(b, np.float64)) for w, b in layers], bulk
+        )
+        denom = float(np.sqrt(np.mean(np.square(y_float)))) or 1.0
+        errors = [float(np.sqrt(np.mean(np.square(run_readout(q, bulk) - y_float))) / denom) for q in tried]
+        best = tried[int(np.argmin(errors))]
+        best.report["percentile_errors"] = {str(p): e for p, e in zip(ACT_PERCENTILES, errors, strict=True)}
+        return best
+    return _quantize_at(layers, calib_inputs, percentile)
+
+
+def _quantize_at(
+    layers: list[tuple[np.ndarray, np.ndarray]], calib_inputs: np.ndarray, percentile: float
+) -> QuantReadout:
+    """:func:`quantize_readout` at one activation percentile."""
     if not layers:
         raise NircError("int8 readout: the MLP has no layers")
     x = np.atleast_2d(np.asarray(calib_inputs, dtype=np.float64))

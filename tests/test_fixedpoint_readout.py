@@ -37,6 +37,9 @@ def test_int8_readout_within_a_few_percent(sizes, seed):
     y, y_float = run_readout(qr, x), mlp_forward(layers, x)
     assert rel_rms(y, y_float) < 0.03
     assert qr.report["calibration_rel_rms_error"] < 0.03
+    # the kept program is the candidate closest to the float MLP on the ordinary calibration inputs
+    errors = qr.report["percentile_errors"]
+    assert errors[str(qr.report["activation_percentile"])] == min(errors.values())
     # one vector at a time gives the same as a batch
     np.testing.assert_array_equal(run_readout(qr, x[3]), y[3])
 
