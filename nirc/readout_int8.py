@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from nirc.errors import NircError
-from nirc.readout import mlp_activations, mlp_forward
+from nirc.readout import mlp_activations
 
 INT8_MAX = 127
 INT32_MAX = 2**31 - 1
@@ -161,28 +161,6 @@ def quantize_readout(
     ``percentile`` of |value| at each layer's input maps to 127 (100: the largest); None tries each
     of :data:`ACT_PERCENTILES` and keeps the program closest to the float MLP on ``calib_inputs``
     (its report lists every candidate's error)."""
-    if percentile is None:
-        x = np.atleast_2d(np.asarray(calib_inputs, dtype=np.float64))
-        tried = [_quantize_at(layers, x, p) for p in ACT_PERCENTILES]
-        # judged on the ordinary samples: a rare outlier (a transient) would otherwise make the
-        # candidate that fits it (100) win and round every ordinary input to 0
-        peak = np.abs(x).max(axis=1) if x.size else np.zeros(len(x))
-        bulk = x[peak <= np.percentile(peak, BULK_PERCENTILE)] if len(x) else x
-        y_float = mlp_forward(
-            [(np.asarray(w, np.float64), np.asarray(b, np.float64)) for w, b in layers], bulk
-        )
-        denom = float(np.sqrt(np.mean(np.square(y_float)))) or 1.0
-        errors = [float(np.sqrt(np.mean(np.square(run_readout(q, bulk) - y_float))) / denom) for q in tried]
-        best = tried[int(np.argmin(errors))]
-        best.report["percentile_errors"] = {str(p): e for p, e in zip(ACT_PERCENTILES, errors, strict=True)}
-        return best
-    return _quantize_at(layers, calib_inputs, percentile)
-
-
-def _quantize_at(
-    layers: list[tuple[np.ndarray, np.ndarray]], calib_inputs: np.ndarray, percentile: float
-) -> QuantReadout:
-    """:func:`quantize_readout` at one activation percentile."""
     if not layers:
         raise NircError("int8 readout: the MLP has no layers")
     x = np.atleast_2d(np.asarray(calib_inputs, dtype=np.float64))
@@ -191,9 +169,33 @@ def _quantize_at(
         raise NircError(f"int8 readout: calibration inputs have shape {x.shape}, expected [N ≥ 1, {n_in}]")
     if not np.all(np.isfinite(x)):
         raise NircError("int8 readout: calibration inputs contain non-finite values")
-    if not 0.0 < float(percentile) <= 100.0:
+    if percentile is not None and not 0.0 < float(percentile) <= 100.0:
         raise NircError(f"int8 readout: activation percentile must be in (0, 100], got {percentile}")
     acts = mlp_activations([(np.asarray(w, np.float64), np.asarray(b, np.float64)) for w, b in layers], x)
+    candidates = ACT_PERCENTILES if percentile is None else (float(percentile),)
+    tried = [_quantize_at(layers, x, acts, p) for p in candidates]
+    if len(tried) == 1:
+        return tried[0][0]
+    # judged on the ordinary samples: a rare outlier (a transient) would otherwise make the
+    # candidate that fits it (100) win and round every ordinary input to 0
+    peak = np.abs(x).max(axis=1)
+    bulk = peak <= np.percentile(peak, BULK_PERCENTILE)
+    errors = [_rel_rms(y_int[bulk], acts[-1][bulk]) for _, y_int in tried]
+    best = tried[int(np.argmin(errors))][0]
+    best.report["percentile_errors"] = {str(p): e for p, e in zip(candidates, errors, strict=True)}
+    return best
+
+
+def _rel_rms(y: np.ndarray, y_float: np.ndarray) -> float:
+    denom = float(np.sqrt(np.mean(np.square(y_float)))) or 1.0
+    return float(np.sqrt(np.mean(np.square(y - y_float))) / denom)
+
+
+def _quantize_at(
+    layers: list[tuple[np.ndarray, np.ndarray]], x: np.ndarray, acts: list[np.ndarray], percentile: float
+) -> tuple[QuantReadout, np.ndarray]:
+    """The program at one activation percentile (``acts``: the float MLP's activations on the
+    calibration inputs ``x``) and its outputs on ``x``."""
     act_scale = []
     for a in acts[:-1]:
         peak = float(np.percentile(np.abs(a), percentile))
@@ -225,11 +227,9 @@ def _quantize_at(
         "activation_percentile": float(percentile),
     }
     qr = QuantReadout(weights, biases, wscales, act_scale, mults, shifts, report)
-    y_float = acts[-1]
     y_int = run_readout(qr, x)
-    denom = float(np.sqrt(np.mean(np.square(y_float)))) or 1.0
-    qr.report["calibration_rel_rms_error"] = float(np.sqrt(np.mean(np.square(y_int - y_float))) / denom)
-    return qr
+    qr.report["calibration_rel_rms_error"] = _rel_rms(y_int, acts[-1])
+    return qr, y_int
 
 
 def run_readout_int(qr: QuantReadout, x_q: np.ndarray) -> np.ndarray:

@@ -73,12 +73,11 @@ def default_episodes(samples: int) -> int:
 
 def split_at_episode(train_end: int, sizes: list[int]) -> int:
     """The episode boundary nearest ``train_end`` (several episodes): the test split is then whole,
-    later runs. One episode, or a boundary that would leave either split empty: ``train_end``."""
+    later runs (an inner boundary: neither split is empty). One episode: ``train_end``."""
     bounds = np.cumsum(sizes)[:-1]
     if len(bounds) == 0:
         return train_end
-    b = int(bounds[np.argmin(np.abs(bounds - train_end))])
-    return b if 0 < b < sum(sizes) else train_end
+    return int(bounds[np.argmin(np.abs(bounds - train_end))])
 
 
 def episode_sizes(samples: int, episodes: int) -> list[int]:
