@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from models.readout import fit_mlp
+from models.readout import fit_mlp, fit_ridge, ridge_solutions
 from nirc import metrics, protocol
 from nirc.dataset import Dataset
 from nirc.errors import NircError
@@ -75,6 +75,30 @@ def _prepare(
 
 def _suffix(prev_torque: bool) -> str:
     return "prev torque" if prev_torque else "no prev torque"
+
+
+# ---------------------------------------------------------------- ridge
+def ridge_baseline(
+    ds: Dataset, torque_history: int = 1, settings: protocol.Settings = protocol.DEFAULT
+) -> LearnedResult:
+    """The non-spiking counterpart of a ``ridge`` readout with a torque history: the same closed
+    form, the same torque window τ[k−1..k−H], on the exact normalised state x[k] instead of spike
+    counts (residual target, strength chosen on the validation tail by nMSE)."""
+    t0 = time.perf_counter()
+    x = protocol.normalized_state(ds, protocol.normalization(ds))
+    p = protocol.prepare(ds, x, True, True, settings, torque_history)
+    fit = fit_ridge(p.z[p.tr], p.y[p.tr], p.z[p.va], p.y[p.va], score=lambda y: p.val_nmse(ds, y))
+    ((w, b),) = fit.layers
+    pred = p.decode(p.z[p.idx] @ w.T + b, p.idx)
+    val = p.val_nmse(ds, p.z[p.va] @ w.T + b)
+    return LearnedResult(
+        f"ridge on x + τ[k−1..k−{torque_history}]",
+        pred,
+        p.idx,
+        time.perf_counter() - t0,
+        val,
+        {"model": "ridge", "torque_history": int(torque_history), "ridge": fit.ridge},
+    )
 
 
 # ---------------------------------------------------------------- MLP
@@ -160,20 +184,6 @@ def _run_reservoir(
     return out
 
 
-def _ridge_solutions(f: np.ndarray, y: np.ndarray, lams: Sequence[float]) -> list[np.ndarray]:
-    """Ridge weights [d, dof] for each λ; features f end with the constant 1, left unpenalized.
-
-    The Gram matrix is formed once and shared by all λ (the expensive product on long recordings).
-    """
-    gram, rhs = f.T @ f, f.T @ y
-    out = []
-    for lam in lams:
-        reg = float(lam) * np.eye(f.shape[1])
-        reg[-1, -1] = 0.0
-        out.append(np.linalg.solve(gram + reg, rhs))
-    return out
-
-
 def esn_baseline(
     ds: Dataset,
     prev_torque: bool = True,
@@ -215,7 +225,7 @@ def esn_baseline(
     for leak in leaks:
         states = _run_reservoir(v, ds.episode, w_in, w, b, float(leak))
         feats = np.concatenate([states, v, np.ones((ds.n, 1))], axis=1)
-        for lam, wo in zip(ridges, _ridge_solutions(feats[fit_rows], p.y[fit_rows], ridges), strict=True):
+        for lam, wo in zip(ridges, ridge_solutions(feats[fit_rows], p.y[fit_rows], ridges), strict=True):
             val = p.val_nmse(ds, feats[p.va] @ wo)
             if best is None or val < best[0]:
                 best = (val, float(leak), float(lam), wo, feats)

@@ -49,13 +49,21 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from models.liquid import Liquid, LiquidConfig, build_liquid
-from models.readout import fit_mlp
+from models.readout import fit_mlp, fit_ridge
 from nirc import protocol
 from nirc.dataset import Dataset
 from nirc.encoding import Encoder, encode_episodes, encoder_from_config, encoder_spec, training_range
 from nirc.errors import NircError
 from nirc.floatsim import FloatConnection, FloatNetwork, FloatPopulation
-from nirc.readout import BASES, FEATURES, READOUTS, check_choice, prev_torque_mode, readout_features
+from nirc.readout import (
+    BASES,
+    FEATURES,
+    READOUTS,
+    check_choice,
+    check_torque_history,
+    prev_torque_mode,
+    readout_features,
+)
 
 BaseTorque = Callable[[Dataset], np.ndarray]
 """``base(ds) -> [N, dof]``: the nominal torque of every sample (the grey box's RNEA), passed in
@@ -68,9 +76,10 @@ class TrainConfig:
     steps: int = 10  # T: chip timesteps per control sample
     liquid: LiquidConfig = field(default_factory=LiquidConfig)
     hidden: list[int] = field(default_factory=lambda: [128, 64])
-    readout: str = "mlp"  # READOUTS: "linear" is one layer (``hidden`` ignored)
+    readout: str = "mlp"  # READOUTS: "linear" / "ridge" are one layer (``hidden`` ignored)
     features: str = "liquid"  # FEATURES: liquid counts, input counts (skip path), or both
     prev_torque: str = "applied"  # PREV_TORQUE_MODES (a bool is read as applied / none)
+    torque_history: int = 1  # past torques the readout sees, τ[k−1] … τ[k−H] (nirc.readout)
     residual: bool = True  # output = previous torque + MLP (needs the previous torque)
     base: str = "none"  # BASES: "rnea" learns τ − RNEA(x); the host adds RNEA back
     # the learning protocol's settings (nirc.protocol.Settings), shared with every learned baseline
@@ -98,7 +107,7 @@ class TrainConfig:
 
     def layer_sizes(self) -> list[int]:
         """The hidden sizes of the readout (none for a linear readout)."""
-        return [] if self.readout == "linear" else [int(h) for h in self.hidden]
+        return [] if self.readout in ("linear", "ridge") else [int(h) for h in self.hidden]
 
     def settings(self) -> protocol.Settings:
         """The protocol settings of this run (the shared defaults unless overridden here)."""
@@ -126,6 +135,12 @@ class TrainConfig:
             raise NircError(f"--steps must be an integer ≥ 1, got {self.steps}")
         if self.residual and not self.sees_torque:
             raise NircError("a residual readout needs the previous-torque input (use --no-residual)")
+        self.torque_history = check_torque_history(self.torque_history, "--torque-history")
+        if self.torque_history > 1 and not self.sees_torque:
+            raise NircError(
+                f"--torque-history {self.torque_history}: the readout sees past torques only with a "
+                "previous-torque input (--prev-torque applied or feedforward)"
+            )
         if self.base != "none" and self.sees_torque:
             raise NircError(
                 f"--base {self.base} learns τ − {self.base.upper()}(x) without torque input; "
@@ -425,24 +440,27 @@ def train_lsm(
     )
     t_feat = time.perf_counter() - t0
     feats = readout_features(counts, inp, cfg.features)
-    p = protocol.prepare(learn, feats, cfg.sees_torque, cfg.residual, settings)
+    p = protocol.prepare(learn, feats, cfg.sees_torque, cfg.residual, settings, cfg.torque_history)
     tr, va = p.tr, p.va
-    bar = tqdm(total=cfg.epochs, desc="readout", unit="epoch", disable=not progress, leave=False)
-    fit = fit_mlp(
-        p.z[tr],
-        p.y[tr],
-        p.z[va],
-        p.y[va],
-        hidden=cfg.layer_sizes(),
-        residual=p.residual,
-        settings=settings,
-        seed=cfg.seed,
-        progress=bar,
-    )
-    bar.close()
+    if cfg.readout == "ridge":
+        fit = fit_ridge(p.z[tr], p.y[tr], p.z[va], p.y[va], score=lambda y_va: p.val_nmse(learn, y_va))
+    else:
+        bar = tqdm(total=cfg.epochs, desc="readout", unit="epoch", disable=not progress, leave=False)
+        fit = fit_mlp(
+            p.z[tr],
+            p.y[tr],
+            p.z[va],
+            p.y[va],
+            hidden=cfg.layer_sizes(),
+            residual=p.residual,
+            settings=settings,
+            seed=cfg.seed,
+            progress=bar,
+        )
+        bar.close()
     spec = p.spec(fit.layers)
     spec.features = cfg.features
-    pred_va = spec(counts[va], p.prev[va], inp[va])
+    pred_va = spec(counts[va], p.window[va], inp[va])
     if base is not None:  # validation on the whole torque, as deployed (base added back)
         pred_va = pred_va + base[va]
     train_var = np.maximum(ds.tau[: ds.train_end].var(0), 1e-18)
@@ -464,6 +482,7 @@ def train_lsm(
             "train_loss": fit.train_loss,
             "val_loss": fit.val_loss,
             "best_epoch": fit.best_epoch,
+            **({"ridge": fit.ridge} if fit.ridge is not None else {}),
             "val_nmse": val_nmse.tolist(),
             "val_nmse_mean": float(val_nmse.mean()),
             "mean_spikes_per_sample": float(counts[:rows].sum(1).mean()),
@@ -480,6 +499,7 @@ def train_lsm(
         "features": cfg.features,
         "prev_torque": cfg.prev_torque,
         "residual": cfg.residual,
+        "torque_history": cfg.torque_history,
     }
     cfg_d.update(
         {

@@ -44,6 +44,7 @@ class FitResult:
     val_loss: list[float]
     best_epoch: int
     best_val: float
+    ridge: float | None = None  # the chosen ridge strength of a ``ridge`` readout
 
 
 def fit_mlp(
@@ -110,3 +111,55 @@ def fit_mlp(
         for p, b in zip(net.parameters(), best, strict=True):
             p.copy_(b)
     return FitResult(mlp_layers(net), tl, vl, max(stop.best_epoch, -1), stop.best_loss)
+
+
+RIDGES = (1e-3, 1e-2, 1e-1, 1.0, 10.0, 1e2, 1e3, 1e4)
+"""Ridge strengths a ``ridge`` readout tries (in units of the standardised features' Gram matrix:
+a sample contributes 1 per feature). On the real Baxter recording with a torque history of 4 the
+validation tail picks 1e-2 (NOTES-issue10)."""
+
+
+def ridge_solutions(f: np.ndarray, y: np.ndarray, lams) -> list[np.ndarray]:
+    """Ridge weights [d, out] for each λ; features f end with the constant 1, left unpenalized.
+
+    The Gram matrix is formed once and shared by all λ (the expensive product on long recordings).
+    """
+    gram, rhs = f.T @ f, f.T @ y
+    out = []
+    for lam in lams:
+        reg = float(lam) * np.eye(f.shape[1])
+        reg[-1, -1] = 0.0
+        out.append(np.linalg.solve(gram + reg, rhs))
+    return out
+
+
+def fit_ridge(
+    z_train: np.ndarray,
+    y_train: np.ndarray,
+    z_val: np.ndarray,
+    y_val: np.ndarray,
+    *,
+    lams=RIDGES,
+    score=None,
+) -> FitResult:
+    """One linear layer in closed form: ridge regression for each λ of ``lams`` on the training
+    rows, the λ with the lowest validation ``score(y_hat_val)`` kept (default: MSE in target
+    units). ``train_loss``/``val_loss`` list the candidates' MSEs, ``best_epoch`` is the index of
+    the chosen λ and ``ridge`` its value. A residual target whose validation never beats zero
+    keeps its best candidate all the same: with ≥ 1 sample per feature the closed form does not
+    overfit the way an unstopped Adam fit does."""
+    z_train, z_val = np.asarray(z_train, np.float64), np.asarray(z_val, np.float64)
+    y_train, y_val = np.asarray(y_train, np.float64), np.asarray(y_val, np.float64)
+    f_tr = np.concatenate([z_train, np.ones((len(z_train), 1))], axis=1)
+    f_va = np.concatenate([z_val, np.ones((len(z_val), 1))], axis=1)
+    tl, vl, scores, sols = [], [], [], ridge_solutions(f_tr, y_train, lams)
+    for w in sols:
+        tl.append(float(((f_tr @ w - y_train) ** 2).mean()))
+        pred = f_va @ w
+        vl.append(float(((pred - y_val) ** 2).mean()) if len(y_val) else tl[-1])
+        scores.append(float(score(pred)) if score is not None and len(y_val) else vl[-1])
+    k = int(np.nanargmin(scores))
+    w = sols[k]
+    return FitResult(
+        [(np.ascontiguousarray(w[:-1].T), np.ascontiguousarray(w[-1]))], tl, vl, k, vl[k], float(lams[k])
+    )

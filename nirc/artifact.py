@@ -582,7 +582,11 @@ def _int8_readout_violations(art: Artifact, h: dict, window: int) -> list[str]:
         return [f"host int8 readout: {e}"]
     from nirc.readout import takes_prev_torque
 
-    n_in = window + (dof if takes_prev_torque(h.get("prev_torque")) else 0)
+    taps = h.get("torque_history", 1)
+    taps = (
+        taps if isinstance(taps, int) and not isinstance(taps, bool) else 1
+    )  # (a bad one is reported already)
+    n_in = window + (dof * taps if takes_prev_torque(h.get("prev_torque")) else 0)
     if not q.weight or q.weight[0].shape[1] != n_in or q.weight[-1].shape[0] != dof:
         shapes = [w.shape for w in q.weight]
         return [f"host int8 readout: layer shapes {shapes} do not map {n_in} inputs to {dof} joints"]

@@ -241,7 +241,20 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--features", choices=FEATURES, default=None, help="readout features (default: the profile's)"
     )
-    s.add_argument("--readout", choices=READOUTS, default=None, help="readout kind (default: the profile's)")
+    s.add_argument(
+        "--readout",
+        choices=READOUTS,
+        default=None,
+        help="readout kind: linear or mlp (Adam), ridge (one layer in closed form, strength chosen on "
+        "the validation tail); default: the profile's",
+    )
+    s.add_argument(
+        "--torque-history",
+        type=_positive_int,
+        default=None,
+        help="past torques the readout sees with a torque input: τ[k−1] … τ[k−H] (the host keeps "
+        "them; default: the profile's, 1 unless the recording profile says otherwise)",
+    )
     s.add_argument(
         "--hidden",
         type=_sizes,

@@ -88,6 +88,7 @@ def model_to_graph(model: dict, source: str = "") -> Graph:
         encoder_params=encoder_params(cfg, model["encoder"]),
         features=str(readout.get("features", cfg.get("features", "liquid"))),
         base=str(cfg.get("base") or "none"),
+        torque_history=readout.get("torque_history", 1),
         window_population=LIQUID,
         plant=str(cfg.get("plant", "")),
         joints=list(cfg.get("joints", [])),

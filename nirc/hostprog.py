@@ -15,7 +15,7 @@ from nirc.artifact import Artifact, population_key
 from nirc.encoding import Encoder, encoder_from_config, episode_slices
 from nirc.energy.events import EventCounter, Synapses, hops_per_spike, mesh_positions
 from nirc.errors import NircError
-from nirc.readout import ReadoutSpec
+from nirc.readout import ReadoutSpec, TorqueHistory
 
 MEMBRANE_CHUNK = 256  # samples per run when a backend records membranes for the window
 # samples per piece of a teacher-forced run: the state and the encoder carry over from piece to
@@ -42,6 +42,24 @@ class HostSide:
     # population's scale), not spike counts (DESIGN §2 "Trained spiking networks")
     membrane: bool = False
     window_scale: float = 1.0
+    # the past torques of a readout with a torque history (nirc.readout.TorqueHistory)
+    torque: TorqueHistory | None = None
+
+    def __post_init__(self) -> None:
+        if self.torque is None:
+            self.torque = TorqueHistory(self.readout.torque_history)
+
+    def reset(self) -> None:
+        """Forget the run so far: the encoder's memory and the torque history."""
+        self.encoder.reset()
+        self.torque.reset()
+
+    def torque_window(self, prev_tau: np.ndarray) -> np.ndarray:
+        """The readout's torque input for consecutive samples' τ[k−1] [N, dof] (checked)."""
+        prev = np.atleast_2d(np.asarray(prev_tau, dtype=np.float64))
+        if prev.shape[1:] != (self.dof,):
+            raise NircError(f"previous torque has shape {prev.shape}, expected (samples, {self.dof})")
+        return self.torque.window(prev)
 
     def window_features(self, spikes: np.ndarray | None, v: np.ndarray | None) -> np.ndarray:
         """Per-sample features [N, n] of the window population from a run of N whole windows:
@@ -198,7 +216,8 @@ class ControlSampleMixin:
     def readout(
         self, counts: np.ndarray, prev_tau: np.ndarray, input_counts: np.ndarray | None = None
     ) -> np.ndarray:
-        """Counts [N, n], previous torque [N, dof] (and, for skip features, the input channels'
+        """Counts [N, n], the torque window [N, dof·H] (:meth:`HostSide.torque_window`; and, for
+        skip features, the input channels'
         counts [N, channels]) → torque [N, dof]."""
         return self._need_host().readout(counts, prev_tau, input_counts)
 
@@ -217,7 +236,7 @@ class ControlSampleMixin:
         inp = self._input_counts(h)
         self.counters.samples += 1
         self.counters.host_macs += self.macs_per_sample
-        return self.readout(counts, np.asarray(prev_tau, dtype=np.float64)[None], inp)[0]
+        return self.readout(counts, h.torque_window(np.asarray(prev_tau, dtype=np.float64)[None]), inp)[0]
 
     def run_dataset(
         self, x: np.ndarray, prev_tau: np.ndarray, episode: np.ndarray | None = None
@@ -235,7 +254,7 @@ class ControlSampleMixin:
             for a in range(s, e, DATASET_CHUNK):
                 b = min(e, a + DATASET_CHUNK)
                 counts = self.counts_for(x[a:b])
-                out[a:b] = self.readout(counts, prev_tau[a:b], self._input_counts(h))
+                out[a:b] = self.readout(counts, h.torque_window(prev_tau[a:b]), self._input_counts(h))
         self.counters.samples += len(x)
         self.counters.host_macs += self.macs_per_sample * len(x)
         return out

@@ -212,6 +212,7 @@ class HostProgram:
     reset_per_sample: bool = False
     window_population: str = "liquid"
     readout_kind: str = "counts"  # nirc.readout.READOUT_KINDS
+    torque_history: int = 1  # past torques the readout sees (nirc.readout.torque_window)
     plant: str = ""
     joints: list[str] = field(default_factory=list)
     quant_readout: dict[str, Any] | None = None  # int8 readout program after quantization

@@ -375,6 +375,9 @@ def _check_semantics(model: dict, path: str) -> None:
         if isinstance(cfg.get("readout"), dict)
         else cfg.get("features", "liquid"),
         "base": cfg.get("base"),
+        "torque_history": (cfg.get("readout") or {}).get("torque_history", 1)
+        if isinstance(cfg.get("readout"), dict)
+        else 1,
         "encoder_params": {k: v for k, v in model["encoder"].items() if k != "theta"},
     }
     vectors = {k: norm.get(k) for k in HOST_VECTORS}

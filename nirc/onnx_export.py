@@ -151,7 +151,8 @@ def build_onnx(art: Artifact, steps: int, readout: bool) -> onnx.ModelProto:
     ]
     host = m.get("host") if readout else None
     if host and needs_prev_tau(art):
-        graph_inputs.append(helper.make_tensor_value_info("prev_tau", TensorProto.DOUBLE, [int(host["dof"])]))
+        width = int(host["dof"]) * int(host.get("torque_history", 1))  # the torque window (nirc.readout)
+        graph_inputs.append(helper.make_tensor_value_info("prev_tau", TensorProto.DOUBLE, [width]))
     ax0 = g.const([0], "int64", "axes0")
 
     # Input-driven currents for all T steps at once (as nirc.floatsim): row k holds W·x[k−1],

@@ -23,16 +23,16 @@ Recordings (a dataset whose plant is not a simulated one, :data:`nirc.plants.PLA
 real Baxter and SARCOS ``.mat`` files, or an ``.npz`` of logged data) with a torque input get
 :data:`RECORDING_PROFILES` instead. Measured on the real Baxter recording (trajectories 1–8
 train, 9–10 test, ``--seed 7``, NOTES-issue10 "real Baxter"), ratio of test nMSE to persistence:
-the paper's profile 0.966; the hybrid code (delta channels for the changes and 10 population
-fields for the absolute state) into a 256-neuron liquid with the population's input weight
-(w_in 0.02, P_input 0.25: the liquid does not saturate), readout on the liquid's and the input
-channels' counts, one hidden layer of 64 with weight decay 1e-2 (15,000 training samples of ten
-trajectories: wider or weakly regularised readouts fit the training trajectories' quirks and lose
-on the held-out ones) 0.889 (seeds 0–2: 0.90–0.91; the paper's profile 0.94–0.97). That is short
-of issue 10's 0.85: with the previous torque alone even the best non-spiking model found (an MLP
-on four samples of exact state history) reaches only 0.850–0.86; the rest needs the torque's
-history. A simulated dataset keeps the profiles above (the shipped ``*-paper.pt`` models and
-``nirc reproduce`` are the paper's configuration).
+the paper's profile 0.966; with the previous torque alone the best spiking recipe found (a hybrid
+code into a 256-neuron liquid, an MLP 64 with weight decay 1e-2) 0.889, and the best non-spiking
+model (an MLP on four samples of exact state history) 0.850–0.86. The recorded torques of w0–w2
+oscillate with a period of 5–8 samples, which τ[k−1] alone cannot place: the recording profile's
+readout sees the last four torques (``torque_history`` 4, kept by the host) beside the paper's
+delta-coded liquid and the input channels' counts, fitted in closed form (``ridge``, strength
+chosen on the validation tail; Adam did not reach the least-squares solution: 0.91–0.93):
+0.810 (liquid seeds 0/1/2: 0.803 / 0.799 / 0.812; on fixed point 0.839), trained in 4 s. History
+2 / 3 / 6: 0.922 / 0.864 / 0.811. A simulated dataset keeps the profiles above (the shipped
+``*-paper.pt`` models and ``nirc reproduce`` are the paper's configuration).
 """
 
 from __future__ import annotations
@@ -78,15 +78,11 @@ TRAIN_PROFILES: dict[str, dict] = {
 # the recipe of a torque-input model trained on recorded (not simulated) data; see the docstring
 RECORDING_PROFILES: dict[str, dict] = {
     mode: {
-        "encoding": "hybrid",
-        "fields": 10,
+        "encoding": "delta",
         "neurons": 256,
-        "w_in": 0.02,
-        "p_input": 0.25,
         "features": "both",
-        "readout": "mlp",
-        "hidden": [64],
-        "weight_decay": 1e-2,
+        "readout": "ridge",
+        "torque_history": 4,
     }
     for mode in ("applied", "feedforward")
 }

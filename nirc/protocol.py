@@ -35,7 +35,7 @@ import numpy as np
 from nirc import metrics
 from nirc.dataset import Dataset
 from nirc.errors import NircError
-from nirc.readout import ReadoutSpec
+from nirc.readout import ReadoutSpec, torque_window
 
 TRIVIAL = ("persistence", "extrapolation")
 MIN_TRAIN_ROWS = 10  # usable training samples beside the validation tail
@@ -155,6 +155,7 @@ class Prepared:
     z: np.ndarray  # [N, d_in] normalised readout input per sample (features, previous torque)
     y: np.ndarray  # [N, dof] target (residual or standardised torque)
     prev: np.ndarray  # [N, dof] previous applied torque, raw
+    window: np.ndarray  # [N, dof·H] the torque window the readout sees (prev when H is 1), raw
     tr: np.ndarray
     va: np.ndarray
     idx: np.ndarray  # test indices
@@ -165,6 +166,7 @@ class Prepared:
     residual: bool
     train_var: np.ndarray  # per-joint τ variance of the training split (validation nMSE)
     settings: Settings
+    torque_history: int = 1
 
     def spec(self, layers: list[tuple[np.ndarray, np.ndarray]]) -> ReadoutSpec:
         """The readout these statistics define, with ``layers`` as its MLP."""
@@ -178,11 +180,12 @@ class Prepared:
             self.prev_torque,
             self.residual,
             n["delta_std"],
+            torque_history=self.torque_history,
         )
 
     def decode(self, y_hat: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """Model output in target units at ``rows`` → torque (the readout's output stage)."""
-        return self.spec([]).finish(y_hat, self.prev[rows])
+        return self.spec([]).finish(y_hat, self.window[rows])
 
     def val_nmse_per_joint(self, ds: Dataset, pred_va: np.ndarray) -> np.ndarray:
         """Validation nMSE per joint of torque predictions at the validation rows (denominator:
@@ -204,9 +207,11 @@ def prepare(
     prev_torque: bool,
     residual: bool | None = None,
     settings: Settings = DEFAULT,
+    torque_history: int = 1,
 ) -> Prepared:
     """Split, normalise ``features`` [N, m] (assembled: :func:`nirc.readout.readout_features`, or
-    the normalised state for a baseline) and the previous torque, and build the target."""
+    the normalised state for a baseline) and the previous torque (the last ``torque_history`` of
+    them, :func:`nirc.readout.torque_window`), and build the target."""
     settings.check()
     residual = prev_torque if residual is None else bool(residual)
     if residual and not prev_torque:
@@ -219,10 +224,12 @@ def prepare(
     norm["delta_std"] = np.maximum((ds.tau[tr] - prev[tr]).std(0), 1e-12)
     feat_mean, feat_std = feature_stats(features[tr])
     y = (ds.tau - prev) / norm["delta_std"] if residual else (ds.tau - norm["tau_mean"]) / norm["tau_std"]
+    window = torque_window(prev, ds.episode, torque_history)
     p = Prepared(
         z=np.zeros((0, 0)),
         y=y,
         prev=prev,
+        window=window,
         tr=tr,
         va=va,
         idx=metrics.test_indices(ds),
@@ -233,8 +240,9 @@ def prepare(
         residual=residual,
         train_var=np.maximum(ds.tau[: ds.train_end].var(0), 1e-18),
         settings=settings,
+        torque_history=int(torque_history),
     )
-    p.z = p.spec([]).normalized_input(np.asarray(features, np.float64), prev)
+    p.z = p.spec([]).normalized_input(np.asarray(features, np.float64), window)
     return p
 
 

@@ -2,11 +2,14 @@
 
     f  = readout_features(c_liquid, c_input, features)     the window population's counts, the
                                                             input channels' counts (skip path), or both
-    z0 = [(f − μ_f)/σ_f, (τ_prev − μ_τ)/σ_τ]                (τ_prev unless prev_torque is "none")
+    z0 = [(f − μ_f)/σ_f, (τ_prev − μ_τ)/σ_τ]                (τ_prev unless prev_torque is "none";
+                                                            with a torque history of H, τ_prev is
+                                                            [τ[k−1], …, τ[k−H]], μ_τ and σ_τ repeated)
     z_{l+1} = relu(W_l z_l + b_l)  (linear last layer; a linear readout is one layer)
     τ̂ = z_L·σ_τ + μ_τ                     (direct)
     τ̂ = τ_prev + z_L·σ_Δ                   (residual: the MLP predicts the change, scaled by the
-                                             training split's per-joint std of τ[k] − τ[k−1])
+                                             training split's per-joint std of τ[k] − τ[k−1];
+                                             τ_prev here is τ[k−1], the window's first dof values)
 
 ``c_input`` are the per-sample sums of the encoded raster's rows (spike counts of the input
 channels; for the current-injecting direct encoder the summed current): the host computes them
@@ -21,6 +24,12 @@ The equations are written with Python operators and two namespace functions (``c
 (training, :mod:`models.readout`) and symbolic values (the ONNX export builds its graph by
 running :func:`forward` on them). The int8 program (:mod:`nirc.readout_int8`) replaces only the
 MLP; the features, normalization and output stage come from here.
+
+The torque history (``torque_history`` H ≥ 1, :func:`torque_window`, :class:`TorqueHistory`) is
+host state like the encoder's memory: the loop and ``run_dataset`` hand the executor τ[k−1] each
+sample, and the host keeps the H − 1 before it (at an episode's start every tap holds the first
+torque, the rule of :attr:`nirc.dataset.Dataset.prev_tau`), so training and every target see the
+same window.
 """
 
 from __future__ import annotations
@@ -59,7 +68,60 @@ records one of these, or (files written before the modes) a bool: True is ``appl
 READOUT_BASES = ("none", "rnea")
 """What the host adds to the readout's output (a host section's ``base``): nothing, or nominal RNEA."""
 BASES = READOUT_BASES
-READOUTS = ("linear", "mlp")
+READOUTS = ("linear", "mlp", "ridge")
+"""How the readout is fitted: ``linear`` and ``mlp`` by Adam through the learning protocol,
+``ridge`` one linear layer in closed form (ridge regression, the strength chosen on the
+validation tail: the classical reservoir readout)."""
+MAX_TORQUE_HISTORY = 32  # past torques a readout may see (0.32 s at 100 Hz)
+
+
+def check_torque_history(value: Any, where: str = "torque_history") -> int:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, int | np.integer)
+        or not 1 <= value <= MAX_TORQUE_HISTORY
+    ):
+        raise NircError(f"{where} = {value!r}: must be an integer from 1 to {MAX_TORQUE_HISTORY}")
+    return int(value)
+
+
+def torque_window(prev_tau: np.ndarray, episode: np.ndarray | None, history: int) -> np.ndarray:
+    """[N, dof·H]: for each sample k the torques [τ[k−1], …, τ[k−H]] from ``prev_tau`` [N, dof]
+    (row k holds τ[k−1]), taps before the episode's first sample clamped to that sample's row.
+    What :class:`TorqueHistory` builds one sample at a time."""
+    prev = np.atleast_2d(np.asarray(prev_tau, dtype=np.float64))
+    history = check_torque_history(history)
+    if history == 1:
+        return prev
+    n = len(prev)
+    ep = np.zeros(n, np.int64) if episode is None else np.asarray(episode)
+    k = np.arange(n)
+    is_start = np.r_[True, ep[1:] != ep[:-1]] if n else np.zeros(0, bool)
+    start = np.maximum.accumulate(np.where(is_start, k, 0)) if n else k
+    return np.concatenate([prev[np.maximum(k - j, start)] for j in range(history)], axis=1)
+
+
+class TorqueHistory:
+    """The host's memory of past torques: :meth:`window` takes τ[k−1] for consecutive samples and
+    returns their windows [τ[k−1], …, τ[k−H]]; after :meth:`reset` the first row fills every tap."""
+
+    def __init__(self, history: int = 1):
+        self.history = check_torque_history(history)
+        self._past: np.ndarray | None = None  # [H − 1, dof]: τ[k−2], …, τ[k−H] of the next sample
+
+    def reset(self) -> None:
+        self._past = None
+
+    def window(self, prev_tau: np.ndarray) -> np.ndarray:
+        prev = np.atleast_2d(np.asarray(prev_tau, dtype=np.float64))
+        if self.history == 1 or len(prev) == 0:
+            return prev
+        h = self.history
+        past = np.repeat(prev[:1], h - 1, axis=0) if self._past is None else self._past
+        rows = np.concatenate([past[::-1], prev])  # oldest first
+        out = np.concatenate([rows[h - 1 - j : len(rows) - j] for j in range(h)], axis=1)
+        self._past = rows[-(h - 1) :][::-1].copy()
+        return out
 
 
 def takes_prev_torque(value: Any) -> bool:
@@ -139,9 +201,16 @@ class ReadoutSpec:
     features: str = "liquid"
     base: str = "none"
     kind: str = "counts"  # READOUT_KINDS
+    torque_history: int = 1  # past torques the readout sees: τ[k−1], …, τ[k−H]
 
     def __post_init__(self) -> None:
         self.prev_torque = prev_torque_mode(self.prev_torque)
+        self.torque_history = check_torque_history(self.torque_history, "readout torque_history")
+        if self.torque_history > 1 and not self.sees_torque:
+            raise NircError(
+                f"readout torque_history {self.torque_history} needs the previous-torque input "
+                "(prev_torque is 'none')"
+            )
         check_choice("readout features", self.features, FEATURES)
         check_choice("base", self.base, BASES)
         check_choice("readout kind", self.kind, READOUT_KINDS)
@@ -168,17 +237,34 @@ class ReadoutSpec:
         """Whether the previous torque is a readout input."""
         return self.prev_torque != "none"
 
+    @property
+    def torque_width(self) -> int:
+        """Length of the torque input: dof·H (0 when the readout sees no torque)."""
+        return len(self.tau_mean) * self.torque_history if self.sees_torque else 0
+
+    def _tiled(self, v: np.ndarray) -> np.ndarray:
+        return np.tile(np.asarray(v, np.float64), self.torque_history) if self.torque_history > 1 else v
+
     def normalized_input(self, features: Any, prev_tau: Any, ns: Any = NUMPY) -> Any:
-        """z0 of the module docstring, from assembled features (:func:`readout_features`)."""
+        """z0 of the module docstring, from assembled features (:func:`readout_features`);
+        ``prev_tau`` is the torque window (:func:`torque_window`), [τ[k−1]] when H is 1."""
         f = (features - self.feat_mean) / self.feat_std
         if not self.sees_torque:
             return f
-        return ns.concat([f, (prev_tau - self.tau_mean) / self.tau_std])
+        return ns.concat([f, (prev_tau - self._tiled(self.tau_mean)) / self._tiled(self.tau_std)])
+
+    def latest_torque(self, prev_tau: Any) -> Any:
+        """τ[k−1] from the torque window: its first dof values (a product with the selection
+        matrix, so that the ONNX graph and torch share this line)."""
+        if self.torque_history == 1:
+            return prev_tau
+        dof = len(self.tau_mean)
+        return prev_tau @ np.eye(dof * self.torque_history, dof)
 
     def output(self, out_norm: Any, prev_tau: Any) -> Any:
         """Residual connection and de-normalization of the last layer's output."""
         if self.residual:
-            return prev_tau + out_norm * self.delta_std
+            return self.latest_torque(prev_tau) + out_norm * self.delta_std
         return out_norm * self.tau_std + self.tau_mean
 
     def forward(
@@ -209,6 +295,7 @@ class ReadoutSpec:
             features=str(host.get("features", "liquid")),
             base=str(host.get("base") or "none"),
             kind=str(host.get("readout_kind", "counts")),
+            torque_history=host.get("torque_history", 1),
         )
 
     # numpy conveniences (float64)
@@ -237,10 +324,10 @@ class ReadoutSpec:
 
     def input_affine(self) -> tuple[np.ndarray, np.ndarray]:
         """(offset, scale) [inputs] of the normalisation of :meth:`raw_inputs`: (μ_f, μ_τ), (σ_f, σ_τ)."""
-        n_feat = int(np.asarray(self.layers[0][0]).shape[1]) - (len(self.tau_mean) if self.sees_torque else 0)
+        n_feat = int(np.asarray(self.layers[0][0]).shape[1]) - self.torque_width
         parts = [(self.feat_mean, self.feat_std, n_feat)]
         if self.sees_torque:
-            parts.append((self.tau_mean, self.tau_std, len(self.tau_mean)))
+            parts.append((self._tiled(self.tau_mean), self._tiled(self.tau_std), self.torque_width))
         offset = np.concatenate([np.broadcast_to(np.asarray(m, np.float64), (n,)) for m, _, n in parts])
         scale = np.concatenate([np.broadcast_to(np.asarray(sd, np.float64), (n,)) for _, sd, n in parts])
         return offset, scale

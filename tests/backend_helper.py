@@ -269,6 +269,7 @@ def trained_model(
     features: str = "liquid",
     prev_torque: str = "applied",
     readout: str = "mlp",
+    torque_history: int = 1,
 ) -> dict:
     """A small trained LSM model dict (a few epochs: accuracy is irrelevant, the program is what
     counts). ``features``/``prev_torque``/``readout`` select the absolute-state variants (e.g. a
@@ -284,6 +285,7 @@ def trained_model(
         readout=readout,
         features=features,
         prev_torque=prev_torque,
+        torque_history=torque_history,
         residual=prev_torque != "none",
         fields=5,
         liquid=LiquidConfig(neurons=neurons, seed=seed, w_in=0.3),
@@ -304,6 +306,12 @@ def population_skip_graph(readout: str = "mlp"):
     return model_graph(
         "population", neurons=40, steps=6, features="both", prev_torque="none", readout=readout
     )
+
+
+def torque_history_graph():
+    """The recording profile's shape, small: delta code, liquid + input counts, a ridge readout
+    that sees the last 3 torques (the host keeps the history)."""
+    return model_graph("delta", neurons=40, steps=5, features="both", readout="ridge", torque_history=3)
 
 
 def rich_graph(host: bool = True):

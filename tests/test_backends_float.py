@@ -16,6 +16,7 @@ from backend_helper import (
     population_skip_graph,
     rich_graph,
     seeded_inputs,
+    torque_history_graph,
 )
 
 from nirc.artifact import Artifact, load_artifact, save_artifact
@@ -28,6 +29,7 @@ FIXTURES = {
     "direct": lambda: model_graph("direct", neurons=40, steps=5),
     "population-skip": population_skip_graph,  # no torque input, readout on liquid + input counts
     "hybrid-linear": lambda: model_graph("hybrid", neurons=40, steps=5, features="input", readout="linear"),
+    "torque-history": torque_history_graph,  # ridge readout on τ[k−1..k−3] (host-side history)
     "rich": rich_graph,  # refractory 2, two populations, connection biases, T = 6
     "hostless": lambda: rich_graph(host=False),  # a bare spiking graph (e.g. from .nir): rasters only
 }

@@ -199,6 +199,7 @@ def test_train_profiles_follow_prev_torque_and_flags_override():
 def test_recorded_data_gets_the_recording_profile_and_flags_still_override(icub_small, tmp_path, capsys):
     from dataclasses import replace
 
+    from models.readout import RIDGES
     from nirc.cli import RECORDING_PROFILES, TRAIN_PROFILES, build_parser
     from nirc.commands.train import config_from_args
     from nirc.dataset import save_dataset
@@ -217,8 +218,8 @@ def test_recorded_data_gets_the_recording_profile_and_flags_still_override(icub_
         return config_from_args(build_parser().parse_args(["train", "d.npz", "-o", "m.pt", *args]), ds)
 
     r, p = cfg(rec), RECORDING_PROFILES["applied"]
-    assert (r.encoding, r.features, r.hidden, r.weight_decay) == ("hybrid", "both", [64], p["weight_decay"])
-    assert (r.fields, r.liquid.neurons, r.liquid.w_in, r.prev_torque) == (10, 256, 0.02, "applied")
+    assert (r.encoding, r.features, r.readout, r.torque_history) == ("delta", "both", "ridge", 4)
+    assert (r.liquid.neurons, r.prev_torque, p["torque_history"]) == (256, "applied", 4)
     paper = cfg(sim)  # simulated data keeps the paper's configuration
     assert (paper.encoding, paper.features, paper.hidden) == (
         "delta",
@@ -226,12 +227,13 @@ def test_recorded_data_gets_the_recording_profile_and_flags_still_override(icub_
         TRAIN_PROFILES["applied"]["hidden"],
     )
     assert paper.weight_decay == cfg(None).weight_decay and cfg(None).encoding == "delta"
-    over = cfg(rec, "--encoding", "delta", "--hidden", "32", "--weight-decay", "1e-4", "--lr", "1e-3")
-    assert (over.encoding, over.hidden, over.weight_decay, over.readout_lr()) == ("delta", [32], 1e-4, 1e-3)
+    over = cfg(rec, "--encoding", "hybrid", "--readout", "mlp", "--hidden", "32", "--torque-history", "2")
+    assert (over.encoding, over.readout, over.hidden, over.torque_history) == ("hybrid", "mlp", [32], 2)
     assert over.features == "both"  # the parts no flag set stay the recording profile's
     forced = cfg(rec, "--data-kind", "simulated")  # the paper's recipe on a recording, and back
     assert (forced.encoding, forced.liquid.w_in) == ("delta", cfg(sim).liquid.w_in)
-    assert cfg(sim, "--data-kind", "recording").encoding == "hybrid"
+    assert cfg(sim, "--data-kind", "recording").torque_history == 4
+    assert forced.torque_history == 1
     none = cfg(rec, "--prev-torque", "none")  # no recording profile without torque input
     assert (none.encoding, none.liquid.neurons) == (
         TRAIN_PROFILES["none"]["encoding"],
@@ -244,10 +246,23 @@ def test_recorded_data_gets_the_recording_profile_and_flags_still_override(icub_
     out_pt = tmp_path / "m.pt"
     code, out, err = run(["train", data, "-o", out_pt, "--neurons", "24", "--epochs", "2"], capsys)
     assert code == 0, err
-    assert "profile 'applied (recording)' (recording data): encoding hybrid" in err
+    assert "profile 'applied (recording)' (recording data): encoding delta" in err
     assert "overridden by --neurons, --epochs" in err and "(profile 'applied (recording)')" in out
     m = load_model(out_pt)
-    assert m["history"]["profile"] == "applied (recording)" and m["config"]["encoding"] == "hybrid"
+    assert m["history"]["profile"] == "applied (recording)" and m["config"]["readout"]["torque_history"] == 4
+    assert m["config"]["readout"]["kind"] == "ridge" and m["history"]["ridge"] in RIDGES
+    # its evaluation sets it beside the same readout on the exact state (no spikes)
+    code, out, err = run(["eval", out_pt, data, "--json", tmp_path / "e.json"], capsys)
+    assert code == 0, err
+    assert "ridge regression on the exact state with the same past torques" in out
+    e = json.loads((tmp_path / "e.json").read_text())
+    assert len(e["baselines"]["ridge_x_torques"]["nmse"]) == 7
+    code, out, err = run(
+        ["train", data, "-o", tmp_path / "x.pt", "--prev-torque", "none", "--torque-history", "2"], capsys
+    )
+    assert (
+        code == 2 and "--torque-history 2: the readout sees past torques only with a previous-torque" in err
+    )
     code, out, err = run(["train", path, "-o", tmp_path / "s.pt", "--neurons", "24", "--epochs", "2"], capsys)
     assert code == 0, err
     assert "profile 'applied' (simulated data): encoding delta" in err

@@ -222,3 +222,32 @@ def test_compiled_control_step_is_the_reference_step():
     bad = x[0].copy()
     bad[3] = np.nan
     assert enc.encode_one(bad) is None
+
+
+def test_torque_history_model_on_fixed_point_matches_the_float_reference():
+    """A readout that sees the last 3 torques: the host keeps the history across steps and
+    restarts it with each episode; the int8 program takes the whole window and tracks float64."""
+    from backend_helper import torque_history_graph
+
+    from backends.numpy import load as load_numpy
+    from nirc.compiler import compile_graph
+
+    art, _ = compile_fixedpoint(torque_history_graph())
+    assert art.manifest["host"]["torque_history"] == 3
+    n_in = art.manifest["populations"]["liquid"]["size"] + art.manifest["inputs"]["input"]["size"] + 3 * 7
+    assert load(art).quant_readout.weight[0].shape[1] == n_in
+    x, prev, episode = dataset_inputs()
+    y8 = load(art).run_dataset(x, prev, episode)
+    y_ref = load_numpy(compile_graph(torque_history_graph(), "numpy")).run_dataset(x, prev, episode)
+    sigma = np.std(y_ref, axis=0)
+    assert (np.sqrt(np.mean((y8 - y_ref) ** 2, axis=0)) / sigma).max() < 0.1
+    # τ[k−1] given at sample j is a tap of samples j, j+1, j+2 and of no other (the spiking part
+    # never sees a torque)
+    j = 5
+    moved = prev.copy()
+    moved[j] += 3.0
+    changed = np.flatnonzero(np.any(load(art).run_dataset(x, moved, episode) != y8, axis=1))
+    assert changed.tolist() == [j, j + 1, j + 2]
+    first = np.flatnonzero(episode == episode[0])
+    ex = load(art)
+    np.testing.assert_array_equal(np.array([ex.step(x[k], prev[k]) for k in first]), y8[first])

@@ -95,8 +95,8 @@ def test_lsm_and_every_learned_baseline_go_through_the_same_protocol(icub_small,
     seen: list[tuple[str, protocol.Settings, tuple[int, int]]] = []
     real = protocol.prepare
 
-    def spy(ds_, features, prev_torque, residual=None, settings=protocol.DEFAULT):
-        p = real(ds_, features, prev_torque, residual, settings)
+    def spy(ds_, features, prev_torque, residual=None, settings=protocol.DEFAULT, torque_history=1):
+        p = real(ds_, features, prev_torque, residual, settings, torque_history)
         seen.append((str(prev_torque), settings, (len(p.tr), len(p.va))))
         return p
 

@@ -179,7 +179,7 @@ class FixedPointExecutor(ControlSampleMixin):
         """Zero the neuron state (and the encoder's memory); counters are kept."""
         self.core.reset()
         if self.host is not None:
-            self.host.encoder.reset()
+            self.host.reset()
 
     def reset_counters(self) -> None:
         self.core.reset_counters()
@@ -259,7 +259,7 @@ class FixedPointExecutor(ControlSampleMixin):
     def readout(
         self, counts: np.ndarray, prev_tau: np.ndarray, input_counts: np.ndarray | None = None
     ) -> np.ndarray:
-        """Counts [N, n] and previous torque [N, dof] (and the input counts for skip features) →
+        """Counts [N, n] and the torque window [N, dof·H] (and the input counts for skip features) →
         torque [N, dof] (int8 or float MLP)."""
         spec = self._need_host().readout
         if self._int8_compiled is not None:

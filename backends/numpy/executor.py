@@ -58,7 +58,7 @@ class NumpyExecutor(ControlSampleMixin):
     def reset(self) -> None:
         self.state = self.net.initial_state()
         if self.host is not None:
-            self.host.encoder.reset()
+            self.host.reset()
 
     def reset_counters(self) -> None:
         self.counters = Counters()

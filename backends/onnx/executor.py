@@ -83,7 +83,7 @@ class OnnxExecutor:
         self.state: dict[str, np.ndarray] = initial_state(self.art)
         self.t = 0  # steps since reset (kept even when the program has no "t" state)
         if self.host is not None:
-            self.host.encoder.reset()
+            self.host.reset()
 
     def reset_counters(self) -> None:
         self.counters = Counters()
@@ -101,7 +101,7 @@ class OnnxExecutor:
         feed.update({f"input/{n}": np.ascontiguousarray(r, dtype=np.float64) for n, r in rows.items()})
         if session is self._sample and "prev_tau" in self._sample_in:
             feed["prev_tau"] = (
-                np.zeros(self.host.dof)
+                np.zeros(self.host.readout.torque_width or self.host.dof)
                 if prev_tau is None
                 else np.ascontiguousarray(prev_tau, dtype=np.float64)
             )
@@ -179,6 +179,10 @@ class OnnxExecutor:
         prev_tau = np.atleast_2d(np.asarray(prev_tau, dtype=np.float64))
         if prev_tau.shape != (len(x_raw), h.dof):
             raise NircError(f"previous torque has shape {prev_tau.shape}, expected ({len(x_raw)}, {h.dof})")
+        # the graph's prev_tau is the torque window (dof·H); a counts-only call leaves the history alone
+        window = (
+            h.torque_window(prev_tau) if readout else np.zeros((len(x_raw), h.readout.torque_width or h.dof))
+        )
         raster = h.encode(x_raw)
         name = next(iter(self.inputs))
         T = self.steps
@@ -193,7 +197,7 @@ class OnnxExecutor:
             spikes: dict[str, list[np.ndarray]] = {p: [] for p in self.populations}
             for k in range(a, b):
                 rows = {name: raster[k * T : (k + 1) * T]}
-                res = self._call(self._sample, self._sample_out, rows, prev_tau[k])
+                res = self._call(self._sample, self._sample_out, rows, window[k])
                 tau[k], counts[k] = res["torque"], res["counts"]
                 for p in self.populations:
                     spikes[p].append(res[f"spikes/{p}"])

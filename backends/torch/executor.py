@@ -171,7 +171,7 @@ class TorchExecutor(ControlSampleMixin):
         self.batch_state: _State | None = None  # created by the first batched call, with its B
         self._batch_encoder: BatchEncoder | None = None
         if self.host is not None:
-            self.host.encoder.reset()
+            self.host.reset()
 
     def reset_counters(self) -> None:
         self.counters = Counters()
@@ -367,6 +367,11 @@ class TorchExecutor(ControlSampleMixin):
             raise NircError(
                 f"step_batch: x must be [batch, {len(h.x_mean)}] and prev_tau [batch, {h.dof}], "
                 f"got {x.shape} and {prev_tau.shape}"
+            )
+        if h.readout.torque_history > 1:  # one history per stream is not kept here
+            raise NircError(
+                f"{self.art.path}: step_batch runs readouts of τ[k−1] only; this model's readout sees "
+                f"{h.readout.torque_history} past torques (run its streams one at a time with step)"
             )
         counts = self.counts_batch(x[:, None])[:, 0]
         inp = self.last_input_counts_batch[:, 0] if h.features != "liquid" else None

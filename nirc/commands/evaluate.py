@@ -67,6 +67,11 @@ def evaluate(art: Artifact, ds: Dataset, executor_options: dict | None = None) -
     idx = test_indices(ds)
     res = score(ds, pred[idx], idx)
     base = baseline_table(ds, rnea)
+    taps = int((art.manifest.get("host") or {}).get("torque_history", 1))
+    if taps > 1:  # the readout's inputs with the exact state for spike counts: does spiking earn its keep?
+        from models.learned_baselines import ridge_baseline
+
+        base["ridge_x_torques"] = ridge_baseline(ds, taps).score(ds)
     c = ex.counters
     return {
         "target": art.target,
@@ -100,6 +105,13 @@ def format_table(r: dict) -> str:
         f"the model {verdict} the best trivial baseline ({best['name']}, {best['nmse_mean']:.5f}): "
         f"ratio {r['nmse_mean'] / best['nmse_mean']:.3f}"
     )
+    ridge = r["baselines"].get("ridge_x_torques")
+    if ridge:
+        word = "beats" if r["nmse_mean"] < ridge["nmse_mean"] else "does NOT beat"
+        lines.append(
+            f"the model {word} ridge regression on the exact state with the same past torques "
+            f"(ridge_x_torques, {ridge['nmse_mean']:.5f})"
+        )
     return "\n".join(lines)
 
 

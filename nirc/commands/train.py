@@ -34,6 +34,7 @@ TRAIN_FLAGS = (
     "gain",
     "features",
     "readout",
+    "torque_history",
     "hidden",
     "steps",
     "epochs",
@@ -258,6 +259,7 @@ def run_train_command(a) -> None:
         f"wrote {a.output} (profile {h['profile']!r}): {cfg.liquid.neurons}-neuron liquid, "
         f"{cfg.encoding} encoding, T={cfg.steps}, "
         f"{cfg.readout} readout on {cfg.features} features, previous torque {cfg.prev_torque}"
+        f"{f' (the last {cfg.torque_history})' if cfg.torque_history > 1 else ''}"
         f"{', base ' + cfg.base if cfg.base != 'none' else ''}; validation nMSE {h['val_nmse_mean']:.5f}; "
         f"{h['mean_spikes_per_sample']:.0f} spikes/sample; {h['feature_seconds']:.1f} s features, "
         f"{h['train_seconds']:.1f} s in all, peak memory {gib(peak_memory())}"

@@ -95,6 +95,7 @@ def lower(g: Graph, ctx: CompileContext) -> Artifact:
             "reset_per_sample": h.reset_per_sample,
             "window_population": h.window_population,
             "readout_kind": h.readout_kind,
+            "torque_history": h.torque_history,
             "readout_layers": len(h.layers),
             "plant": h.plant,
             "joints": list(h.joints),

@@ -500,6 +500,7 @@ def readout_calibration_inputs(graph: Graph, ctx: CompileContext, seed: int = 0)
         h.delta_std,
         features=h.features,
         base=h.base,
+        torque_history=h.torque_history,
     )
     inp = None
     if h.features != "liquid":  # skip features: the calibration raster's input counts
@@ -508,7 +509,9 @@ def readout_calibration_inputs(graph: Graph, ctx: CompileContext, seed: int = 0)
         inp = raster[: samples * T].reshape(samples, T, -1).sum(1)[skip:]
     counts = counts[skip:]
     tau_mean, tau_std = np.asarray(h.tau_mean, np.float64), np.asarray(h.tau_std, np.float64)
-    prev = tau_mean + tau_std * np.random.default_rng(seed).standard_normal((len(counts), int(h.dof)))
+    taps = int(h.torque_history)  # a torque window: the same spread at every tap
+    noise = np.random.default_rng(seed).standard_normal((len(counts), int(h.dof) * taps))
+    prev = np.tile(tau_mean, taps) + np.tile(tau_std, taps) * noise
     return spec.inputs(counts, prev, inp)  # the readout's own normalization (nirc.readout)
 
 

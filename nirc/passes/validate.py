@@ -160,7 +160,14 @@ def host_violations(
     """
     from nirc.encoding import ENCODERS, encoder_params
     from nirc.errors import NircError
-    from nirc.readout import FEATURES, PREV_TORQUE_MODES, READOUT_BASES, feature_width, takes_prev_torque
+    from nirc.readout import (
+        FEATURES,
+        PREV_TORQUE_MODES,
+        READOUT_BASES,
+        check_torque_history,
+        feature_width,
+        takes_prev_torque,
+    )
 
     out: list[str] = []
     enc, dof = fields.get("encoding"), fields.get("dof")
@@ -180,6 +187,16 @@ def host_violations(
         out.append(f"host: residual = {str(fields.get('residual'))[:40]!r} must be true or false")
     elif fields["residual"] and not takes_prev_torque(prev):
         out.append("host: a residual readout adds the previous torque, but prev_torque is off")
+    taps = fields.get("torque_history", 1)
+    try:
+        taps = check_torque_history(taps, "host readout: torque_history")
+    except NircError as e:
+        out.append(str(e))
+        taps = 1
+    if taps > 1 and not takes_prev_torque(prev):
+        out.append(
+            f"host readout: torque_history {taps} needs the previous-torque input (prev_torque is off)"
+        )
     base = fields.get("base")
     if base is not None and (not isinstance(base, str) or base not in READOUT_BASES):
         out.append(f"host: base = {str(base)[:40]!r} must be one of {', '.join(READOUT_BASES)}")
@@ -237,7 +254,7 @@ def host_violations(
             )
     if not layers:
         return out + ["host readout: no layers (the readout MLP is missing)"]
-    torque_in = dof if takes_prev_torque(prev) else 0
+    torque_in = dof * taps if takes_prev_torque(prev) else 0
     n_in = n_feat + torque_in
     for k, (w, b) in enumerate(layers):
         if np.ndim(w) != 2 or np.shape(b) != (np.shape(w)[0],):
@@ -286,6 +303,7 @@ def check_host(g: Graph, ctx: CompileContext) -> list[str]:
         "joints": list(h.joints),
         "features": h.features,
         "base": h.base,
+        "torque_history": h.torque_history,
         "encoder_params": {k: v for k, v in h.encoder_params.items() if k != "theta"},
     }
     vectors = {k: getattr(h, k) for k in ("theta", *HOST_VECTORS)}
