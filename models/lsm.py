@@ -442,12 +442,17 @@ def train_lsm(
     feats = readout_features(counts, inp, cfg.features)
     p = protocol.prepare(learn, feats, cfg.sees_torque, cfg.residual, settings, cfg.torque_history)
     tr, va = p.tr, p.va
+    # what the rest needs of the features; the [N, n] arrays go before the fit (memory at 500k rows)
+    spikes_per_sample = float(counts[:rows].sum(1).mean())
+    input_spikes_per_sample = float(inp[:rows].sum(1).mean())
+    counts_va, inp_va = counts[va], inp[va]
+    del feats, counts, inp
     if cfg.readout == "ridge":
         fit = fit_ridge(p.z[tr], p.y[tr], p.z[va], p.y[va], score=lambda y_va: p.val_nmse(learn, y_va))
     else:
         bar = tqdm(total=cfg.epochs, desc="readout", unit="epoch", disable=not progress, leave=False)
         fit = fit_mlp(
-            p.z[tr],
+            p.z,
             p.y[tr],
             p.z[va],
             p.y[va],
@@ -456,11 +461,12 @@ def train_lsm(
             settings=settings,
             seed=cfg.seed,
             progress=bar,
+            train_rows=tr,
         )
         bar.close()
     spec = p.spec(fit.layers)
     spec.features = cfg.features
-    pred_va = spec(counts[va], p.window[va], inp[va])
+    pred_va = spec(counts_va, p.window[va], inp_va)
     if base is not None:  # validation on the whole torque, as deployed (base added back)
         pred_va = pred_va + base[va]
     train_var = np.maximum(ds.tau[: ds.train_end].var(0), 1e-18)
@@ -485,8 +491,8 @@ def train_lsm(
             **({"ridge": fit.ridge} if fit.ridge is not None else {}),
             "val_nmse": val_nmse.tolist(),
             "val_nmse_mean": float(val_nmse.mean()),
-            "mean_spikes_per_sample": float(counts[:rows].sum(1).mean()),
-            "mean_input_spikes_per_sample": float(inp[:rows].sum(1).mean()),
+            "mean_spikes_per_sample": spikes_per_sample,
+            "mean_input_spikes_per_sample": input_spikes_per_sample,
             "feature_seconds": t_feat,
             "train_seconds": time.perf_counter() - t0,
         }

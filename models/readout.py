@@ -59,9 +59,15 @@ def fit_mlp(
     epochs: int | None = None,
     seed: int = 0,
     progress=None,
+    train_rows: np.ndarray | None = None,
 ) -> FitResult:
     """Adam on MSE (protocol settings; ``epochs`` overrides the budget); keeps the weights of the
-    epoch with the lowest validation loss (``best_epoch`` −1: the untrained network)."""
+    epoch with the lowest validation loss (``best_epoch`` −1: the untrained network).
+
+    ``train_rows``: ``z_train`` is every sample's input and these rows are the training ones
+    (``y_train`` is theirs, in that order): the batches gather their rows, so the training inputs
+    are not copied (at 500,000 samples x 1,234 features that copy is 3.7 GB). The same batches
+    and the same numbers as passing ``z_train[train_rows]``."""
     settings.check()
     epochs = int(settings.epochs if epochs is None else epochs)
     ns = torch_namespace()
@@ -69,6 +75,10 @@ def fit_mlp(
     torch.manual_seed(seed)
     net = make_mlp(z_train.shape[1], list(hidden), y_train.shape[1]).double()
     zt, yt = torch.from_numpy(np.ascontiguousarray(z_train)), torch.from_numpy(np.ascontiguousarray(y_train))
+    rows = None if train_rows is None else torch.from_numpy(np.asarray(train_rows, dtype=np.int64))
+    if rows is not None and len(rows) != len(yt):
+        raise ValueError(f"train_rows has {len(rows)} rows, y_train {len(yt)}")
+    n_train = len(yt)
     zv, yv = torch.from_numpy(np.ascontiguousarray(z_val)), torch.from_numpy(np.ascontiguousarray(y_val))
 
     def snapshot() -> list[torch.Tensor]:
@@ -87,18 +97,19 @@ def fit_mlp(
     opt, sched = protocol.optimizer(net.parameters(), settings, residual, epochs)
     tl, vl = [], []
     for epoch in range(epochs):
-        perm = torch.randperm(len(zt), generator=g)
+        perm = torch.randperm(n_train, generator=g)
         total = 0.0
-        for k in range(0, len(zt), settings.batch):
+        for k in range(0, n_train, settings.batch):
             idx = perm[k : k + settings.batch]
             opt.zero_grad()
-            loss = ((_forward(net, zt[idx], ns) - yt[idx]) ** 2).mean()
+            z_batch = zt[idx] if rows is None else zt[rows[idx]]
+            loss = ((_forward(net, z_batch, ns) - yt[idx]) ** 2).mean()
             loss.backward()
             opt.step()
             total += float(loss.detach()) * len(idx)
         sched.step()
-        v = val_loss(total / len(zt))
-        tl.append(total / len(zt))
+        v = val_loss(total / n_train)
+        tl.append(total / n_train)
         vl.append(v)
         done = stop.update(epoch, v, snapshot)
         if progress is not None:

@@ -12,6 +12,7 @@ import sys
 
 from nirc.encoding import ENCODINGS
 from nirc.errors import NircError
+from nirc.plants import DATA_SAMPLES
 from nirc.plants import PLANT_NAMES as PLANTS
 from nirc.profiles import DATA_KINDS, RECORDING_PROFILES, TRAIN_PROFILES, profile_text
 from nirc.readout import BASES, FEATURES, PREV_TORQUE_MODES, READOUTS
@@ -56,7 +57,7 @@ def cmd_data(a) -> int:
 
     run_data_command(
         a.plant,
-        a.samples,
+        DATA_SAMPLES[a.plant] if a.samples is None else a.samples,  # (the function's None: the paper's size)
         a.seed,
         a.profile,
         a.output,
@@ -157,8 +158,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--samples",
         type=_positive_int,
-        default=200_000,  # enough varied reaching to learn the absolute dynamics (~40 s per arm)
-        help="samples at 100 Hz (default %(default)s; the paper's sizes: iCub 7958, Baxter 19992)",
+        default=None,
+        help="samples at 100 Hz (default: enough to learn the absolute dynamics, "
+        + ", ".join(f"{p} {n:,}" for p, n in DATA_SAMPLES.items())
+        + "; the paper's sizes: iCub 7958, Baxter 19992)",
     )
     s.add_argument("--seed", type=int, default=0)
     s.add_argument(

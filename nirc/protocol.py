@@ -41,6 +41,7 @@ TRIVIAL = ("persistence", "extrapolation")
 MIN_TRAIN_ROWS = 10  # usable training samples beside the validation tail
 MIN_VAL_ROWS = 20  # samples of the validation tail (early stopping, model choice, PSO)
 MIN_TEST_ROWS = 10  # samples of the test split
+PREPARE_ROWS = 65536  # rows normalised at a time by :func:`prepare`
 
 
 @dataclass(frozen=True)
@@ -242,7 +243,13 @@ def prepare(
         settings=settings,
         torque_history=int(torque_history),
     )
-    p.z = p.spec([]).normalized_input(np.asarray(features, np.float64), window)
+    spec = p.spec([])
+    # row blocks: the normalisation's float64 temporaries stay one block, not a second [N, m] copy
+    width = features.shape[1] + spec.torque_width
+    p.z = np.empty((ds.n, width), np.float64)
+    for a in range(0, ds.n, PREPARE_ROWS):
+        b = min(ds.n, a + PREPARE_ROWS)
+        p.z[a:b] = spec.normalized_input(np.asarray(features[a:b], np.float64), window[a:b])
     return p
 
 

@@ -366,3 +366,20 @@ def test_train_snn_flags(icub_small, tmp_path, capsys):
         capsys,
     )
     assert code == 2 and "never sees torque" in err
+
+
+def test_data_default_size_is_the_plants(monkeypatch):
+    """`nirc data` without --samples collects nirc.plants.DATA_SAMPLES for the plant (Baxter needs
+    more than iCub); --samples overrides it."""
+    import nirc.commands.data as data_cmd
+    from nirc.cli import build_parser, cmd_data
+    from nirc.plants import DATA_SAMPLES
+
+    got = []
+    monkeypatch.setattr(
+        data_cmd, "run_data_command", lambda plant, samples, *a, **k: got.append((plant, samples))
+    )
+    for args in (["--plant", "icub"], ["--plant", "baxter"], ["--plant", "baxter", "--samples", "123"]):
+        cmd_data(build_parser().parse_args(["data", *args, "-o", "d.npz"]))
+    assert got == [("icub", DATA_SAMPLES["icub"]), ("baxter", DATA_SAMPLES["baxter"]), ("baxter", 123)]
+    assert DATA_SAMPLES == {"icub": 200_000, "baxter": 500_000}

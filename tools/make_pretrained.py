@@ -4,8 +4,8 @@ Two per plant (:data:`RECIPES`): ``P.pt``, the default of ``nirc run`` (no torqu
 the dynamics), and ``P-paper.pt``, the paper's configuration (previous applied torque). For each
 this does what these commands do, through the Python APIs::
 
-    nirc data  --plant P --seed 0 -o P.npz            # the default: 200,000 samples in 50 runs of 40 s
-                                                     # (Baxter: --samples 500000, see PLANT_SAMPLES)
+    nirc data  --plant P --seed 0 -o P.npz            # the default size (nirc.plants.DATA_SAMPLES): iCub
+                                                     # 200,000 samples in 50 runs of 40 s, Baxter 500,000
     nirc train P.npz --prev-torque none --seed 0 -o models/pretrained/P.pt
     nirc data  --plant P --seed 0 --samples N --episodes 1 -o P-paper.npz   # the paper's size, one run
     nirc train P-paper.npz --prev-torque applied --seed 0 -o models/pretrained/P-paper.pt
@@ -52,10 +52,9 @@ RECIPES: dict[str, tuple[int | str | None, int | str, list[str], str]] = {
     "": ("default", "default", ["--prev-torque", "none"], "fixedpoint"),
     "-paper": (None, 1, ["--prev-torque", "applied"], "numpy"),
 }
-# Baxter's default learns from 500,000 samples (125 runs): on 200,000 it tracked 0.0148 rad over run
-# seeds 0-5 against nominal RNEA's 0.0122 (worse on 3 of 6); on 500,000, 0.0077 (better on all six).
-# Training it takes ~20 CPU-minutes and 18.5 GiB at its peak.
-PLANT_SAMPLES: dict[tuple[str, str], int] = {("baxter", ""): 500_000}
+# "default" sizes are `nirc data`'s per plant (nirc.plants.DATA_SAMPLES: Baxter's default learns from
+# 500,000 samples, 125 runs); a (plant, recipe) listed here would override it
+PLANT_SAMPLES: dict[tuple[str, str], int] = {}
 
 
 def train_args(seed: int, extra: list[str] | None = None) -> Namespace:
@@ -83,9 +82,9 @@ def build(plant: str, out_dir: Path, progress: bool = True, recipe: str = "") ->
     samples, episodes, extra, test_target = RECIPES[recipe]
     samples = PLANT_SAMPLES.get((plant, recipe), samples)
     if samples == "default":
-        from nirc.cli import build_parser
+        from nirc.plants import DATA_SAMPLES
 
-        samples = build_parser().parse_args(["data", "--plant", plant, "-o", "D.npz"]).samples
+        samples = DATA_SAMPLES[plant]
     if episodes == "default":
         episodes = default_episodes(default_samples(plant)[0] if samples is None else samples)
     t0 = time.perf_counter()
