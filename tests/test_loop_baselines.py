@@ -260,7 +260,7 @@ def test_data_default_is_large(monkeypatch, tmp_path):
 
     monkeypatch.setattr(data_cmd, "collect_dataset", fake)
     out = str(tmp_path / "d.npz")
-    assert build_parser().parse_args(["data", "--plant", "icub", "-o", out]).samples >= 50_000
+    assert build_parser().parse_args(["data", "--plant", "icub", "-o", out]).samples is None  # the plant's
     assert main(["data", "--plant", "icub", "-o", out]) == 2
     assert seen["samples"] >= 50_000
     assert main(["data", "--plant", "baxter", "--samples", "19992", "-o", out]) == 2
