@@ -33,8 +33,9 @@ chosen on the validation tail; Adam did not reach the least-squares solution: 0.
 0.810 (liquid seeds 0/1/2: 0.803 / 0.799 / 0.812; on fixed point 0.839), trained in 4 s. History
 2 / 3 / 6: 0.922 / 0.864 / 0.811. The input channels' counts alone score 0.773 and the validation
 tail prefers them too (0.00410 against 0.00418): the liquid does not earn its keep on this
-recording; its counts stay in so that the model is the liquid's. A simulated dataset keeps the profiles above (the shipped
-``*-paper.pt`` models and ``nirc reproduce`` are the paper's configuration).
+recording; its counts stay in so that the model is the liquid's. A simulated dataset keeps the
+profiles above (the shipped ``*-paper.pt`` models and ``nirc reproduce`` are the paper's
+configuration).
 """
 
 from __future__ import annotations

@@ -35,7 +35,7 @@ same window.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from types import SimpleNamespace
 from typing import Any
 
@@ -202,6 +202,11 @@ class ReadoutSpec:
     base: str = "none"
     kind: str = "counts"  # READOUT_KINDS
     torque_history: int = 1  # past torques the readout sees: τ[k−1], …, τ[k−H]
+    # the window's constants, made once (the host evaluates the readout every control step): μ_τ
+    # and σ_τ repeated per tap, and the [dof·H, dof] selection of τ[k−1]
+    _window_mean: Any = field(init=False, repr=False, compare=False, default=None)
+    _window_std: Any = field(init=False, repr=False, compare=False, default=None)
+    _latest: Any = field(init=False, repr=False, compare=False, default=None)
 
     def __post_init__(self) -> None:
         self.prev_torque = prev_torque_mode(self.prev_torque)
@@ -211,6 +216,13 @@ class ReadoutSpec:
                 f"readout torque_history {self.torque_history} needs the previous-torque input "
                 "(prev_torque is 'none')"
             )
+        h = self.torque_history
+        if h > 1:
+            self._window_mean = np.tile(np.asarray(self.tau_mean, np.float64), h)
+            self._window_std = np.tile(np.asarray(self.tau_std, np.float64), h)
+            self._latest = np.eye(len(self._window_mean), len(self.tau_mean))
+        else:
+            self._window_mean, self._window_std = self.tau_mean, self.tau_std
         check_choice("readout features", self.features, FEATURES)
         check_choice("base", self.base, BASES)
         check_choice("readout kind", self.kind, READOUT_KINDS)
@@ -242,24 +254,18 @@ class ReadoutSpec:
         """Length of the torque input: dof·H (0 when the readout sees no torque)."""
         return len(self.tau_mean) * self.torque_history if self.sees_torque else 0
 
-    def _tiled(self, v: np.ndarray) -> np.ndarray:
-        return np.tile(np.asarray(v, np.float64), self.torque_history) if self.torque_history > 1 else v
-
     def normalized_input(self, features: Any, prev_tau: Any, ns: Any = NUMPY) -> Any:
         """z0 of the module docstring, from assembled features (:func:`readout_features`);
         ``prev_tau`` is the torque window (:func:`torque_window`), [τ[k−1]] when H is 1."""
         f = (features - self.feat_mean) / self.feat_std
         if not self.sees_torque:
             return f
-        return ns.concat([f, (prev_tau - self._tiled(self.tau_mean)) / self._tiled(self.tau_std)])
+        return ns.concat([f, (prev_tau - self._window_mean) / self._window_std])
 
     def latest_torque(self, prev_tau: Any) -> Any:
         """τ[k−1] from the torque window: its first dof values (a product with the selection
         matrix, so that the ONNX graph and torch share this line)."""
-        if self.torque_history == 1:
-            return prev_tau
-        dof = len(self.tau_mean)
-        return prev_tau @ np.eye(dof * self.torque_history, dof)
+        return prev_tau if self._latest is None else prev_tau @ self._latest
 
     def output(self, out_norm: Any, prev_tau: Any) -> Any:
         """Residual connection and de-normalization of the last layer's output."""
@@ -327,7 +333,7 @@ class ReadoutSpec:
         n_feat = int(np.asarray(self.layers[0][0]).shape[1]) - self.torque_width
         parts = [(self.feat_mean, self.feat_std, n_feat)]
         if self.sees_torque:
-            parts.append((self._tiled(self.tau_mean), self._tiled(self.tau_std), self.torque_width))
+            parts.append((self._window_mean, self._window_std, self.torque_width))
         offset = np.concatenate([np.broadcast_to(np.asarray(m, np.float64), (n,)) for m, _, n in parts])
         scale = np.concatenate([np.broadcast_to(np.asarray(sd, np.float64), (n,)) for _, sd, n in parts])
         return offset, scale
