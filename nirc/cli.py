@@ -466,5 +466,24 @@ def main(argv: list[str] | None = None) -> int:
         return 141
 
 
+def console_main() -> None:
+    """The `nirc` command: :func:`main`, then the exit without the interpreter's teardown.
+
+    Everything a command writes is written (atomically) and closed before :func:`main` returns;
+    what is left at exit is freeing ~1,000 modules' objects, numba's and LLVM's among them:
+    0.12-0.15 s of every `nirc sim` here, as long as its simulation of 30,000 steps. Output
+    streams are flushed first. Where Ray was imported (the cluster search), its shutdown hooks
+    must run, so the exit is the ordinary one."""
+    code = main()
+    if "ray" in sys.modules:
+        sys.exit(code)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe or stream: nothing more can reach it
+            pass
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()

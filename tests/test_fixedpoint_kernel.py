@@ -17,7 +17,7 @@ from test_fixedpoint_core import (
 )
 
 from backends.fixedpoint.core import FixedPointCore, IntConnection, IntNetwork, IntPopulation
-from backends.fixedpoint.kernel import KernelCore
+from backends.fixedpoint.kernel import D_SLOT, KernelCore
 from nirc.errors import NircError
 
 # ------------------------------------------------------------------------------------------------
@@ -170,16 +170,21 @@ def test_loop_reference(seed):
 def test_random_networks_against_the_numpy_core():
     rng = np.random.default_rng(12)
     totals = {"wraps": 0, "clips": 0, "refractory": 0, "payload": 0, "floored_bias": 0}
+    totals |= {"dense_rows": 0, "dense_floored": 0, "dense_payload": 0}
     for seed in range(150):
         net, rasters, steps = wild_network(seed)
         cuts = sorted(set(rng.integers(0, steps, int(rng.integers(0, 4))).tolist()))
         ker, _ = compare(net, rasters, steps, cuts=cuts, seed=seed)
+        rows = ker._dense.shape[1]
+        totals["dense_rows"] += rows > 0
+        totals["dense_floored"] += rows > 0 and bool((ker._dense[D_SLOT] >= net.n_neurons).any())
+        totals["dense_payload"] += rows > 0 and any(r.max() > 1 for r in rasters.values())
         totals["wraps"] += ker.counters.wraps
         totals["clips"] += ker.counters.clips
         totals["refractory"] += any(p.refractory for p in net.populations.values())
         totals["payload"] += any(r.max() > 1 for r in rasters.values())
         totals["floored_bias"] += any(c.bias is not None and c.exp < 0 for c in net.connections.values())
-    assert all(v > 0 for v in totals.values()), totals  # the generator reaches every corner
+    assert all(v > 0 for v in totals.values()), str(totals)  # the generator reaches every corner
 
 
 def test_partition_invariance_through_both():
@@ -444,3 +449,35 @@ def test_dense_and_sparse_storage_agree_in_the_kernel():
         raster = (rng.random((30, 12)) < 0.4).astype(np.uint8)
         ker, _ = compare(net, {"in": raster}, 30, cuts=(7,))
         assert (ker._syn_w.size < 40) if not holes else (ker._runs.shape[1] < 5)
+
+
+def test_dense_rows_stay_within_their_32_bit_accumulator():
+    """A source's synapses of one connection filling a tenth of their span are a dense row (32-bit
+    entries, 8 lanes); where a neuron's possible dense sum would not fit the packed 32-bit
+    accumulator, nothing is dense and the 64-bit tables carry every synapse. Both equal the
+    numpy core, payloads and floored sums included."""
+    rng = np.random.default_rng(9)
+    pop = IntPopulation("p", 24, du=500, dv=300, vth=1 << 16)
+    for n_in, mant, exp, want_rows in ((40, 40, 1, True), (40, 40, -2, True), (700, 255, 7, False)):
+        w = rng.integers(1, mant + 1, (24, n_in)) * (rng.random((24, n_in)) < 0.5)
+        net = IntNetwork({"in": n_in}, [pop], [IntConnection("c", "in", "p", w, exp)])
+        raster = (rng.random((25, n_in)) < 0.3).astype(np.uint8)
+        ker, _ = compare(net, {"in": raster}, 25, cuts=(6,))
+        assert (ker._dense.shape[1] > 0) == want_rows, (n_in, mant, exp)
+        compare(net, {"in": raster * rng.integers(1, 4, raster.shape)}, 25)  # graded payloads
+
+
+def test_every_network_hands_the_kernel_one_signature():
+    """The loaded entry point is called without numba's per-call typing (kernel.load_cached), so
+    every network's arguments must have the types of one signature per raster dtype."""
+    from numba import typeof
+
+    sigs = set()
+    for seed in range(25):
+        net, _, _ = wild_network(seed)
+        core = KernelCore(net)
+        n = net.n_neurons
+        raster = np.zeros((3, sum(net.inputs.values())), np.uint8)
+        args = (*core._network_args(), raster, np.empty((3, n), np.bool_), np.empty((2, 0, n), np.int32))
+        sigs.add(tuple(typeof(a) for a in (*args, core._bias_synops, np.zeros(8, np.int64))))
+    assert len(sigs) == 1

@@ -6,8 +6,10 @@ step of the raster inside compiled code: per step one pass over the neurons (cur
 voltage decay, bias, clip, threshold, reset, refractory) and one pass over the sources that fired
 (input channels presented now, neurons that just spiked) along their synapses, stored
 source-major (CSR fan-out by source). The work per step is O(neurons + delivered synapses), and
-no Python runs per step. A source's synapses onto a contiguous stretch of destinations (a dense
-weight matrix's column) are stored as a dense run, whose add loop vectorises; the others stay
+no Python runs per step. A source's synapses of one connection that fill at least a tenth of
+the destinations they span are a dense row: 32-bit packed entries added into 32-bit packed
+accumulators by a contiguous loop (8 lanes), when every neuron's possible sum fits
+(:func:`dense_rows`); of the rest, contiguous stretches are 64-bit dense runs and the others stay
 scattered (slot and mantissa per synapse). :func:`run_windows` runs many per-sample-reset
 windows (a trained SNN's control samples) in one call, each from rest.
 
@@ -59,19 +61,22 @@ COUNT_MASK = (1 << COUNT_BITS) - 1
 # for graded input payloads, before a run)
 SUM_LIMIT = 1 << (62 - COUNT_BITS)
 
+RASTER_ARG = 15  # the raster's position among a compiled entry point's arguments
 # rows of the packed arrays handed to the kernel
 P_DECAY_U, P_DECAY_V, P_BIAS, P_THRESHOLD, P_REFRACTORY, P_SPIKING = range(6)  # params [6, N]
 S_U, S_V, S_REFR, S_FIRED = range(4)  # state [4, N] (S_FIRED: scratch list of this step's spikes)
 C_SPIKES, C_ACTIVE = range(2)  # per-neuron counts [2, N]
-SRC_FAN_OUT, SRC_HOPS_EW, SRC_HOPS_NS, SRC_COUNT = range(4)  # per source [4, S]
+# per source [6, S]; SRC_D_FIRST, SRC_D_ROWS: the source's dense rows (columns of dense_rows)
+SRC_FAN_OUT, SRC_HOPS_EW, SRC_HOPS_NS, SRC_COUNT, SRC_D_FIRST, SRC_D_ROWS = range(6)
 F_DST, F_ACC, F_SIZE, F_SHIFT = range(4)  # floored connections [4, K]
 R_SLOT, R_LEN, R_OFF = range(3)  # dense runs [3, R]: first slot, length, offset into run_w
+D_SLOT, D_LEN, D_OFF, D_BITS = range(4)  # dense rows [4, D]: first slot, length, offset, event bits
 A_NOW, A_INIT = range(2)  # accumulators [2, N + F]: in flight, and what the always-on channels send
 # totals [8], in this order
 TOTALS = ("wraps", "clips", "spikes", "synops", "updates_active", "input_spikes", "hops_ew", "hops_ns")
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
 def _run_views(a_now, run_w, runs, r):
     """The accumulators and the packed mantissas of dense run r, as views: indexing a view from 0
     needs no negative-index wraparound, so the add loop over them vectorises."""
@@ -79,9 +84,50 @@ def _run_views(a_now, run_w, runs, r):
     return a_now[s0 : s0 + n], run_w[w0 : w0 + n]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
+def _add_dense(a_dense, dense_w, dense, r):
+    """Dense row r: its packed 32-bit entries (0: no synapse) added to the dense accumulators
+    from its first slot on, as views, so that the loop vectorises (8 lanes)."""
+    s0, n, w0 = dense[D_SLOT, r], dense[D_LEN, r], dense[D_OFF, r]
+    dst = a_dense[s0 : s0 + n]
+    src = dense_w[w0 : w0 + n]
+    for m in range(n):
+        dst[m] += src[m]
+
+
+@njit(cache=True, nogil=True, _nrt=False)
+def _fold(dst, acc, init, dense, shift, db):
+    """A floored connection's per-destination sums (64-bit ``acc`` plus 32-bit ``dense``) shifted
+    once (floor) into the input in flight ``dst``, their events kept; then reset. A function of
+    1-D arguments, like :func:`_neuron_pass`, so that the loop vectorises."""
+    d_mask = (1 << db) - 1
+    for m in range(dst.shape[0]):
+        pf = acc[m]
+        pd = np.int64(dense[m])
+        total = (pf >> COUNT_BITS) + (pd >> db)
+        dst[m] += ((total >> shift) << COUNT_BITS) + (pf & COUNT_MASK) + (pd & d_mask)
+        acc[m] = init[m]
+        dense[m] = 0
+
+
+@njit(cache=True, nogil=True, _nrt=False)
 def _neuron_pass(
-    decay_u, decay_v, bias, threshold, refr_len, spiking, u, v, refr, n_spikes, n_active, a_now, a_init, row
+    decay_u,
+    decay_v,
+    bias,
+    threshold,
+    refr_len,
+    spiking,
+    db,
+    u,
+    v,
+    refr,
+    n_spikes,
+    n_active,
+    a_now,
+    a_init,
+    a_dense,
+    row,
 ):
     """DESIGN §3 steps 2-6 for every neuron, a[t] taken from the packed accumulators ``a_now``
     (then reset to ``a_init``); returns this pass's (wraps, clips, active updates).
@@ -94,10 +140,11 @@ def _neuron_pass(
     wraps = clips = active = 0
     for i in range(n):
         pa = a_now[i]
+        pd = np.int64(a_dense[i])
         x = u[i] * decay_u[i]
         sx = x >> 63  # -1 where negative
         x = (((x ^ sx) - sx) >> DECAY_SHIFT ^ sx) - sx  # round toward zero
-        x += (pa >> COUNT_BITS) << ACT_SHIFT
+        x += ((pa >> COUNT_BITS) + (pd >> db)) << ACT_SHIFT
         up = np.int64(x > U_WRAP)
         down = np.int64(x <= -U_WRAP)
         x += (down - up) * U_MODULUS
@@ -115,15 +162,16 @@ def _neuron_pass(
         v[i] = y * (1 - s)
         refr[i] = s * refr_len[i] + (1 - s) * max(r - 1, 0)
         row[i] = s
-        got = s | np.int64((pa & COUNT_MASK) != 0)
+        got = s | np.int64(((pa & COUNT_MASK) | (pd & ((1 << db) - 1))) != 0)
         n_spikes[i] += s
         n_active[i] += got
         active += got
         a_now[i] = a_init[i]  # what is sent at t arrives at t+1: the always-on channels first
+        a_dense[i] = 0
     return wraps, clips, active
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def _steps(
     params,
     state,
@@ -137,6 +185,9 @@ def _steps(
     run_ptr,
     runs,
     run_w,
+    dense,
+    dense_w,
+    a_dense,
     raster,
     rec_spikes,
     rec_uv,
@@ -162,6 +213,9 @@ def _steps(
     n_spikes, n_active = counts[C_SPIKES], counts[C_ACTIVE]
     fan_out, hops_ew, hops_ns = sources[SRC_FAN_OUT], sources[SRC_HOPS_EW], sources[SRC_HOPS_NS]
     src_count = sources[SRC_COUNT]
+    d_first, d_rows = sources[SRC_D_FIRST], sources[SRC_D_ROWS]
+    db = dense[D_BITS, 0] if dense.shape[1] else 0  # the dense accumulators' event bits
+    d_mask = (1 << db) - 1
     a_now, a_init = acc[A_NOW], acc[A_INIT]
     wraps = clips = n_spk = synops = active = in_spikes = h_ew = h_ns = 0
     for t in range(raster.shape[0]):
@@ -174,6 +228,7 @@ def _steps(
             threshold,
             refr_len,
             spiking,
+            db,
             u,
             v,
             refr,
@@ -181,6 +236,7 @@ def _steps(
             n_active,
             a_now,
             a_init,
+            a_dense,
             row,
         )
         wraps += d_wraps
@@ -208,6 +264,8 @@ def _steps(
             h_ew += hops_ew[j]
             h_ns += hops_ns[j]
             if p == 1:
+                for r in range(d_first[j], d_first[j] + d_rows[j]):
+                    _add_dense(a_dense, dense_w, dense, r)
                 for r in range(run_ptr[j], run_ptr[j + 1]):
                     dst, src = _run_views(a_now, run_w, runs, r)
                     for m in range(dst.shape[0]):
@@ -215,6 +273,12 @@ def _steps(
                 for k in range(syn_ptr[j], syn_ptr[j + 1]):
                     a_now[syn_slot[k]] += syn_w[k]
             else:  # a graded payload scales the sum, not the event count (0 in a run stays 0)
+                # (a dense row's share is summed in 64 bits: a payload may exceed its 32-bit bound)
+                for r in range(d_first[j], d_first[j] + d_rows[j]):
+                    d0, w0 = dense[D_SLOT, r], dense[D_OFF, r]
+                    for m in range(dense[D_LEN, r]):
+                        pw = np.int64(dense_w[w0 + m])
+                        a_now[d0 + m] += (((pw >> db) * p) << COUNT_BITS) + (pw & d_mask)
                 for r in range(run_ptr[j], run_ptr[j + 1]):
                     dst, src = _run_views(a_now, run_w, runs, r)
                     for m in range(dst.shape[0]):
@@ -228,6 +292,8 @@ def _steps(
             synops += fan_out[j]
             h_ew += hops_ew[j]
             h_ns += hops_ns[j]
+            for r in range(d_first[j], d_first[j] + d_rows[j]):
+                _add_dense(a_dense, dense_w, dense, r)
             for r in range(run_ptr[j], run_ptr[j + 1]):
                 dst, src = _run_views(a_now, run_w, runs, r)
                 for m in range(dst.shape[0]):
@@ -238,11 +304,15 @@ def _steps(
         for c in range(floored.shape[1]):
             d0 = floored[F_DST, c]
             off = floored[F_ACC, c]
-            sh = floored[F_SHIFT, c] + COUNT_BITS
-            for m in range(floored[F_SIZE, c]):
-                pf = a_now[off + m]
-                a_now[d0 + m] += ((pf >> sh) << COUNT_BITS) + (pf & COUNT_MASK)
-                a_now[off + m] = a_init[off + m]
+            size = floored[F_SIZE, c]
+            _fold(
+                a_now[d0 : d0 + size],
+                a_now[off : off + size],
+                a_init[off : off + size],
+                a_dense[off : off + size],
+                floored[F_SHIFT, c],
+                db,
+            )
     totals[0] += wraps
     totals[1] += clips
     totals[2] += n_spk
@@ -253,7 +323,7 @@ def _steps(
     totals[7] += h_ns
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def run_steps(
     params,
     state,
@@ -267,6 +337,9 @@ def run_steps(
     run_ptr,
     runs,
     run_w,
+    dense,
+    dense_w,
+    a_dense,
     raster,
     rec_spikes,
     rec_uv,
@@ -289,6 +362,9 @@ def run_steps(
         run_ptr,
         runs,
         run_w,
+        dense,
+        dense_w,
+        a_dense,
         raster,
         rec_spikes,
         rec_uv,
@@ -297,7 +373,7 @@ def run_steps(
     )
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def run_windows(
     params,
     state,
@@ -311,8 +387,12 @@ def run_windows(
     run_ptr,
     runs,
     run_w,
+    dense,
+    dense_w,
+    a_dense,
     raster,
     rec_spikes,
+    no_uv,
     bias_synops,
     totals,
     window,
@@ -321,15 +401,18 @@ def run_windows(
     """Windows of ``rec_spikes.shape[0]`` steps, each from rest (a per-sample reset, as
     :meth:`KernelCore.reset`): ``out[k]`` gets window k's features of the neurons
     ``window[0]:window[1]``: v after its last step (``window[2]`` = 1: a non-spiking population's
-    membrane) or its spike counts. The steps are :func:`_steps`, as in :func:`run_steps`."""
+    membrane) or its spike counts. The steps are :func:`_steps`, as in :func:`run_steps`
+    (``no_uv``: an empty [2, 0, N] record, which compiled code without numba's runtime cannot
+    allocate)."""
     n = state.shape[1]
     steps = rec_spikes.shape[0]
-    no_uv = np.zeros((2, 0, n), np.int32)
     w0, w1 = window[0], window[1]
     for k in range(out.shape[0]):
         state[:] = 0
         acc[A_NOW, :n] = 0  # nothing in flight; the floored sums hold what the bias channels send
-        acc[A_NOW, n:] = acc[A_INIT, n:]
+        for i in range(n, acc.shape[1]):  # (a loop: a slice copy within one array allocates)
+            acc[A_NOW, i] = acc[A_INIT, i]
+        a_dense[:] = 0
         _steps(
             params,
             state,
@@ -343,6 +426,9 @@ def run_windows(
             run_ptr,
             runs,
             run_w,
+            dense,
+            dense_w,
+            a_dense,
             raster[k * steps : (k + 1) * steps],
             rec_spikes,
             no_uv,
@@ -350,7 +436,8 @@ def run_windows(
             totals,
         )
         if window[2]:
-            out[k, :] = state[S_V, w0:w1]
+            for i in range(w0, w1):
+                out[k, i - w0] = state[S_V, i]
         else:
             for t in range(steps):
                 for i in range(w0, w1):
@@ -409,8 +496,69 @@ def synapse_tables(
     )
 
 
-# (function, raster dtype) pairs whose kernel signature has been looked up in this process
-_READY: set[tuple[str, np.dtype]] = set()
+# a dense row: a source's synapses onto the in-flight slots (linear connections), when there are at
+# least DENSE_MIN of them and they fill at least 1/DENSE_SPAN of the slots they span. Its entries
+# are 32-bit and added into 32-bit accumulators with a contiguous loop (8 lanes), where a scattered
+# synapse costs an indexed load and store: measured here, a scattered event ~1 ns, a dense entry
+# ~0.07-0.09 ns (256 and 1,024 neurons), so a tenth of the span filled is about even
+DENSE_MIN = 8
+DENSE_SPAN = 10
+DENSE_LIMIT = 1 << 31  # the 32-bit packed accumulator: (sum << bits) + events stays below
+
+
+def dense_rows(
+    src: np.ndarray, slot: np.ndarray, w: np.ndarray, conn: np.ndarray, n_slots: int, n_src: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Source-major synapses (``src`` sorted; within a source grouped by connection ``conn``, slots
+    rising; ``w`` the summed mantissas) → which go into dense rows (bool per synapse), per source
+    its first row and number of rows ([2, S]), the rows ``[4, D]`` (first slot, length, offset
+    into the entries, event bits) and their packed entries ``(w << bits) + 1`` (int32, 0: no synapse).
+
+    A row is one source's synapses of one connection. The 32-bit dense accumulators pack like
+    the 64-bit ones, ``(sum << bits) + events``, where ``bits`` holds the most dense events one
+    slot can receive in a step (a source fires at most once a step) and every slot's largest
+    possible dense sum keeps the packed value within 32 bits. When it would not (large weights
+    into one neuron), there are no dense rows: every synapse stays in the 64-bit tables, with the
+    same results."""
+    none = (np.zeros(len(src), bool), np.zeros((2, n_src), np.int64), np.zeros((4, 0), np.int64))
+    none = (*none, np.zeros(0, np.int32))
+    if not len(src):
+        return none
+    start = np.ones(len(src), bool)
+    start[1:] = (src[1:] != src[:-1]) | (conn[1:] != conn[:-1])
+    group = np.cumsum(start) - 1
+    first_k = np.flatnonzero(start)
+    count = np.diff(np.append(first_k, len(src)))
+    lo, hi = slot[first_k], slot[first_k + count - 1]
+    span = hi - lo + 1
+    chosen = (count >= DENSE_MIN) & (count * DENSE_SPAN >= span)
+    in_row = chosen[group]
+    if not in_row.any():
+        return none
+    events = np.bincount(slot[in_row], minlength=n_slots)
+    bound = np.bincount(slot[in_row], weights=np.abs(w[in_row]).astype(np.float64), minlength=n_slots)
+    bits = max(1, int(events.max()).bit_length())
+    if (bound.max() + 1) * (1 << bits) >= DENSE_LIMIT:
+        return none
+    rows = np.flatnonzero(chosen)  # in source order
+    length = span[rows]
+    offset = np.cumsum(length) - length
+    row_of = np.full(len(first_k), -1, np.int64)
+    row_of[rows] = np.arange(len(rows))
+    k = np.flatnonzero(in_row)
+    r = row_of[group[k]]
+    dense_w = np.zeros(int(length.sum()), np.int32)
+    dense_w[offset[r] + slot[k] - lo[rows][r]] = (w[k] << bits) + 1
+    per_source = np.zeros((2, n_src), np.int64)
+    row_src = src[first_k[rows]]
+    per_source[1] = np.bincount(row_src, minlength=n_src)
+    per_source[0] = np.cumsum(per_source[1]) - per_source[1]
+    table = np.stack([lo[rows], length, offset, np.full(len(rows), bits)]).astype(np.int64)
+    return in_row, per_source, table, dense_w
+
+
+# (function, raster dtype) → what to call: the loaded entry point, or the numba function itself
+_READY: dict[tuple[str, np.dtype], object] = {}
 # how many signatures load_cached found in numba's cache (for the tests)
 cache_loads = 0
 
@@ -422,37 +570,51 @@ cache_loads = 0
 DIRECT_CACHE_LOADS = True
 
 
-def load_cached(args: tuple, fn=run_steps) -> bool:
-    """Load the kernel compiled for ``args``' types from numba's cache, without numba's start-up.
+def _numba_type(a):
+    """numba's type of kernel argument ``a``: what ``numba.typeof`` gives, for an array without
+    ``typeof``, whose test for masked arrays imports ``numpy.ma`` (~20-40 ms of a process here)."""
+    from numba import typeof
+    from numba.core import types
+    from numba.np import numpy_support
+
+    if type(a) is not np.ndarray:
+        return typeof(a)
+    dtype = numpy_support.from_dtype(a.dtype)
+    return types.Array(dtype, a.ndim, numpy_support.map_layout(a), readonly=not a.flags.writeable)
+
+
+def load_cached(args: tuple, fn=run_steps):
+    """The machine code of ``fn`` for ``args``' types, loaded from numba's cache without numba's
+    start-up: its entry point (a callable taking exactly such arguments), or None.
 
     A plain first call to a cached numba function refreshes every typing and lowering registry
     of numba (imports of ~100 modules, scipy.linalg among them), which the cached machine code
-    does not need: 0.3-0.7 s of every process here. This loads the cached code directly (the
-    runtime it links against, then the cache entry for exactly these types). When anything does
-    not fit (no cache entry, another numba version, JIT disabled) it returns False and the first
-    call takes numba's ordinary path, which compiles and caches.
+    does not need: 0.3-0.7 s of every process here. The kernel is compiled without numba's
+    runtime (``_nrt=False``: it allocates nothing, so no reference counts), so neither is the
+    runtime's own module compiled (~40 ms). The entry point is called directly, without the
+    dispatcher's per-call typing of ~20 arguments; the caller hands it arguments of these types
+    only (the kernel's own arrays; the raster's dtype is part of the caller's key). When anything
+    does not fit (no cache entry, another numba version, JIT disabled) it returns None and the
+    first call takes numba's ordinary path, which compiles and caches.
     """
     global cache_loads
     if not DIRECT_CACHE_LOADS:
-        return False
+        return None
     try:
-        from numba import typeof
         from numba.core.compiler_lock import global_compiler_lock
-        from numba.core.runtime import rtsys
 
-        sig = tuple(typeof(a) for a in args)
+        sig = tuple(_numba_type(a) for a in args)
         if sig in fn.overloads:
-            return True
+            return fn.overloads[sig].entry_point
         with global_compiler_lock:
-            rtsys.initialize(fn.targetctx)
             cres = fn._cache._load_overload(sig, fn.targetctx)
             if cres is None:
-                return False
+                return None
             fn.add_overload(cres)
         cache_loads += 1
-        return True
+        return cres.entry_point
     except Exception:  # numba internals differ: the ordinary path still works
-        return False
+        return None
 
 
 class KernelCore(FixedPointCore):
@@ -523,7 +685,7 @@ class KernelCore(FixedPointCore):
         const_sum = np.zeros(n, np.int64)  # linear connections' bias channels, after the shift
         const_events = np.zeros(n, np.int64)  # bias channels reaching each neuron
         floored, f_init = [], []
-        srcs, slots, ws = [], [], []
+        srcs, slots, ws, conns = [], [], [], []
         off = n  # floored accumulators follow the N in-flight entries
         for c in net.connections.values():
             d0 = net.offsets[c.dst]
@@ -531,6 +693,7 @@ class KernelCore(FixedPointCore):
             rows, cols, w = nonzero_entries(c.weight)  # row-major order
             w = w.astype(np.int64)
             srcs.append(self.source_offset(c.src) + cols)
+            conns.append(np.full(len(cols), len(conns), np.int64))
             slots.append((d0 if c.exp >= 0 else off) + rows)
             ws.append(w << c.exp if c.exp >= 0 else w)
             b = np.zeros(n_dst, np.int64) if c.bias is None else c.bias.astype(np.int64)
@@ -545,7 +708,7 @@ class KernelCore(FixedPointCore):
         def cat(xs: list[np.ndarray]) -> np.ndarray:
             return np.concatenate(xs) if xs else np.zeros(0, np.int64)
 
-        src, slot, w = cat(srcs), cat(slots), cat(ws)
+        src, slot, w, conn = cat(srcs), cat(slots), cat(ws), cat(conns)
         # the packed accumulators' limits: events per slot below 2^COUNT_BITS, sums below SUM_LIMIT
         events_in = np.bincount(slot, minlength=off) + 1
         bound = np.bincount(slot, weights=np.abs(w).astype(np.float64), minlength=off)
@@ -559,7 +722,10 @@ class KernelCore(FixedPointCore):
             )
         self._sum_bound = float(bound.max(initial=0))
         order = np.argsort(src, kind="stable")  # source-major; within a source by destination
-        tables = synapse_tables(src[order], slot[order], (w[order] << COUNT_BITS) + 1, n_src)
+        src, slot, w, conn = src[order], slot[order], w[order], conn[order]
+        in_row, dense_of_source, self._dense, self._dense_w = dense_rows(src, slot, w, conn, off, n_src)
+        keep = ~in_row
+        tables = synapse_tables(src[keep], slot[keep], (w[keep] << COUNT_BITS) + 1, n_src)
         self._syn_ptr, self._syn_slot, self._syn_w, self._run_ptr, self._runs, self._run_w = tables
         self._floored = np.array(floored, np.int64).reshape(-1, 4).T.copy()
         self._acc_init = np.concatenate([(const_sum << COUNT_BITS) + const_events, cat(f_init)])
@@ -567,7 +733,8 @@ class KernelCore(FixedPointCore):
 
         # per-source counting tables from the reference's bookkeeping
         fan_out, hops, self._bias_synops = self._counting_tables()
-        self._sources = np.zeros((4, n_src), np.int64)
+        self._sources = np.zeros((6, n_src), np.int64)
+        self._sources[SRC_D_FIRST : SRC_D_ROWS + 1] = dense_of_source
         for name, f in fan_out.items():
             o = self.source_offset(name)
             self._sources[SRC_FAN_OUT, o : o + net.source_size(name)] = f
@@ -583,12 +750,12 @@ class KernelCore(FixedPointCore):
                     self._chip_hops = np.zeros(n_src, np.int64)
                 self._chip_hops[o : o + chip[0].size] = chip[0]
         # each synapse's destination neuron and source, for the per-core totals
-        dst = slot[order]
+        dst = slot.copy()
         for d0, f_off, size, _ in floored:
             inside = (dst >= f_off) & (dst < f_off + size)
             dst[inside] += d0 - f_off
         self._syn_dst = dst
-        self._syn_src = src[order]
+        self._syn_src = src
         # the reference's per-neuron counts, as rows of the array the kernel updates
         self._counts = np.zeros((2, n), np.int64)
         self._per_neuron["spikes"] = self._counts[C_SPIKES]
@@ -613,6 +780,7 @@ class KernelCore(FixedPointCore):
         self._state = np.zeros((4, self.net.n_neurons), np.int64)
         self._acc = np.stack([self._acc_init, self._acc_init])
         self._acc[A_NOW, : self.net.n_neurons] = 0  # nothing was sent before the first step
+        self._a_dense = np.zeros(self._acc.shape[1], np.int32)
 
     def reset_counters(self) -> None:
         super().reset_counters()  # zeroes the counters and the per-neuron counts in place
@@ -625,7 +793,9 @@ class KernelCore(FixedPointCore):
         for p in self.net.populations:
             s = self.net.slice(p)
             u, v, refr = (self._state[k, s].copy() for k in (S_U, S_V, S_REFR))
-            out[p] = PopState(u, v, refr, self._acc[A_NOW, s] >> COUNT_BITS)
+            bits = int(self._dense[D_BITS, 0]) if self._dense.size else 0
+            dense = self._a_dense[s].astype(np.int64) >> bits
+            out[p] = PopState(u, v, refr, (self._acc[A_NOW, s] >> COUNT_BITS) + dense)
         return out
 
     @property
@@ -704,6 +874,9 @@ class KernelCore(FixedPointCore):
             self._run_ptr,
             self._runs,
             self._run_w,
+            self._dense,
+            self._dense_w,
+            self._a_dense,
         )
 
     def run_windows(self, raster: np.ndarray, steps: int, window: str) -> np.ndarray:
@@ -725,6 +898,7 @@ class KernelCore(FixedPointCore):
             *self._network_args(),
             raster,
             np.empty((steps, self.net.n_neurons), np.bool_),
+            np.empty((2, 0, self.net.n_neurons), np.int32),
             self._bias_synops,
             totals,
             sel,
@@ -754,12 +928,12 @@ class KernelCore(FixedPointCore):
 
     def _call(self, fn, args: tuple, totals: np.ndarray, steps: int) -> None:
         """Run compiled ``fn`` on ``args`` and add its ``totals`` (``steps`` chip steps) to the counters."""
-        key = (fn.__name__, args[12].dtype)
-        if key not in _READY:
-            load_cached(args, fn)
-            _READY.add(key)
+        key = (fn.__name__, args[RASTER_ARG].dtype)
+        call = _READY.get(key)
+        if call is None:
+            call = _READY[key] = load_cached(args, fn) or fn
         before = None if self._chip_hops is None else self._sources[SRC_COUNT].copy()
-        fn(*args)
+        call(*args)
         if before is not None:
             self.counters.hops_chip += int((self._sources[SRC_COUNT] - before) @ self._chip_hops)
         wraps, clips, n_spikes, synops, active, in_spikes, hops_ew, hops_ns = totals.tolist()
