@@ -592,17 +592,24 @@ class Simulator:
         # per step (runtime/servo_kernel.py: the same floats as the numpy expression)
         qpos, qvel, ctrl, lim = d.qpos, d.qvel, d.ctrl, self._lim
         dof = ctrl.shape  # every operand as a contiguous float64 [dof] (the kernel reads dof of each)
-        tau_ff, kp, kd = (np.ascontiguousarray(np.broadcast_to(a, dof), np.float64) for a in (tau_ff, kp, kd))
+        tau_ff, kp, kd = (_float64_c(a, dof) for a in (tau_ff, kp, kd))
         n = len(q_ref)
-        q_ref, qd_ref = (
-            np.ascontiguousarray(np.broadcast_to(a, (n, *dof)), np.float64) for a in (q_ref, qd_ref)
-        )
+        q_ref, qd_ref = (_float64_c(a, (n, *dof)) for a in (q_ref, qd_ref))
         acc = np.zeros(dof)
         for i in range(n):
             if pd_command(tau_ff, kp, kd, q_ref[i], qd_ref[i], qpos, qvel, lim, ctrl, acc):
                 self.saturations += 1
             step(m, d)
         return acc / n
+
+
+def _float64_c(a, shape: tuple[int, ...]) -> np.ndarray:
+    """``a`` as a C-contiguous float64 array of ``shape`` (broadcast); an array that already is one
+    is returned as it is (the closed loop's every call: broadcasting five arrays cost ~20 µs of a
+    control period)."""
+    if type(a) is np.ndarray and a.dtype == np.float64 and a.shape == shape and a.flags.c_contiguous:
+        return a
+    return np.ascontiguousarray(np.broadcast_to(a, shape), np.float64)
 
 
 _CACHE: dict[tuple[str, str], Plant] = {}
