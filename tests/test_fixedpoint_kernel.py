@@ -167,18 +167,36 @@ def test_loop_reference(seed):
 # ------------------------------------------------------------------------------------------------
 
 
-def test_random_networks_against_the_numpy_core():
+@pytest.mark.parametrize("tables", ["32-bit", "64-bit"])
+def test_random_networks_against_the_numpy_core(tables, monkeypatch):
+    """Every wild network on the kernel = the numpy core; through the 32-bit tables (dense rows
+    and scattered synapses, where the networks' sums fit) and through the 64-bit ones (forced: no
+    sum fits a zero limit)."""
+    from backends.fixedpoint import kernel
+
+    if tables == "64-bit":
+        monkeypatch.setattr(kernel, "DENSE_LIMIT", 0)
     rng = np.random.default_rng(12)
     totals = {"wraps": 0, "clips": 0, "refractory": 0, "payload": 0, "floored_bias": 0}
-    totals |= {"dense_rows": 0, "dense_floored": 0, "dense_payload": 0}
+    if tables == "32-bit":
+        totals |= {"dense_rows": 0, "dense_floored": 0, "dense_payload": 0, "scattered32": 0}
+    else:
+        totals |= {"runs": 0, "scattered64": 0}
     for seed in range(150):
         net, rasters, steps = wild_network(seed)
         cuts = sorted(set(rng.integers(0, steps, int(rng.integers(0, 4))).tolist()))
         ker, _ = compare(net, rasters, steps, cuts=cuts, seed=seed)
-        rows = ker._dense.shape[1]
-        totals["dense_rows"] += rows > 0
-        totals["dense_floored"] += rows > 0 and bool((ker._dense[D_SLOT] >= net.n_neurons).any())
-        totals["dense_payload"] += rows > 0 and any(r.max() > 1 for r in rasters.values())
+        rows = ker._dense.shape[1] - 1  # the last column only carries the event bits
+        if tables == "32-bit":
+            assert ker._syn_w.size + ker._run_w.size == 0, f"seed {seed}: 64-bit synapses"
+            totals["dense_rows"] += rows > 0
+            totals["dense_floored"] += rows > 0 and bool((ker._dense[D_SLOT, :-1] >= net.n_neurons).any())
+            totals["dense_payload"] += rows > 0 and any(r.max() > 1 for r in rasters.values())
+            totals["scattered32"] += ker._syn32_w.size > 0
+        else:
+            assert rows == 0 and ker._syn32_w.size == 0, f"seed {seed}: 32-bit synapses"
+            totals["runs"] += ker._run_w.size > 0
+            totals["scattered64"] += ker._syn_w.size > 0
         totals["wraps"] += ker.counters.wraps
         totals["clips"] += ker.counters.clips
         totals["refractory"] += any(p.refractory for p in net.populations.values())
@@ -434,9 +452,12 @@ def test_synapse_tables_split_dense_runs_from_scattered_synapses():
     assert np.count_nonzero(run_w[10:]) == 10 and RUN_MIN <= 10
 
 
-def test_dense_and_sparse_storage_agree_in_the_kernel():
-    """A dense weight matrix (its columns become dense runs) and the same matrix with every
-    other entry removed (scattered synapses) both equal the numpy core."""
+def test_dense_and_sparse_storage_agree_in_the_kernel(monkeypatch):
+    """In the 64-bit tables (forced), a dense weight matrix (its columns become dense runs) and
+    the same matrix with every other entry removed (scattered synapses) both equal the numpy core."""
+    from backends.fixedpoint import kernel
+
+    monkeypatch.setattr(kernel, "DENSE_LIMIT", 0)
     rng = np.random.default_rng(4)
     for holes in (False, True):
         w = 2 * rng.integers(-60, 60, (40, 12))  # mixed signs: even mantissas
@@ -451,19 +472,25 @@ def test_dense_and_sparse_storage_agree_in_the_kernel():
         assert (ker._syn_w.size < 40) if not holes else (ker._runs.shape[1] < 5)
 
 
-def test_dense_rows_stay_within_their_32_bit_accumulator():
-    """A source's synapses of one connection filling a tenth of their span are a dense row (32-bit
-    entries, 8 lanes); where a neuron's possible dense sum would not fit the packed 32-bit
-    accumulator, nothing is dense and the 64-bit tables carry every synapse. Both equal the
-    numpy core, payloads and floored sums included."""
+def test_the_32_bit_tables_take_every_synapse_or_none():
+    """Where every neuron's possible sum fits the packed 32-bit accumulators, every synapse is in
+    the 32-bit tables: a source's synapses of one connection filling a tenth of their span as a
+    dense row, the others scattered; where it would not fit, the 64-bit tables carry them all.
+    Each equals the numpy core, graded payloads and floored sums included."""
     rng = np.random.default_rng(9)
     pop = IntPopulation("p", 24, du=500, dv=300, vth=1 << 16)
-    for n_in, mant, exp, want_rows in ((40, 40, 1, True), (40, 40, -2, True), (700, 255, 7, False)):
-        w = rng.integers(1, mant + 1, (24, n_in)) * (rng.random((24, n_in)) < 0.5)
+    cases = ((40, 40, 1, 0.5, "dense"), (40, 40, -2, 0.5, "dense"), (40, 40, 1, 0.04, "scattered"))
+    for n_in, mant, exp, density, want in (*cases, (700, 255, 7, 0.5, "64-bit")):
+        w = rng.integers(1, mant + 1, (24, n_in)) * (rng.random((24, n_in)) < density)
         net = IntNetwork({"in": n_in}, [pop], [IntConnection("c", "in", "p", w, exp)])
         raster = (rng.random((25, n_in)) < 0.3).astype(np.uint8)
         ker, _ = compare(net, {"in": raster}, 25, cuts=(6,))
-        assert (ker._dense.shape[1] > 0) == want_rows, (n_in, mant, exp)
+        got = {
+            "dense": ker._dense.shape[1] > 1 and ker._syn_w.size == 0,
+            "scattered": ker._dense.shape[1] == 1 and ker._syn32_w.size > 0,
+            "64-bit": ker._syn32_w.size == 0 and ker._dense_w.size == 0 and ker._syn_w.size > 0,
+        }
+        assert got[want], (n_in, mant, exp, density, got)
         compare(net, {"in": raster * rng.integers(1, 4, raster.shape)}, 25)  # graded payloads
 
 

@@ -6,12 +6,14 @@ step of the raster inside compiled code: per step one pass over the neurons (cur
 voltage decay, bias, clip, threshold, reset, refractory) and one pass over the sources that fired
 (input channels presented now, neurons that just spiked) along their synapses, stored
 source-major (CSR fan-out by source). The work per step is O(neurons + delivered synapses), and
-no Python runs per step. A source's synapses of one connection that fill at least a tenth of
-the destinations they span are a dense row: 32-bit packed entries added into 32-bit packed
-accumulators by a contiguous loop (8 lanes), when every neuron's possible sum fits
-(:func:`dense_rows`); of the rest, contiguous stretches are 64-bit dense runs and the others stay
-scattered (slot and mantissa per synapse). :func:`run_windows` runs many per-sample-reset
-windows (a trained SNN's control samples) in one call, each from rest.
+no Python runs per step. Where every neuron's possible input fits, the synapses are in 32-bit
+tables (:func:`tables32`, 6 bytes a synapse) that sum into 32-bit packed accumulators: a source's
+synapses of one connection that fill at least a tenth of the slots they span are a dense row,
+added by a contiguous loop (8 lanes), the others scattered (16-bit slot, 32-bit mantissa).
+Otherwise they are in 64-bit tables (12 bytes a synapse) that sum into the 64-bit accumulators:
+contiguous stretches as dense runs, the others scattered. Both sums meet in the neuron pass.
+:func:`run_windows` runs many per-sample-reset windows (a trained SNN's control samples) in one
+call, each from rest.
 
 Per-connection exponents (DESIGN §3 step 1): a connection with e ≥ 0 is linear, so its mantissas
 are stored pre-shifted (``w << e``) and summed straight into the destination's input in flight;
@@ -19,9 +21,10 @@ a connection with e < 0 floors its *sum*, so it keeps its own accumulator per de
 always-on bias channel included), folded into the input in flight with one arithmetic shift once
 the step's sources are delivered.
 
-Every accumulator is packed: ``(sum << COUNT_BITS) + events``. The low bits count the synaptic
-events that reached it, so one add per synapse carries both the sum and the fact that the
-neuron received something, which the active-update counter needs.
+Every accumulator is packed: ``(sum << COUNT_BITS) + events`` (the 32-bit ones with as many event
+bits as the largest fan-in needs). The low bits count the synaptic events that reached it, so
+one add per synapse carries both the sum and the fact that the neuron received something, which
+the active-update counter needs.
 
 Counters follow one rule for every target (DESIGN §4): a source that fires at step t (a
 population spike, a nonzero input presented at t, every always-on bias channel at every step)
@@ -61,13 +64,14 @@ COUNT_MASK = (1 << COUNT_BITS) - 1
 # for graded input payloads, before a run)
 SUM_LIMIT = 1 << (62 - COUNT_BITS)
 
-RASTER_ARG = 15  # the raster's position among a compiled entry point's arguments
+RASTER_ARG = 17  # the raster's position among a compiled entry point's arguments
 # rows of the packed arrays handed to the kernel
 P_DECAY_U, P_DECAY_V, P_BIAS, P_THRESHOLD, P_REFRACTORY, P_SPIKING = range(6)  # params [6, N]
 S_U, S_V, S_REFR, S_FIRED = range(4)  # state [4, N] (S_FIRED: scratch list of this step's spikes)
 C_SPIKES, C_ACTIVE = range(2)  # per-neuron counts [2, N]
-# per source [6, S]; SRC_D_FIRST, SRC_D_ROWS: the source's dense rows (columns of dense_rows)
-SRC_FAN_OUT, SRC_HOPS_EW, SRC_HOPS_NS, SRC_COUNT, SRC_D_FIRST, SRC_D_ROWS = range(6)
+# per source [8, S]; SRC_D_FIRST, SRC_D_ROWS: its dense rows (columns of ``dense``); SRC_S_FIRST,
+# SRC_S_COUNT: its scattered 32-bit synapses (entries of ``syn32_slot``, ``syn32_w``)
+SRC_FAN_OUT, SRC_HOPS_EW, SRC_HOPS_NS, SRC_COUNT, SRC_D_FIRST, SRC_D_ROWS, SRC_S_FIRST, SRC_S_COUNT = range(8)
 F_DST, F_ACC, F_SIZE, F_SHIFT = range(4)  # floored connections [4, K]
 R_SLOT, R_LEN, R_OFF = range(3)  # dense runs [3, R]: first slot, length, offset into run_w
 D_SLOT, D_LEN, D_OFF, D_BITS = range(4)  # dense rows [4, D]: first slot, length, offset, event bits
@@ -187,6 +191,8 @@ def _steps(
     run_w,
     dense,
     dense_w,
+    syn32_slot,
+    syn32_w,
     a_dense,
     raster,
     rec_spikes,
@@ -214,7 +220,8 @@ def _steps(
     fan_out, hops_ew, hops_ns = sources[SRC_FAN_OUT], sources[SRC_HOPS_EW], sources[SRC_HOPS_NS]
     src_count = sources[SRC_COUNT]
     d_first, d_rows = sources[SRC_D_FIRST], sources[SRC_D_ROWS]
-    db = dense[D_BITS, 0] if dense.shape[1] else 0  # the dense accumulators' event bits
+    s_first, s_count = sources[SRC_S_FIRST], sources[SRC_S_COUNT]
+    db = dense[D_BITS, dense.shape[1] - 1]  # the 32-bit accumulators' event bits (last column)
     d_mask = (1 << db) - 1
     a_now, a_init = acc[A_NOW], acc[A_INIT]
     wraps = clips = n_spk = synops = active = in_spikes = h_ew = h_ns = 0
@@ -266,6 +273,8 @@ def _steps(
             if p == 1:
                 for r in range(d_first[j], d_first[j] + d_rows[j]):
                     _add_dense(a_dense, dense_w, dense, r)
+                for k in range(s_first[j], s_first[j] + s_count[j]):
+                    a_dense[syn32_slot[k]] += syn32_w[k]
                 for r in range(run_ptr[j], run_ptr[j + 1]):
                     dst, src = _run_views(a_now, run_w, runs, r)
                     for m in range(dst.shape[0]):
@@ -279,6 +288,9 @@ def _steps(
                     for m in range(dense[D_LEN, r]):
                         pw = np.int64(dense_w[w0 + m])
                         a_now[d0 + m] += (((pw >> db) * p) << COUNT_BITS) + (pw & d_mask)
+                for k in range(s_first[j], s_first[j] + s_count[j]):
+                    pw = np.int64(syn32_w[k])
+                    a_now[syn32_slot[k]] += (((pw >> db) * p) << COUNT_BITS) + (pw & d_mask)
                 for r in range(run_ptr[j], run_ptr[j + 1]):
                     dst, src = _run_views(a_now, run_w, runs, r)
                     for m in range(dst.shape[0]):
@@ -294,6 +306,8 @@ def _steps(
             h_ns += hops_ns[j]
             for r in range(d_first[j], d_first[j] + d_rows[j]):
                 _add_dense(a_dense, dense_w, dense, r)
+            for k in range(s_first[j], s_first[j] + s_count[j]):
+                a_dense[syn32_slot[k]] += syn32_w[k]
             for r in range(run_ptr[j], run_ptr[j + 1]):
                 dst, src = _run_views(a_now, run_w, runs, r)
                 for m in range(dst.shape[0]):
@@ -339,6 +353,8 @@ def run_steps(
     run_w,
     dense,
     dense_w,
+    syn32_slot,
+    syn32_w,
     a_dense,
     raster,
     rec_spikes,
@@ -364,6 +380,8 @@ def run_steps(
         run_w,
         dense,
         dense_w,
+        syn32_slot,
+        syn32_w,
         a_dense,
         raster,
         rec_spikes,
@@ -389,6 +407,8 @@ def run_windows(
     run_w,
     dense,
     dense_w,
+    syn32_slot,
+    syn32_w,
     a_dense,
     raster,
     rec_spikes,
@@ -428,6 +448,8 @@ def run_windows(
             run_w,
             dense,
             dense_w,
+            syn32_slot,
+            syn32_w,
             a_dense,
             raster[k * steps : (k + 1) * steps],
             rec_spikes,
@@ -506,24 +528,34 @@ DENSE_SPAN = 10
 DENSE_LIMIT = 1 << 31  # the 32-bit packed accumulator: (sum << bits) + events stays below
 
 
-def dense_rows(
-    src: np.ndarray, slot: np.ndarray, w: np.ndarray, conn: np.ndarray, n_slots: int, n_src: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def tables32(src: np.ndarray, slot: np.ndarray, w: np.ndarray, conn: np.ndarray, n_slots: int, n_src: int):
     """Source-major synapses (``src`` sorted; within a source grouped by connection ``conn``, slots
-    rising; ``w`` the summed mantissas) → which go into dense rows (bool per synapse), per source
-    its first row and number of rows ([2, S]), the rows ``[4, D]`` (first slot, length, offset
-    into the entries, event bits) and their packed entries ``(w << bits) + 1`` (int32, 0: no synapse).
+    rising; ``w`` the summed mantissas) → the 32-bit tables, which take either every synapse or
+    none: a bool per synapse (taken), per source its dense rows and scattered synapses ([4, S]:
+    first row, rows, first synapse, synapses), the dense rows ``[4, D + 1]`` (first slot,
+    length, offset into ``dense_w``, event bits; the last row is empty and carries the bits
+    whatever is taken), their packed entries ``dense_w`` (int32, 0: no synapse) and the
+    scattered synapses' slots (uint16) and packed mantissas (int32).
 
-    A row is one source's synapses of one connection. The 32-bit dense accumulators pack like
-    the 64-bit ones, ``(sum << bits) + events``, where ``bits`` holds the most dense events one
-    slot can receive in a step (a source fires at most once a step) and every slot's largest
-    possible dense sum keeps the packed value within 32 bits. When it would not (large weights
-    into one neuron), there are no dense rows: every synapse stays in the 64-bit tables, with the
-    same results."""
-    none = (np.zeros(len(src), bool), np.zeros((2, n_src), np.int64), np.zeros((4, 0), np.int64))
-    none = (*none, np.zeros(0, np.int32))
-    if not len(src):
+    A dense row is one source's synapses of one connection when they fill at least
+    1/DENSE_SPAN of the slots they span. The 32-bit accumulators pack like the 64-bit ones,
+    ``(sum << bits) + events``, where ``bits`` holds the most events one slot can receive in a
+    step (a source fires at most once a step: its fan-in) and every slot's largest possible sum
+    keeps the packed value within 32 bits. Where that does not hold (large weights into one
+    neuron) or the slots exceed 16 bits, nothing is taken: every synapse stays in the 64-bit
+    tables, with the same results. Half the bytes per synapse (6 instead of 12) is what the
+    closed loop gains most from: its control steps start with the caches cold."""
+    per_source = np.zeros((4, n_src), np.int64)
+    none = (np.zeros(len(src), bool), per_source, np.zeros((4, 1), np.int64), np.zeros(0, np.int32))
+    none = (*none, np.zeros(0, np.uint16), np.zeros(0, np.int32))
+    if not len(src) or n_slots > 1 << 16:
         return none
+    events = np.bincount(slot, minlength=n_slots)
+    bound = np.bincount(slot, weights=np.abs(w).astype(np.float64), minlength=n_slots)
+    bits = max(1, int(events.max()).bit_length())
+    if (bound.max() + 1) * (1 << bits) >= DENSE_LIMIT:
+        return none
+    packed = (w << bits) + 1
     start = np.ones(len(src), bool)
     start[1:] = (src[1:] != src[:-1]) | (conn[1:] != conn[:-1])
     group = np.cumsum(start) - 1
@@ -533,13 +565,6 @@ def dense_rows(
     span = hi - lo + 1
     chosen = (count >= DENSE_MIN) & (count * DENSE_SPAN >= span)
     in_row = chosen[group]
-    if not in_row.any():
-        return none
-    events = np.bincount(slot[in_row], minlength=n_slots)
-    bound = np.bincount(slot[in_row], weights=np.abs(w[in_row]).astype(np.float64), minlength=n_slots)
-    bits = max(1, int(events.max()).bit_length())
-    if (bound.max() + 1) * (1 << bits) >= DENSE_LIMIT:
-        return none
     rows = np.flatnonzero(chosen)  # in source order
     length = span[rows]
     offset = np.cumsum(length) - length
@@ -548,13 +573,18 @@ def dense_rows(
     k = np.flatnonzero(in_row)
     r = row_of[group[k]]
     dense_w = np.zeros(int(length.sum()), np.int32)
-    dense_w[offset[r] + slot[k] - lo[rows][r]] = (w[k] << bits) + 1
-    per_source = np.zeros((2, n_src), np.int64)
-    row_src = src[first_k[rows]]
-    per_source[1] = np.bincount(row_src, minlength=n_src)
+    dense_w[offset[r] + slot[k] - lo[rows][r]] = packed[k]
+    per_source[1] = np.bincount(src[first_k[rows]], minlength=n_src)
     per_source[0] = np.cumsum(per_source[1]) - per_source[1]
-    table = np.stack([lo[rows], length, offset, np.full(len(rows), bits)]).astype(np.int64)
-    return in_row, per_source, table, dense_w
+    rest = ~in_row
+    per_source[3] = np.bincount(src[rest], minlength=n_src)
+    per_source[2] = np.cumsum(per_source[3]) - per_source[3]
+    # a last, empty row carries the event bits for the kernel (also when no row is dense)
+    table = np.zeros((4, len(rows) + 1), np.int64)
+    table[:, :-1] = np.stack([lo[rows], length, offset, np.full(len(rows), bits)]).reshape(4, -1)
+    table[D_BITS, -1] = bits
+    taken = np.ones(len(src), bool)
+    return taken, per_source, table, dense_w, slot[rest].astype(np.uint16), packed[rest].astype(np.int32)
 
 
 # (function, raster dtype) → what to call: the loaded entry point, or the numba function itself
@@ -723,8 +753,10 @@ class KernelCore(FixedPointCore):
         self._sum_bound = float(bound.max(initial=0))
         order = np.argsort(src, kind="stable")  # source-major; within a source by destination
         src, slot, w, conn = src[order], slot[order], w[order], conn[order]
-        in_row, dense_of_source, self._dense, self._dense_w = dense_rows(src, slot, w, conn, off, n_src)
-        keep = ~in_row
+        taken, of_source, self._dense, self._dense_w, self._syn32_slot, self._syn32_w = tables32(
+            src, slot, w, conn, off, n_src
+        )
+        keep = ~taken
         tables = synapse_tables(src[keep], slot[keep], (w[keep] << COUNT_BITS) + 1, n_src)
         self._syn_ptr, self._syn_slot, self._syn_w, self._run_ptr, self._runs, self._run_w = tables
         self._floored = np.array(floored, np.int64).reshape(-1, 4).T.copy()
@@ -733,8 +765,8 @@ class KernelCore(FixedPointCore):
 
         # per-source counting tables from the reference's bookkeeping
         fan_out, hops, self._bias_synops = self._counting_tables()
-        self._sources = np.zeros((6, n_src), np.int64)
-        self._sources[SRC_D_FIRST : SRC_D_ROWS + 1] = dense_of_source
+        self._sources = np.zeros((8, n_src), np.int64)
+        self._sources[SRC_D_FIRST : SRC_S_COUNT + 1] = of_source
         for name, f in fan_out.items():
             o = self.source_offset(name)
             self._sources[SRC_FAN_OUT, o : o + net.source_size(name)] = f
@@ -793,7 +825,7 @@ class KernelCore(FixedPointCore):
         for p in self.net.populations:
             s = self.net.slice(p)
             u, v, refr = (self._state[k, s].copy() for k in (S_U, S_V, S_REFR))
-            bits = int(self._dense[D_BITS, 0]) if self._dense.size else 0
+            bits = int(self._dense[D_BITS, -1])
             dense = self._a_dense[s].astype(np.int64) >> bits
             out[p] = PopState(u, v, refr, (self._acc[A_NOW, s] >> COUNT_BITS) + dense)
         return out
@@ -876,6 +908,8 @@ class KernelCore(FixedPointCore):
             self._run_w,
             self._dense,
             self._dense_w,
+            self._syn32_slot,
+            self._syn32_w,
             self._a_dense,
         )
 
