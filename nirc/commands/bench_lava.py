@@ -27,6 +27,7 @@ RUNNER = Path(__file__).resolve().parents[2] / "tools" / "lava_runner.py"
 LAVA_ENV = "NIRC_LAVA_PYTHON"
 DENSITY = 0.15  # input raster density of issue 12's measurements
 NIRC_STEPS = 30_000
+NIRC_REPEATS = 3
 LAVA_STEPS = 1_000
 
 
@@ -81,11 +82,15 @@ def compare(art, python: str, label: str, nirc_steps: int = NIRC_STEPS, lava_ste
     net = ex.core.net
     width = sum(net.inputs.values())
     raster = (np.random.default_rng(5).random((nirc_steps, width)) < DENSITY).astype(np.uint8)
-    ex.run_raster(raster[:10])
-    ex.reset()
-    t0 = time.perf_counter()
-    ours = ex.run_raster(raster)
-    nirc_s = time.perf_counter() - t0
+    ex.run_raster(raster[:10], record_uv=False)
+    # what Lava's run records (spikes, by its sinks), best of NIRC_REPEATS runs from rest: Lava's
+    # figure is its steady rate too
+    nirc_s = float("inf")
+    for _ in range(NIRC_REPEATS):
+        ex.reset()
+        t0 = time.perf_counter()
+        ours = ex.run_raster(raster, record_uv=False)
+        nirc_s = min(nirc_s, time.perf_counter() - t0)
     n_lava = min(lava_steps, nirc_steps)
     with tempfile.TemporaryDirectory() as tmp:
         net_path, out_path = Path(tmp, "net.npz"), Path(tmp, "spikes.npz")
