@@ -57,8 +57,10 @@ trajectory.
 
 from __future__ import annotations
 
+import gc
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from operator import attrgetter
 
@@ -387,6 +389,23 @@ class LoopResult:
         return self.stopped is None
 
 
+@contextmanager
+def collector_paused() -> Iterator[None]:
+    """Python's cyclic garbage collector off for the timed loop, back on after.
+
+    A full collection scans every object of the process (numba, torch and MuJoCo loaded: ~50 ms
+    here, measured in a 10 s loop of the shipped iCub model), i.e. a stall of five control periods
+    at a time no controller chooses; the loop makes no reference cycles (arrays and tuples, freed
+    by their counts), so nothing accumulates while it is off."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
 def run_loop(
     ref: Reference,
     ctrl: Controller,
@@ -425,58 +444,60 @@ def run_loop(
     sat_run = 0
     done = calls = 0
     bar = progress_bar(n, f"nirc run {ctrl.name}", progress, unit="step")
-    t_start = clock()
-    for k in range(n):
-        x = ref.x[k]
-        t0 = clock()
-        ff = ctrl(k, x, prev)
-        lat[k] = clock() - t0
-        calls = k + 1
-        if snaps is not None:
-            snaps.append(_snapshot(ctrl.counters()))
-        tau_ff[k] = ff
-        if not np.isfinite(ff).all():
-            stopped = _stop("the controller produced a non-finite feedforward torque", k * CONTROL_DT)
-            break
-        s = slice(k * SUBSTEPS, (k + 1) * SUBSTEPS)
-        sat_before = sim.saturations
-        applied = sim.servo(ff, ref.q_fine[s], ref.qd_fine[s], ref.kp, ref.kd)
-        tau_app[k] = applied
-        qk, qdk = sim.data.qpos, sim.data.qvel
-        q[k + 1], qd[k + 1] = qk, qdk
-        done = k + 1
-        t_now = (k + 1) * CONTROL_DT
-        if not (np.isfinite(qk).all() and np.isfinite(qdk).all()):
-            stopped = _stop("the simulation diverged (non-finite joint state)", t_now)
-            break
-        if bad_state_warnings() != bad_before:
-            stopped = _stop(
-                "the simulation diverged (MuJoCo found a non-finite or huge joint position, "
-                "velocity or acceleration and reset the state)",
-                t_now,
-            )
-            break
-        if (qk < lo).any() or (qk > hi).any():
-            j = int(np.flatnonzero((qk < lo) | (qk > hi))[0])
-            stopped = _stop(
-                f"joint {plant.joint_names[j]} reached {float(qk[j]):.3f} rad, more than "
-                f"{LIMIT_MARGIN_RAD} rad outside its range [{plant.q_lower[j]:.3f}, "
-                f"{plant.q_upper[j]:.3f}]",
-                t_now,
-            )
-            break
-        sat_run = sat_run + 1 if sim.saturations - sat_before == SUBSTEPS else 0
-        if sat_run >= sat_stop:
-            stopped = _stop(
-                f"torque saturated at the effort limits in every servo step for {sat_run * CONTROL_DT:.2f} s",
-                t_now,
-            )
-            break
-        if prev_torque != "none":
-            prev = applied + ref.noise[k] if feed_applied else ff
-        if bar is not None and done % 25 == 0:
-            bar.update(25)
-    wall = clock() - t_start
+    with collector_paused():
+        t_start = clock()
+        for k in range(n):
+            x = ref.x[k]
+            t0 = clock()
+            ff = ctrl(k, x, prev)
+            lat[k] = clock() - t0
+            calls = k + 1
+            if snaps is not None:
+                snaps.append(_snapshot(ctrl.counters()))
+            tau_ff[k] = ff
+            if not np.isfinite(ff).all():
+                stopped = _stop("the controller produced a non-finite feedforward torque", k * CONTROL_DT)
+                break
+            s = slice(k * SUBSTEPS, (k + 1) * SUBSTEPS)
+            sat_before = sim.saturations
+            applied = sim.servo(ff, ref.q_fine[s], ref.qd_fine[s], ref.kp, ref.kd)
+            tau_app[k] = applied
+            qk, qdk = sim.data.qpos, sim.data.qvel
+            q[k + 1], qd[k + 1] = qk, qdk
+            done = k + 1
+            t_now = (k + 1) * CONTROL_DT
+            if not (np.isfinite(qk).all() and np.isfinite(qdk).all()):
+                stopped = _stop("the simulation diverged (non-finite joint state)", t_now)
+                break
+            if bad_state_warnings() != bad_before:
+                stopped = _stop(
+                    "the simulation diverged (MuJoCo found a non-finite or huge joint position, "
+                    "velocity or acceleration and reset the state)",
+                    t_now,
+                )
+                break
+            if (qk < lo).any() or (qk > hi).any():
+                j = int(np.flatnonzero((qk < lo) | (qk > hi))[0])
+                stopped = _stop(
+                    f"joint {plant.joint_names[j]} reached {float(qk[j]):.3f} rad, more than "
+                    f"{LIMIT_MARGIN_RAD} rad outside its range [{plant.q_lower[j]:.3f}, "
+                    f"{plant.q_upper[j]:.3f}]",
+                    t_now,
+                )
+                break
+            sat_run = sat_run + 1 if sim.saturations - sat_before == SUBSTEPS else 0
+            if sat_run >= sat_stop:
+                stopped = _stop(
+                    "torque saturated at the effort limits in every servo step for "
+                    f"{sat_run * CONTROL_DT:.2f} s",
+                    t_now,
+                )
+                break
+            if prev_torque != "none":
+                prev = applied + ref.noise[k] if feed_applied else ff
+            if bar is not None and done % 25 == 0:
+                bar.update(25)
+        wall = clock() - t_start
     if bar is not None:
         bar.update(done - bar.n)
         bar.close()

@@ -81,6 +81,28 @@ def test_none_mode_feeds_no_torque(ref):
     assert all(np.all(s == 0) for s in spy.seen)
 
 
+def test_the_garbage_collector_is_off_in_the_loop_and_back_on_after(ref):
+    """No collection can stall a control period; a loop that stops early restores it too."""
+    import gc
+
+    from runtime.loop import Controller, run_loop
+
+    class Spy(Controller):
+        def __init__(self, stop_at):
+            self.enabled, self.stop_at = [], stop_at
+
+        def __call__(self, k, x, prev):
+            self.enabled.append(gc.isenabled())
+            return ref.rnea[k] if k < self.stop_at else np.full_like(ref.rnea[k], np.nan)
+
+    assert gc.isenabled()
+    for stop_at in (ref.steps, 3):
+        spy = Spy(stop_at)
+        r = run_loop(ref, spy, prev_torque="none")
+        assert not any(spy.enabled) and gc.isenabled()
+        assert (r.stopped is None) == (stop_at == ref.steps)
+
+
 def test_a_network_runs_on_the_arm_at_rest_before_the_run_uncounted(ref):
     """ExecutorController.start: START_PERIODS steps on (q_d(0), 0, 0) with the run's first previous
     torque, then the counters restart: the run's figures hold only its own periods."""
