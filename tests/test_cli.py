@@ -18,6 +18,50 @@ def run(args, capsys):
     return code, out.out, out.err
 
 
+def test_the_console_exit_flushes_and_keeps_the_exit_code(tiny_model, tmp_path):
+    """`python -m nirc.cli` ends without the interpreter's teardown (os._exit): what a command
+    printed and wrote still arrives, through pipes, with its exit code; a failed command's
+    message too."""
+    art = tmp_path / "m.nirc"
+    ok = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "nirc.cli",
+            "compile",
+            str(tiny_model[0]),
+            "--target",
+            "numpy",
+            "-o",
+            str(art),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert ok.returncode == 0 and str(art) in ok.stdout and art.stat().st_size > 0
+    raster = tmp_path / "r.npy"
+    np.save(raster, np.zeros((3, 2), np.uint8))
+    bad = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "nirc.cli",
+            "sim",
+            str(tmp_path / "none.nirc"),
+            "--input",
+            str(raster),
+            "-o",
+            str(tmp_path / "t.npz"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert bad.returncode == 2 and "none.nirc" in bad.stderr and bad.stderr.startswith("nirc: ")
+    assert not (tmp_path / "t.npz").exists()
+
+
 def test_help_is_fast_and_lists_commands():
     r = subprocess.run(
         [sys.executable, "-X", "importtime", "-m", "nirc.cli", "--help"],

@@ -282,7 +282,7 @@ def _steps(
                 for k in range(syn_ptr[j], syn_ptr[j + 1]):
                     a_now[syn_slot[k]] += syn_w[k]
             else:  # a graded payload scales the sum, not the event count (0 in a run stays 0)
-                # (a dense row's share is summed in 64 bits: a payload may exceed its 32-bit bound)
+                # (the 32-bit tables' share is summed in 64 bits: a payload may exceed their bound)
                 for r in range(d_first[j], d_first[j] + d_rows[j]):
                     d0, w0 = dense[D_SLOT, r], dense[D_OFF, r]
                     for m in range(dense[D_LEN, r]):
@@ -518,11 +518,11 @@ def synapse_tables(
     )
 
 
-# a dense row: a source's synapses onto the in-flight slots (linear connections), when there are at
-# least DENSE_MIN of them and they fill at least 1/DENSE_SPAN of the slots they span. Its entries
-# are 32-bit and added into 32-bit accumulators with a contiguous loop (8 lanes), where a scattered
-# synapse costs an indexed load and store: measured here, a scattered event ~1 ns, a dense entry
-# ~0.07-0.09 ns (256 and 1,024 neurons), so a tenth of the span filled is about even
+# a dense row (32-bit tables): a source's synapses of one connection, when there are at least
+# DENSE_MIN of them and they fill at least 1/DENSE_SPAN of the slots they span. Its entries are
+# added with a contiguous loop (8 lanes), where a scattered synapse costs an indexed load and
+# store: measured here, a scattered event ~1 ns, a dense entry ~0.07-0.09 ns (256 and 1,024
+# neurons), so a tenth of the span filled is about even (paired runs: 1/10 better than 1/5, 1/3)
 DENSE_MIN = 8
 DENSE_SPAN = 10
 DENSE_LIMIT = 1 << 31  # the 32-bit packed accumulator: (sum << bits) + events stays below
