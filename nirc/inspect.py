@@ -120,6 +120,37 @@ def short_summary(art: Artifact) -> str:
     return line
 
 
+def host_line(h: dict[str, Any]) -> str:
+    """The host program in one line: the encoder, what the readout sees and how it runs, the torque
+    input, the plant (fields an older artifact lacks are left out)."""
+    parts = []
+    if h.get("encoding"):
+        enc = h["encoding"] + " code"
+        fields = (h.get("encoder_params") or {}).get("fields")
+        parts.append(enc + (f" ({fields} fields per value)" if fields else ""))
+    layers = h.get("readout_layers")
+    if h.get("readout_kind") == "membrane":
+        parts.append("readout: the window population's membranes (v after the window)")
+    elif layers:
+        on = {"liquid": "spike counts", "both": "spike counts + input counts", "input": "input counts"}
+        what = on.get(h.get("features", "liquid"), h.get("features"))
+        how = "int8" if h.get("readout_int8") else "float"
+        parts.append(f"readout {layers}-layer ({how}) on {what}")
+    mode = h.get("prev_torque")
+    if mode is not None:
+        mode = {True: "applied", False: "none"}.get(mode, mode)
+        history = int(h.get("torque_history", 1) or 1)
+        window = f" (last {history})" if mode != "none" and history > 1 else ""
+        parts.append(f"torque input {mode}{window}")
+    if h.get("base") and h["base"] != "none":
+        parts.append(f"base {h['base']} added on the host")
+    if h.get("reset_per_sample"):
+        parts.append("state reset every sample")
+    if h.get("plant"):
+        parts.append(f"plant {h['plant']}")
+    return "  host: " + ("; ".join(parts) if parts else "(no fields)")
+
+
 def inspect_text(art: Artifact) -> str:
     d = inspect_dict(art)
     L = [
@@ -137,6 +168,8 @@ def inspect_text(art: Artifact) -> str:
             f"  connection {n}: {c['src']} -> {c['dst']} {tuple(c['shape'])}, {c['nonzero']} synapses"
             + (" + bias" if c.get("bias") else "")
         )
+    if d["host"]:
+        L.append(host_line(d["host"]))
     cores = d["cores"]
     chips = cores.get("chips", 1)
     on = f", {chips} chips of {cores['chip_shape']}" if chips > 1 and cores.get("chip_shape") else ""
