@@ -101,7 +101,7 @@ class OnnxExecutor:
         feed.update({f"input/{n}": np.ascontiguousarray(r, dtype=np.float64) for n, r in rows.items()})
         if session is self._sample and "prev_tau" in self._sample_in:
             feed["prev_tau"] = (
-                np.zeros(self.host.readout.torque_width or self.host.dof)
+                np.zeros(self._prev_tau_width())
                 if prev_tau is None
                 else np.ascontiguousarray(prev_tau, dtype=np.float64)
             )
@@ -162,6 +162,11 @@ class OnnxExecutor:
             self._count(rasters, spikes, last, t0)
         return {f"spikes/{p}": s for p, s in spikes.items()}
 
+    def _prev_tau_width(self) -> int:
+        """Width of the sample graph's ``prev_tau`` input: the torque window (dof·H), or dof where
+        the readout sees no torque (the input is there and ignored)."""
+        return self.host.readout.torque_width or self.host.dof
+
     def _need_host(self) -> HostSide:
         if self.host is None:
             raise NircError(f"{self.art.path}: artifact has no host program; only `nirc sim` can run it")
@@ -180,9 +185,7 @@ class OnnxExecutor:
         if prev_tau.shape != (len(x_raw), h.dof):
             raise NircError(f"previous torque has shape {prev_tau.shape}, expected ({len(x_raw)}, {h.dof})")
         # the graph's prev_tau is the torque window (dof·H); a counts-only call leaves the history alone
-        window = (
-            h.torque_window(prev_tau) if readout else np.zeros((len(x_raw), h.readout.torque_width or h.dof))
-        )
+        window = h.torque_window(prev_tau) if readout else np.zeros((len(x_raw), self._prev_tau_width()))
         raster = h.encode(x_raw)
         name = next(iter(self.inputs))
         T = self.steps
