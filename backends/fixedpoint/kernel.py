@@ -99,6 +99,40 @@ def _add_dense(a_dense, dense_w, dense, r):
         dst[m] += src[m]
 
 
+@njit(cache=True, nogil=True, _nrt=False, inline="always")
+def _deliver(
+    j,
+    sources,
+    dense,
+    dense_w,
+    syn32_slot,
+    syn32_w,
+    run_ptr,
+    runs,
+    run_w,
+    syn_ptr,
+    syn_slot,
+    syn_w,
+    a_now,
+    a_dense,
+):
+    """Source j fired (a presented spike or a neuron's): its synapses into the input in flight,
+    the 32-bit tables' into ``a_dense`` (dense rows, then scattered), the 64-bit tables' into
+    ``a_now`` (dense runs, then scattered)."""
+    d0 = sources[SRC_D_FIRST, j]
+    for r in range(d0, d0 + sources[SRC_D_ROWS, j]):
+        _add_dense(a_dense, dense_w, dense, r)
+    s0 = sources[SRC_S_FIRST, j]
+    for k in range(s0, s0 + sources[SRC_S_COUNT, j]):
+        a_dense[syn32_slot[k]] += syn32_w[k]
+    for r in range(run_ptr[j], run_ptr[j + 1]):
+        dst, src = _run_views(a_now, run_w, runs, r)
+        for m in range(dst.shape[0]):
+            dst[m] += src[m]
+    for k in range(syn_ptr[j], syn_ptr[j + 1]):
+        a_now[syn_slot[k]] += syn_w[k]
+
+
 @njit(cache=True, nogil=True, _nrt=False)
 def _fold(dst, acc, init, dense, shift, db):
     """A floored connection's per-destination sums (64-bit ``acc`` plus 32-bit ``dense``) shifted
@@ -271,16 +305,22 @@ def _steps(
             h_ew += hops_ew[j]
             h_ns += hops_ns[j]
             if p == 1:
-                for r in range(d_first[j], d_first[j] + d_rows[j]):
-                    _add_dense(a_dense, dense_w, dense, r)
-                for k in range(s_first[j], s_first[j] + s_count[j]):
-                    a_dense[syn32_slot[k]] += syn32_w[k]
-                for r in range(run_ptr[j], run_ptr[j + 1]):
-                    dst, src = _run_views(a_now, run_w, runs, r)
-                    for m in range(dst.shape[0]):
-                        dst[m] += src[m]
-                for k in range(syn_ptr[j], syn_ptr[j + 1]):
-                    a_now[syn_slot[k]] += syn_w[k]
+                _deliver(
+                    j,
+                    sources,
+                    dense,
+                    dense_w,
+                    syn32_slot,
+                    syn32_w,
+                    run_ptr,
+                    runs,
+                    run_w,
+                    syn_ptr,
+                    syn_slot,
+                    syn_w,
+                    a_now,
+                    a_dense,
+                )
             else:  # a graded payload scales the sum, not the event count (0 in a run stays 0)
                 # (the 32-bit tables' share is summed in 64 bits: a payload may exceed their bound)
                 for r in range(d_first[j], d_first[j] + d_rows[j]):
@@ -304,16 +344,22 @@ def _steps(
             synops += fan_out[j]
             h_ew += hops_ew[j]
             h_ns += hops_ns[j]
-            for r in range(d_first[j], d_first[j] + d_rows[j]):
-                _add_dense(a_dense, dense_w, dense, r)
-            for k in range(s_first[j], s_first[j] + s_count[j]):
-                a_dense[syn32_slot[k]] += syn32_w[k]
-            for r in range(run_ptr[j], run_ptr[j + 1]):
-                dst, src = _run_views(a_now, run_w, runs, r)
-                for m in range(dst.shape[0]):
-                    dst[m] += src[m]
-            for k in range(syn_ptr[j], syn_ptr[j + 1]):
-                a_now[syn_slot[k]] += syn_w[k]
+            _deliver(
+                j,
+                sources,
+                dense,
+                dense_w,
+                syn32_slot,
+                syn32_w,
+                run_ptr,
+                runs,
+                run_w,
+                syn_ptr,
+                syn_slot,
+                syn_w,
+                a_now,
+                a_dense,
+            )
         # ---- floored connections: each destination's sum shifted once (floor), its events kept
         for c in range(floored.shape[1]):
             d0 = floored[F_DST, c]
@@ -528,11 +574,20 @@ DENSE_SPAN = 10
 DENSE_LIMIT = 1 << 31  # the 32-bit packed accumulator: (sum << bits) + events stays below
 
 
-def tables32(src: np.ndarray, slot: np.ndarray, w: np.ndarray, conn: np.ndarray, n_slots: int, n_src: int):
+def tables32(
+    src: np.ndarray,
+    slot: np.ndarray,
+    w: np.ndarray,
+    conn: np.ndarray,
+    fan_in: np.ndarray,
+    sum_bound: np.ndarray,
+    n_src: int,
+):
     """Source-major synapses (``src`` sorted; within a source grouped by connection ``conn``, slots
-    rising; ``w`` the summed mantissas) → the 32-bit tables, which take either every synapse or
-    none: a bool per synapse (taken), per source its dense rows and scattered synapses ([4, S]:
-    first row, rows, first synapse, synapses), the dense rows ``[4, D + 1]`` (first slot,
+    rising; ``w`` the summed mantissas), with per slot the synapses reaching it (``fan_in``) and
+    the largest sum they can bring (``sum_bound``, Σ|w|) → the 32-bit tables, which take either
+    every synapse or none: a bool per synapse (taken), per source its dense rows and scattered
+    synapses ([4, S]: first row, rows, first synapse, synapses), the dense rows ``[4, D + 1]`` (first slot,
     length, offset into ``dense_w``, event bits; the last row is empty and carries the bits
     whatever is taken), their packed entries ``dense_w`` (int32, 0: no synapse) and the
     scattered synapses' slots (uint16) and packed mantissas (int32).
@@ -548,12 +603,10 @@ def tables32(src: np.ndarray, slot: np.ndarray, w: np.ndarray, conn: np.ndarray,
     per_source = np.zeros((4, n_src), np.int64)
     none = (np.zeros(len(src), bool), per_source, np.zeros((4, 1), np.int64), np.zeros(0, np.int32))
     none = (*none, np.zeros(0, np.uint16), np.zeros(0, np.int32))
-    if not len(src) or n_slots > 1 << 16:
+    if not len(src) or len(fan_in) > 1 << 16:
         return none
-    events = np.bincount(slot, minlength=n_slots)
-    bound = np.bincount(slot, weights=np.abs(w).astype(np.float64), minlength=n_slots)
-    bits = max(1, int(events.max()).bit_length())
-    if (bound.max() + 1) * (1 << bits) >= DENSE_LIMIT:
+    bits = max(1, int(fan_in.max()).bit_length())
+    if (sum_bound.max() + 1) * (1 << bits) >= DENSE_LIMIT:
         return none
     packed = (w << bits) + 1
     start = np.ones(len(src), bool)
@@ -740,8 +793,10 @@ class KernelCore(FixedPointCore):
 
         src, slot, w, conn = cat(srcs), cat(slots), cat(ws), cat(conns)
         # the packed accumulators' limits: events per slot below 2^COUNT_BITS, sums below SUM_LIMIT
-        events_in = np.bincount(slot, minlength=off) + 1
-        bound = np.bincount(slot, weights=np.abs(w).astype(np.float64), minlength=off)
+        fan_in = np.bincount(slot, minlength=off)
+        syn_bound = np.bincount(slot, weights=np.abs(w).astype(np.float64), minlength=off)
+        events_in = fan_in + 1
+        bound = syn_bound.copy()
         bound[:n] += np.abs(const_sum)
         bound[n:] += np.abs(cat(f_init) >> COUNT_BITS)
         if events_in.max(initial=0) >= 1 << COUNT_BITS or bound.max(initial=0) >= SUM_LIMIT:
@@ -754,7 +809,7 @@ class KernelCore(FixedPointCore):
         order = np.argsort(src, kind="stable")  # source-major; within a source by destination
         src, slot, w, conn = src[order], slot[order], w[order], conn[order]
         taken, of_source, self._dense, self._dense_w, self._syn32_slot, self._syn32_w = tables32(
-            src, slot, w, conn, off, n_src
+            src, slot, w, conn, fan_in, syn_bound, n_src
         )
         keep = ~taken
         tables = synapse_tables(src[keep], slot[keep], (w[keep] << COUNT_BITS) + 1, n_src)
@@ -822,10 +877,10 @@ class KernelCore(FixedPointCore):
     def state(self) -> dict[str, PopState]:
         """The state per population, as integers (a copy)."""
         out = {}
+        bits = int(self._dense[D_BITS, -1])
         for p in self.net.populations:
             s = self.net.slice(p)
             u, v, refr = (self._state[k, s].copy() for k in (S_U, S_V, S_REFR))
-            bits = int(self._dense[D_BITS, -1])
             dense = self._a_dense[s].astype(np.int64) >> bits
             out[p] = PopState(u, v, refr, (self._acc[A_NOW, s] >> COUNT_BITS) + dense)
         return out
