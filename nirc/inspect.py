@@ -10,6 +10,8 @@ import numpy as np
 from nirc.artifact import Artifact
 from nirc.energy import load_profile
 from nirc.energy.events import fan_out
+from nirc.errors import NircError
+from nirc.readout import prev_torque_mode
 from nirc.sparse import nonzero_coords, nonzero_count
 
 
@@ -138,7 +140,10 @@ def host_line(h: dict[str, Any]) -> str:
         parts.append(f"readout {layers}-layer ({how}) on {what}")
     mode = h.get("prev_torque")
     if mode is not None:
-        mode = {True: "applied", False: "none"}.get(mode, mode)
+        try:
+            mode = prev_torque_mode(mode)
+        except NircError:  # shown as recorded; the artifact's validation names the problem
+            mode = repr(mode)
         history = int(h.get("torque_history", 1) or 1)
         window = f" (last {history})" if mode != "none" and history > 1 else ""
         parts.append(f"torque input {mode}{window}")
